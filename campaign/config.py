@@ -1,0 +1,404 @@
+"""Campaign YAML: strict schema, defaults, and the physics/operational split.
+
+A campaign file is read once (by rank 0 under MPI), validated here and turned
+into a :class:`CampaignConfig`, a plain, picklable object that is broadcast to
+every rank. Every key is documented in ``docs/campaign.md``; every problem
+raises :class:`~solver.errors.InputError` naming the dotted field and the file.
+
+Paths of scene, target and design files are relative to the campaign file's
+directory; ``output`` is relative to the current working directory.
+"""
+
+from __future__ import annotations
+
+import copy
+import hashlib
+import json
+import os
+from dataclasses import dataclass, field, replace
+
+from solver.errors import InputError
+from solver.schema import Reader
+from solver.yamlio import load_yaml_file, parse_yaml_text
+
+#: Schema version of campaign files this code reads.
+CONFIG_VERSION = 1
+
+#: Keys of each section (``""`` is the top level). Sections owned by other
+#: modules (design_space, mutation, objective) are validated by them when the
+#: chain is built; here they only have to be mappings.
+SECTIONS = {
+    "": {
+        "version", "name", "seed", "output", "evaluator", "chains", "design_space",
+        "mutation", "objective", "stopping", "evaluation", "synthetic", "parallel",
+        "circuit_breaker", "store", "progress",
+    },
+    "chains": {"scenes", "targets", "replicas", "steps", "initial_design"},
+    "stopping": {"stall_steps", "target_objective"},
+    "evaluation": {"deadline_s"},
+    "synthetic": {"cost_s", "jitter", "work", "fault", "fault_fraction", "fault_sleep_s"},
+    "parallel": {"speculation", "master_evaluates", "prefetch"},
+    "circuit_breaker": {"enabled", "window", "max_failure_fraction"},
+    "store": {"checkpoint_interval_s"},
+    "progress": {"mode", "log_interval_s"},
+}
+
+#: Sections passed through to the chain's own builders.
+DELEGATED = ("design_space", "mutation", "objective")
+
+#: Fields whose change alters the trajectory of steps already taken. A resume
+#: with any of these changed is refused. Everything else (budgets, stopping
+#: rules, deadlines, parallelism, display, checkpoint cadence) may change.
+PHYSICS_FIELDS = (
+    "seed", "evaluator", "chains.scenes", "chains.targets", "chains.replicas",
+    "chains.initial_design", "design_space", "mutation", "objective",
+    "synthetic.fault", "synthetic.fault_fraction", "files",
+)
+
+EVALUATORS = ("solver", "synthetic")
+SYNTHETIC_WORK = ("spin", "sleep")
+SYNTHETIC_FAULTS = ("none", "raise", "nan", "sleep")
+PROGRESS_MODES = ("auto", "live", "log", "quiet")
+
+
+@dataclass(frozen=True)
+class ChainSpec:
+    """Identity of one chain: which scene, which target, which replica."""
+
+    chain_id: int
+    scene: int
+    target: int
+    replica: int
+
+
+@dataclass(frozen=True)
+class CampaignConfig:
+    """A validated campaign.
+
+    Attributes
+    ----------
+    source : str
+        The campaign file (as given).
+    text : str
+        Its text, stored verbatim in the results store.
+    data : dict
+        The resolved configuration: every key present, defaults filled in,
+        file paths absolute. Plain YAML/JSON types only.
+    files : dict
+        Referenced file (absolute path) -> its text. Scenes, targets and the
+        initial design travel with the config so workers never read files.
+    """
+
+    source: str
+    text: str
+    data: dict
+    files: dict = field(default_factory=dict)
+
+    # -- convenient views -------------------------------------------------
+    @property
+    def name(self):
+        return self.data["name"]
+
+    @property
+    def seed(self):
+        return self.data["seed"]
+
+    @property
+    def output(self):
+        return self.data["output"]
+
+    @property
+    def evaluator(self):
+        return self.data["evaluator"]
+
+    @property
+    def steps(self):
+        return self.data["chains"]["steps"]
+
+    def section(self, name):
+        """A copy of one section, safe to modify."""
+        return copy.deepcopy(self.data[name])
+
+    def chain_specs(self):
+        """Chains in id order: scenes (slowest) x targets x replicas (fastest)."""
+        ch = self.data["chains"]
+        specs, chain_id = [], 0
+        for s in range(len(ch["scenes"])):
+            for t in range(len(ch["targets"])):
+                for r in range(ch["replicas"]):
+                    specs.append(ChainSpec(chain_id, s, t, r))
+                    chain_id += 1
+        return specs
+
+    def parsed_file(self, path):
+        """The parsed YAML of a referenced file (from the carried text, not the disk)."""
+        return parse_yaml_text(self.files[path], path)
+
+    # -- overrides and identity ------------------------------------------
+    def with_steps(self, steps):
+        """The same campaign with every chain's step budget set to ``steps``."""
+        if isinstance(steps, bool) or not isinstance(steps, int) or steps < 1:
+            raise InputError("--steps", f"must be a positive integer, got {steps!r}")
+        data = copy.deepcopy(self.data)
+        data["chains"]["steps"] = steps
+        return replace(self, data=data)
+
+    def with_output(self, output):
+        data = copy.deepcopy(self.data)
+        data["output"] = str(output)
+        return replace(self, data=data)
+
+    def physics(self):
+        """The fields that decide the trajectory, as a nested dict.
+
+        Referenced files enter by content hash (and by position in their lists),
+        not by path, so moving a checkout does not change the campaign identity.
+        """
+        out = {}
+        for dotted in PHYSICS_FIELDS:
+            if dotted == "files":
+                continue
+            value = _get(self.data, dotted)
+            if dotted in ("chains.scenes", "chains.targets"):
+                value = [_sha256(self.files[p]) for p in value]
+            elif dotted == "chains.initial_design" and value is not None:
+                value = _sha256(self.files[value])
+            _set(out, dotted, value)
+        return out
+
+    def physics_sha256(self):
+        return _sha256(canonical_json(self.physics()))
+
+    def to_json(self):
+        """The resolved configuration as canonical JSON text."""
+        return canonical_json(self.data)
+
+
+def canonical_json(value):
+    """Deterministic JSON text (sorted keys, no whitespace) of plain data."""
+    return json.dumps(value, sort_keys=True, separators=(",", ":"), allow_nan=False)
+
+
+def physics_differences(old, new, prefix=""):
+    """Dotted names of the fields that differ between two :meth:`physics` dicts."""
+    if isinstance(old, dict) and isinstance(new, dict):
+        diffs = []
+        for key in sorted(set(old) | set(new)):
+            name = f"{prefix}.{key}" if prefix else str(key)
+            diffs += physics_differences(old.get(key), new.get(key), name)
+        return diffs
+    return [] if old == new else [prefix or "(root)"]
+
+
+def load_config(path):
+    """Read, validate and resolve a campaign file.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+
+    Returns
+    -------
+    CampaignConfig
+
+    Raises
+    ------
+    InputError
+        Naming the field and the file for every problem: unknown keys, wrong
+        types, out-of-range values, missing or unreadable referenced files.
+    """
+    path = os.fspath(path)
+    raw = load_yaml_file(path)
+    with open(path, encoding="utf-8") as fh:
+        text = fh.read()
+    return resolve(raw, path, text)
+
+
+def resolve(raw, source, text=""):
+    """Validate a parsed campaign mapping (see :func:`load_config`)."""
+    root = Reader(raw, "", source, SECTIONS[""])
+    version = root.integer("version")
+    if version != CONFIG_VERSION:
+        raise root.error("version", f"must be {CONFIG_VERSION} (this build reads version {CONFIG_VERSION})")
+    base = os.path.dirname(os.path.abspath(source))
+    files = {}
+    name = _name(root, source)
+    data = {
+        "version": version,
+        "name": name,
+        "seed": root.integer("seed", 0, low=0, high=2**63 - 1),
+        "output": _string(root, "output", f"results/{name}.h5"),
+        "evaluator": root.choice("evaluator", EVALUATORS, "solver"),
+        "chains": _chains(root.sub("chains", SECTIONS["chains"]), base, files),
+        "stopping": _stopping(root.sub("stopping", SECTIONS["stopping"])),
+        "evaluation": _evaluation(root.sub("evaluation", SECTIONS["evaluation"])),
+        "synthetic": _synthetic(root.sub("synthetic", SECTIONS["synthetic"])),
+        "parallel": _parallel(root.sub("parallel", SECTIONS["parallel"])),
+        "circuit_breaker": _breaker(root.sub("circuit_breaker", SECTIONS["circuit_breaker"])),
+        "store": {"checkpoint_interval_s": root.sub("store", SECTIONS["store"]).number(
+            "checkpoint_interval_s", 30.0, low=0.0, high=86_400.0, low_open=True)},
+        "progress": _progress(root.sub("progress", SECTIONS["progress"])),
+    }
+    for key in DELEGATED:
+        data[key] = _mapping(root, key)
+    _check_plain(data, source)
+    return CampaignConfig(source=source, text=text, data=data, files=files)
+
+
+# -- sections ---------------------------------------------------------------
+def _name(root, source):
+    default = os.path.splitext(os.path.basename(source))[0] or "campaign"
+    name = _string(root, "name", default)
+    if not name or any(c in name for c in "/\\\0") or name.strip() != name:
+        raise root.error("name", f"must be a plain non-empty name without slashes, got {name!r}")
+    return name
+
+
+def _chains(r, base, files):
+    return {
+        "scenes": _file_list(r, "scenes", base, files),
+        "targets": _file_list(r, "targets", base, files),
+        "replicas": r.integer("replicas", 1, low=1, high=10_000),
+        "steps": r.integer("steps", low=1, high=100_000_000),
+        "initial_design": _optional_file(r, "initial_design", base, files),
+    }
+
+
+def _stopping(r):
+    return {
+        "stall_steps": _optional_int(r, "stall_steps", low=1),
+        "target_objective": _optional_number(r, "target_objective"),
+    }
+
+
+def _evaluation(r):
+    return {"deadline_s": _optional_number(r, "deadline_s", low=0.0, low_open=True, default=120.0)}
+
+
+def _synthetic(r):
+    return {
+        "cost_s": r.number("cost_s", 0.0, low=0.0, high=3600.0),
+        "jitter": r.number("jitter", 0.5, low=0.0, high=1.0),
+        "work": r.choice("work", SYNTHETIC_WORK, "spin"),
+        "fault": r.choice("fault", SYNTHETIC_FAULTS, "none"),
+        "fault_fraction": r.number("fault_fraction", 0.0, low=0.0, high=1.0),
+        "fault_sleep_s": r.number("fault_sleep_s", 3600.0, low=0.0, high=86_400.0),
+    }
+
+
+def _parallel(r):
+    speculation = r.raw("speculation", "auto")
+    if speculation != "auto":
+        speculation = r.integer("speculation", low=1, high=10_000)
+    master = r.raw("master_evaluates", "auto")
+    if master != "auto":
+        master = r.boolean("master_evaluates")
+    return {
+        "speculation": speculation,
+        "master_evaluates": master,
+        "prefetch": r.integer("prefetch", 1, low=1, high=64),
+    }
+
+
+def _breaker(r):
+    return {
+        "enabled": r.boolean("enabled", True),
+        "window": r.integer("window", 50, low=1, high=1_000_000),
+        "max_failure_fraction": r.number("max_failure_fraction", 0.95, low=0.0, high=1.0, low_open=True),
+    }
+
+
+def _progress(r):
+    return {
+        "mode": r.choice("mode", PROGRESS_MODES, "auto"),
+        "log_interval_s": r.number("log_interval_s", 10.0, low=0.0, high=86_400.0, low_open=True),
+    }
+
+
+# -- field helpers ----------------------------------------------------------
+def _string(r, key, default):
+    if not r.has(key):
+        return default
+    value = r.raw(key)
+    if not isinstance(value, str):
+        raise r.error(key, f"must be a string, got {value!r}")
+    return value
+
+
+def _mapping(r, key):
+    value = r.raw(key, {})
+    if value is None:
+        return {}
+    if not isinstance(value, dict):
+        raise r.error(key, f"must be a mapping, got {type(value).__name__}")
+    return value
+
+
+def _optional_number(r, key, low=None, high=None, low_open=False, default=None):
+    if r.raw(key) is None:
+        return default
+    return r.number(key, low=low, high=high, low_open=low_open)
+
+
+def _optional_int(r, key, low=None, high=None):
+    if r.raw(key) is None:
+        return None
+    return r.integer(key, low=low, high=high)
+
+
+def _file_list(r, key, base, files):
+    if not r.has(key):
+        raise r.error(key, "missing (a list of YAML files)")
+    value = r.raw(key)
+    if isinstance(value, str):
+        value = [value]
+    if not isinstance(value, list) or not value:
+        raise r.error(key, f"must be a non-empty list of file names, got {value!r}")
+    paths = [_read_file(r, f"{key}[{i}]", item, base, files) for i, item in enumerate(value)]
+    if len(set(paths)) != len(paths):
+        raise r.error(key, "lists the same file twice")
+    return paths
+
+
+def _optional_file(r, key, base, files):
+    if r.raw(key) is None:
+        return None
+    return _read_file(r, key, r.raw(key), base, files)
+
+
+def _read_file(r, key, value, base, files):
+    """Resolve ``value`` against ``base``, check it parses as YAML, keep its text."""
+    if not isinstance(value, str) or not value:
+        raise r.error(key, f"must be a file name, got {value!r}")
+    path = os.path.normpath(os.path.join(base, os.path.expanduser(value)))
+    if not os.path.isfile(path):
+        raise r.error(key, f"file not found: {path}")
+    load_yaml_file(path)  # raises InputError naming that file
+    with open(path, encoding="utf-8") as fh:
+        files[path] = fh.read()
+    return path
+
+
+def _check_plain(data, source):
+    """The resolved config must round-trip through JSON (it is hashed and stored)."""
+    try:
+        canonical_json(data)
+    except (TypeError, ValueError) as err:
+        raise InputError("document", f"holds a value that is not plain data ({err})", source) from None
+
+
+def _get(data, dotted):
+    for part in dotted.split("."):
+        data = data[part]
+    return data
+
+
+def _set(data, dotted, value):
+    parts = dotted.split(".")
+    for part in parts[:-1]:
+        data = data.setdefault(part, {})
+    data[parts[-1]] = value
+
+
+def _sha256(text):
+    return hashlib.sha256(text.encode("utf-8")).hexdigest()

@@ -1,0 +1,396 @@
+"""Path-generation objective: Fourier shape descriptors, length, orientation, volume.
+
+The objective compares the output-port path traced by a candidate with a
+prescribed target path (Kumar, Sauer, Saxena 2016, Eqs. 9-12):
+
+    f = la*sum_n (a_dn - a_an)^2 + lb*sum_n (b_dn - b_an)^2
+        + lL*(L_d - L_a)^2 + lt*wrap(theta_d - theta_a)^2 + lv*max(0, V - V*)
+
+Both paths are open polylines. Their descriptors are the exact Fourier integrals
+of the normalised cumulative angular function, which for an open path include a
+net-turning term that the paper's Eq. 9 drops (see :func:`shape_descriptors` and
+docs/synthesis.md section 1). Nothing here knows about the FE solver: the rule that
+maps an analysis result to a score or a rejection is :func:`score_result`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from solver.errors import InputError
+
+#: Status of a scored candidate; every other status is a rejection.
+CONVERGED = "converged"
+#: Rejection status: analysis converged but the path or volume held NaN/inf.
+NON_FINITE = "non_finite"
+#: Rejection status: analysis says converged but the path stops short of full load.
+INCOMPLETE_PATH = "incomplete_path"
+
+#: A path counts as having reached full load when its last load factor is >= 1 - this.
+FULL_LOAD_TOLERANCE = 1e-9
+
+
+@dataclass(frozen=True)
+class ObjectiveWeights:
+    """Weights and discretisation settings of the objective.
+
+    Attributes
+    ----------
+    lambda_a, lambda_b : float
+        Weights of the cosine / sine descriptor errors (-), paper: 30 each.
+    lambda_length : float
+        Weight of the squared length error (1/mm^2), paper: 1.
+    lambda_orientation : float
+        Weight of the squared initial-orientation error (1/rad^2), paper: 0.1.
+    lambda_volume : float
+        Weight of the volume-fraction excess (-), paper: 15.
+    volume_target : float
+        Permitted volume fraction V* (-), paper: 0.30.
+    harmonics : int
+        Number of harmonics N in each descriptor sum (paper: not stated; 10).
+    resample : int or None
+        Number of points both paths are resampled to, equally spaced in arc
+        length; ``None`` uses the de-duplicated vertices as given.
+    net_turning : bool
+        Use the exact open-path integral (True, default) or the paper's Eq. 9
+        literally (False), which omits the net-turning term.
+    degenerate_length : float
+        A path whose length is at most this (mm) is degenerate: it has no shape
+        and no orientation (see :func:`objective_terms`).
+    """
+
+    lambda_a: float = 30.0
+    lambda_b: float = 30.0
+    lambda_length: float = 1.0
+    lambda_orientation: float = 0.1
+    lambda_volume: float = 15.0
+    volume_target: float = 0.30
+    harmonics: int = 10
+    resample: int | None = 64
+    net_turning: bool = True
+    degenerate_length: float = 1e-6
+
+    @classmethod
+    def from_mapping(cls, data, source=None, field="objective"):
+        """Build from a config mapping; every key is optional and named as the attribute.
+
+        Raises
+        ------
+        InputError
+            For unknown keys, non-numbers, negative weights, ``volume_target``
+            outside [0, 1], ``harmonics`` < 1 or ``resample`` < 3.
+        """
+        if data is None:
+            return cls()
+        if not isinstance(data, dict):
+            raise InputError(field, "must be a mapping of objective settings", source)
+        known = set(cls.__dataclass_fields__)
+        unknown = sorted(set(map(str, data)) - known)
+        if unknown:
+            raise InputError(f"{field}.{unknown[0]}", f"unknown key (allowed: {', '.join(sorted(known))})", source)
+        values = {}
+        for key in ("lambda_a", "lambda_b", "lambda_length", "lambda_orientation", "lambda_volume"):
+            if key in data:
+                values[key] = _number(data[key], f"{field}.{key}", source, minimum=0.0)
+        if "volume_target" in data:
+            values["volume_target"] = _number(data["volume_target"], f"{field}.volume_target", source, 0.0, 1.0)
+        if "degenerate_length" in data:
+            values["degenerate_length"] = _number(data["degenerate_length"], f"{field}.degenerate_length", source, 0.0)
+        if "harmonics" in data:
+            values["harmonics"] = _integer(data["harmonics"], f"{field}.harmonics", source, 1, 1000)
+        if "resample" in data:
+            if data["resample"] is None:
+                values["resample"] = None
+            else:
+                values["resample"] = _integer(data["resample"], f"{field}.resample", source, 3, 100_000)
+        if "net_turning" in data:
+            if not isinstance(data["net_turning"], bool):
+                raise InputError(f"{field}.net_turning", f"must be true or false, got {data['net_turning']!r}", source)
+            values["net_turning"] = data["net_turning"]
+        return cls(**values)
+
+
+@dataclass(frozen=True)
+class PathDescriptors:
+    """Fourier shape descriptors of one open path.
+
+    Attributes
+    ----------
+    a : ndarray, shape (N,)
+        Cosine coefficients a_n = (1/pi) int phi*(t) cos(nt) dt, n = 1..N (rad).
+    b : ndarray, shape (N,)
+        Sine coefficients b_n = (1/pi) int phi*(t) sin(nt) dt, n = 1..N (rad).
+    length : float
+        Arc length of the path (mm).
+    orientation : float
+        Direction of the first (resampled) segment from the +x axis (rad, in
+        (-pi, pi]); 0.0 when ``degenerate``.
+    degenerate : bool
+        The path is shorter than the degenerate length: ``a``, ``b`` are those
+        of a straight segment and ``orientation`` is meaningless.
+    """
+
+    a: np.ndarray
+    b: np.ndarray
+    length: float
+    orientation: float
+    degenerate: bool = False
+
+
+@dataclass(frozen=True)
+class ObjectiveTerms:
+    """The weighted terms of the objective and their sum (all finite, >= 0).
+
+    Attributes
+    ----------
+    shape_a, shape_b : float
+        lambda_a * sum (a_d - a_a)^2 and lambda_b * sum (b_d - b_a)^2.
+    length : float
+        lambda_L * (L_d - L_a)^2.
+    orientation : float
+        lambda_theta * wrap(theta_d - theta_a)^2, the difference wrapped to (-pi, pi].
+    volume : float
+        lambda_v * max(0, V - V*).
+    total : float
+        Sum of the five terms.
+    degenerate : bool
+        The actual path was degenerate (scored by the documented penalty rule).
+    """
+
+    shape_a: float
+    shape_b: float
+    length: float
+    orientation: float
+    volume: float
+    total: float
+    degenerate: bool = False
+
+    def as_dict(self):
+        """The six float terms as a plain dict (``degenerate`` is left out)."""
+        return {
+            "shape_a": self.shape_a,
+            "shape_b": self.shape_b,
+            "length": self.length,
+            "orientation": self.orientation,
+            "volume": self.volume,
+            "total": self.total,
+        }
+
+
+def wrap_angle(angle):
+    """Wrap angles (rad) to (-pi, pi]; works element-wise on arrays."""
+    return math.pi - np.mod(math.pi - np.asarray(angle, dtype=float), 2.0 * math.pi)
+
+
+def clean_path(points):
+    """Drop repeated points so that every remaining segment has positive length.
+
+    Parameters
+    ----------
+    points : array_like, shape (n, 2)
+        Polyline vertices (mm), finite.
+
+    Returns
+    -------
+    ndarray, shape (p, 2)
+        The vertices, first one always kept, later ones only if they are farther
+        than a round-off tolerance from the previous kept vertex. ``p >= 1``
+        unless the input is empty.
+    """
+    p = np.asarray(points, dtype=float).reshape(-1, 2)
+    if len(p) < 2:
+        return p.copy()
+    # Round-off scale of the coordinates: segments shorter than this carry no
+    # direction information, only noise.
+    tol = 1e-12 * (1.0 + float(np.max(np.abs(p))))
+    keep = [0]
+    for i in range(1, len(p)):
+        if math.hypot(*(p[i] - p[keep[-1]])) > tol:
+            keep.append(i)
+    return p[keep]
+
+
+def resample_by_arc_length(points, count):
+    """Points equally spaced in arc length along a polyline.
+
+    Parameters
+    ----------
+    points : array_like, shape (n, 2)
+        Vertices with positive-length segments (see :func:`clean_path`), n >= 2.
+    count : int
+        Number of output points, >= 2. The first and last vertices are kept.
+
+    Returns
+    -------
+    ndarray, shape (count, 2)
+    """
+    p = np.asarray(points, dtype=float)
+    seg = np.hypot(*np.diff(p, axis=0).T)  # (n-1,)
+    s = np.concatenate([[0.0], np.cumsum(seg)])  # (n,) arc length at vertices
+    u = np.linspace(0.0, s[-1], count)  # (count,)
+    return np.column_stack([np.interp(u, s, p[:, 0]), np.interp(u, s, p[:, 1])])
+
+
+def shape_descriptors(points, harmonics=10, resample=64, net_turning=True, degenerate_length=1e-6):
+    """Fourier shape descriptors of an open polyline.
+
+    With segment directions psi_i, turning angles dphi_k = wrap(psi_{k+1} - psi_k)
+    at the interior vertices k = 1..M-1, arc lengths l_k and t_k = 2 pi l_k / L
+    (each path normalised by its own length L), the exact integrals of
+    phi*(t) = phi(L t / 2pi) + t over [0, 2 pi] are::
+
+        a_n = -(1/(n pi)) sum_k dphi_k sin(n t_k)
+        b_n =  (1/(n pi)) sum_k dphi_k (cos(n t_k) - 1) - 2/n
+
+    ``net_turning=False`` gives the paper's Eq. 9 instead,
+    b_n = (1/(n pi)) sum_k dphi_k cos(n t_k), which equals the integral only for
+    closed curves (net turning -2 pi).
+
+    Parameters
+    ----------
+    points : array_like, shape (n, 2)
+        Path vertices in order (mm), finite.
+    harmonics : int
+        N, number of coefficients per family.
+    resample : int or None
+        Resample to this many points equally spaced in arc length first.
+    net_turning : bool
+        Include the open-path net-turning term (see above).
+    degenerate_length : float
+        Paths not longer than this (mm) are reported as degenerate.
+
+    Returns
+    -------
+    PathDescriptors
+    """
+    n = np.arange(1, harmonics + 1, dtype=float)[:, None]  # (N, 1)
+    p = clean_path(points)
+    length = float(np.sum(np.hypot(*np.diff(p, axis=0).T))) if len(p) >= 2 else 0.0
+    if length <= degenerate_length or len(p) < 2:
+        # A point has no shape: use the descriptors of a straight segment so
+        # that the shape terms stay finite and meaningful (see objective_terms).
+        b = -2.0 / n[:, 0] if net_turning else np.zeros(harmonics)
+        return PathDescriptors(np.zeros(harmonics), b, length, 0.0, True)
+    if resample is not None:
+        p = resample_by_arc_length(p, resample)
+    d = np.diff(p, axis=0)  # (M, 2) segment vectors
+    seg = np.hypot(d[:, 0], d[:, 1])  # (M,)
+    psi = np.arctan2(d[:, 1], d[:, 0])  # (M,) segment directions
+    dphi = wrap_angle(np.diff(psi))  # (M-1,) turning at interior vertices
+    t = 2.0 * math.pi * np.cumsum(seg)[:-1] / np.sum(seg)  # (M-1,)
+    a = -np.sum(dphi * np.sin(n * t), axis=1) / (n[:, 0] * math.pi)  # (N,)
+    if net_turning:
+        b = np.sum(dphi * (np.cos(n * t) - 1.0), axis=1) / (n[:, 0] * math.pi) - 2.0 / n[:, 0]
+    else:
+        b = np.sum(dphi * np.cos(n * t), axis=1) / (n[:, 0] * math.pi)
+    return PathDescriptors(a, b, length, float(wrap_angle(psi[0])), False)
+
+
+def objective_terms(path, target, volume_fraction, weights=None):
+    """Weighted objective terms of an actual path against a target path.
+
+    Parameters
+    ----------
+    path : array_like, shape (n, 2)
+        Actual output-port path (mm), undeformed position first. Translation
+        does not matter.
+    target : TargetPath or array_like, shape (q, 2)
+        Prescribed path (mm), anything with a ``points`` attribute or the points.
+    volume_fraction : float
+        Solid area over design-region area of the candidate (-).
+    weights : ObjectiveWeights, optional
+        Defaults to the paper's weights with 10 harmonics and 64 points.
+
+    Returns
+    -------
+    ObjectiveTerms
+        All terms finite. A degenerate actual path (no length, e.g. an output
+        port that did not move, or all points repeated) is scored as a straight
+        segment of its length with the largest orientation error
+        lambda_theta * pi^2 and ``degenerate=True``: a finite penalty that is
+        never better than moving in the target's initial direction.
+
+    Raises
+    ------
+    ValueError
+        If the path, target or volume fraction holds NaN or inf, or the target
+        is itself degenerate. Non-finite analysis output is a rejection decided
+        by :func:`score_result`, not a score.
+    """
+    w = ObjectiveWeights() if weights is None else weights
+    actual = np.asarray(path, dtype=float).reshape(-1, 2)
+    wanted = np.asarray(getattr(target, "points", target), dtype=float).reshape(-1, 2)
+    if not (np.all(np.isfinite(actual)) and np.all(np.isfinite(wanted)) and math.isfinite(volume_fraction)):
+        raise ValueError("objective_terms needs finite path, target and volume fraction")
+    kw = dict(harmonics=w.harmonics, resample=w.resample, net_turning=w.net_turning, degenerate_length=w.degenerate_length)
+    dd = shape_descriptors(wanted, **kw)
+    if dd.degenerate:
+        raise ValueError(f"target path is degenerate (length {dd.length:g} mm)")
+    da = shape_descriptors(actual, **kw)
+    shape_a = w.lambda_a * float(np.sum((dd.a - da.a) ** 2))
+    shape_b = w.lambda_b * float(np.sum((dd.b - da.b) ** 2))
+    length = w.lambda_length * (dd.length - da.length) ** 2
+    dtheta = math.pi if da.degenerate else float(wrap_angle(dd.orientation - da.orientation))
+    orientation = w.lambda_orientation * dtheta**2
+    volume = w.lambda_volume * max(0.0, float(volume_fraction) - w.volume_target)
+    total = shape_a + shape_b + length + orientation + volume
+    return ObjectiveTerms(shape_a, shape_b, length, orientation, volume, total, da.degenerate)
+
+
+def score_result(result, target, weights=None):
+    """Apply the rejection rules and score one analysis result.
+
+    Parameters
+    ----------
+    result : object
+        Anything with ``status`` (a str or str-enum), ``path`` (n+1, 2) mm,
+        ``load_factors`` (n+1,) and ``volume_fraction`` -- e.g. a
+        ``solver.result.Result``.
+    target : TargetPath or array_like, shape (q, 2)
+    weights : ObjectiveWeights, optional
+
+    Returns
+    -------
+    status : str
+        ``"converged"`` when scored; otherwise the rejection status: the
+        analysis status itself, ``"incomplete_path"`` (claims convergence but the
+        last load factor is below 1) or ``"non_finite"``.
+    objective : float or None
+        Total objective when scored, else None.
+    terms : ObjectiveTerms or None
+    """
+    status = str(getattr(result.status, "value", result.status))
+    if status != CONVERGED:
+        return status, None, None
+    factors = np.asarray(result.load_factors, dtype=float).ravel()
+    if len(factors) == 0 or not np.all(np.isfinite(factors)) or factors[-1] < 1.0 - FULL_LOAD_TOLERANCE:
+        return INCOMPLETE_PATH, None, None
+    path = np.asarray(result.path, dtype=float)
+    vf = float(result.volume_fraction)
+    if not (np.all(np.isfinite(path)) and math.isfinite(vf)):
+        return NON_FINITE, None, None
+    terms = objective_terms(path, target, vf, weights)
+    if not math.isfinite(terms.total):  # cannot happen for finite input; kept as a guard
+        return NON_FINITE, None, None
+    return CONVERGED, terms.total, terms
+
+
+def _number(value, field, source, minimum=None, maximum=None):
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise InputError(field, f"must be a finite number, got {value!r}", source)
+    if minimum is not None and value < minimum:
+        raise InputError(field, f"must be >= {minimum}, got {value}", source)
+    if maximum is not None and value > maximum:
+        raise InputError(field, f"must be <= {maximum}, got {value}", source)
+    return float(value)
+
+
+def _integer(value, field, source, minimum, maximum):
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise InputError(field, f"must be an integer, got {value!r}", source)
+    if not minimum <= value <= maximum:
+        raise InputError(field, f"must be in [{minimum}, {maximum}], got {value}", source)
+    return int(value)

@@ -1,0 +1,130 @@
+"""Prescribed output-port paths read from ``configs/targets/*.yaml``.
+
+A target file is::
+
+    points: [[0, 0], [2.0, 0.0], [3.0, 1.5]]   # mm, relative to the output port
+    note: why this path should be reachable
+
+Paths are displacements of the output port, so they normally start at the
+origin; the objective is translation invariant, so this is a convention, not a
+requirement.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from solver.errors import InputError
+
+#: Largest number of points a target may hold.
+MAX_POINTS = 10_000
+#: Largest coordinate magnitude accepted (mm); a ~40 mm mechanism cannot trace metres.
+MAX_COORDINATE = 1000.0
+#: Shortest accepted target length (mm).
+MIN_LENGTH = 1e-3
+#: Turning angles closer than this to +-pi (rad) are an exact reversal, whose sign is ambiguous.
+REVERSAL_TOLERANCE = 1e-6
+
+
+@dataclass(frozen=True)
+class TargetPath:
+    """A validated target path.
+
+    Attributes
+    ----------
+    points : ndarray, shape (q, 2)
+        Vertices in order (mm), read-only.
+    note : str
+        Why the path should be reachable (free text).
+    name : str
+        Short name, by default the file stem.
+    """
+
+    points: np.ndarray
+    note: str = ""
+    name: str = ""
+
+    def __post_init__(self):
+        p = np.array(self.points, dtype=float).reshape(-1, 2)
+        p.setflags(write=False)
+        object.__setattr__(self, "points", p)
+
+    @property
+    def length(self):
+        """Arc length (mm)."""
+        return float(np.sum(np.hypot(*np.diff(self.points, axis=0).T)))
+
+    @classmethod
+    def from_mapping(cls, data, source=None, name=""):
+        """Build from a parsed mapping ``{points: [[x, y], ...], note: str, name: str}``.
+
+        Raises
+        ------
+        InputError
+            If keys are missing or unknown, there are fewer than 2 or more than
+            :data:`MAX_POINTS` points, a coordinate is not a finite number or
+            exceeds :data:`MAX_COORDINATE`, the path is shorter than
+            :data:`MIN_LENGTH`, or it reverses exactly (turning angle +-180 deg).
+        """
+        if not isinstance(data, dict):
+            raise InputError("target", "must be a mapping with keys 'points' and 'note'", source)
+        unknown = sorted(set(map(str, data)) - {"points", "note", "name"})
+        if unknown:
+            raise InputError(unknown[0], "unknown key (allowed: points, note, name)", source)
+        if "points" not in data:
+            raise InputError("points", "missing (list of [x, y] in mm)", source)
+        rows = data["points"]
+        if not isinstance(rows, list):
+            raise InputError("points", "must be a list of [x, y] pairs", source)
+        if not 2 <= len(rows) <= MAX_POINTS:
+            raise InputError("points", f"must hold 2 to {MAX_POINTS} points, got {len(rows)}", source)
+        points = np.array([_point(row, f"points[{i}]", source) for i, row in enumerate(rows)])
+        note = data.get("note", "")
+        if not isinstance(note, str):
+            raise InputError("note", "must be text", source)
+        name = data.get("name", name)
+        if not isinstance(name, str):
+            raise InputError("name", "must be text", source)
+        _check_geometry(points, source)
+        return cls(points, note, name)
+
+    @classmethod
+    def from_yaml(cls, path):
+        """Read and validate a target file; the name defaults to the file stem."""
+        import os
+
+        from solver.yamlio import load_yaml_file
+
+        stem = os.path.splitext(os.path.basename(os.fspath(path)))[0]
+        return cls.from_mapping(load_yaml_file(path), source=str(path), name=stem)
+
+
+def _point(row, field, source):
+    if not isinstance(row, (list, tuple)) or len(row) != 2:
+        raise InputError(field, "must be a pair [x, y] (mm)", source)
+    for axis, v in zip("xy", row):
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            raise InputError(f"{field}.{axis}", f"must be a finite number (mm), got {v!r}", source)
+        if abs(v) > MAX_COORDINATE:
+            raise InputError(f"{field}.{axis}", f"must be within +-{MAX_COORDINATE} mm, got {v}", source)
+    return [float(row[0]), float(row[1])]
+
+
+def _check_geometry(points, source):
+    seg = np.diff(points, axis=0)  # (q-1, 2)
+    lengths = np.hypot(seg[:, 0], seg[:, 1])
+    if lengths.sum() < MIN_LENGTH:
+        raise InputError("points", f"path is degenerate (length {lengths.sum():g} mm < {MIN_LENGTH} mm)", source)
+    idx = np.flatnonzero(lengths > 0)  # segments with a direction
+    psi = np.arctan2(seg[idx, 1], seg[idx, 0])
+    turn = np.abs(np.mod(np.diff(psi) + math.pi, 2 * math.pi) - math.pi)  # |turning| in [0, pi]
+    bad = np.flatnonzero(turn > math.pi - REVERSAL_TOLERANCE)
+    if len(bad):
+        raise InputError(
+            f"points[{idx[bad[0] + 1]}]",
+            "path reverses exactly (180 deg turn), whose turning sign is ambiguous; offset the return leg slightly",
+            source,
+        )

@@ -1,0 +1,177 @@
+"""Newton-Raphson for one load increment, with an energy/residual line search.
+
+The system is R(u) = f_int(u) + f_contact(u) - lam * f_ext = 0 over the free dofs.
+A trial state that is inadmissible (J <= 0 or non-finite) is rejected and the step
+shortened by 10x; an admissible trial is accepted when it lowers the total potential
+(Armijo) or, for non-variational (frictional) terms, the residual norm.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from .assembly import assemble
+from .linsolve import SingularSystem, solve
+
+#: Smallest line-search step before an increment is declared failed.
+MIN_STEP = 1e-4
+#: Line-search trials per Newton iteration.
+MAX_LINE_SEARCH = 12
+
+
+@dataclass
+class System:
+    """Everything fixed during one analysis.
+
+    Attributes
+    ----------
+    layout : DofLayout
+    dNdX : ndarray (c, q, 6, 2)
+    weights : ndarray (c, q)
+        Quadrature weights times thickness (mm^3).
+    mu, lam : float
+    nonlinear : bool
+    f_ext : ndarray (ndof,)
+        Applied load at full load factor (N).
+    reference : ndarray (p, 2)
+        Reference node positions (mm).
+    contact : object or None
+        A contact term (see :mod:`solver.contact`) or None.
+    timings : dict
+        Accumulates seconds per phase.
+    """
+
+    layout: object
+    dNdX: np.ndarray
+    weights: np.ndarray
+    mu: float
+    lam: float
+    nonlinear: bool
+    f_ext: np.ndarray
+    reference: np.ndarray
+    contact: object
+    timings: dict
+
+
+@dataclass
+class Evaluation:
+    potential: float
+    residual: np.ndarray  # free dofs
+    data: np.ndarray  # tangent values
+    f_int: np.ndarray  # all dofs, internal + contact (N)
+    bad_cells: np.ndarray
+    admissible: bool
+
+
+class IncrementFailed(Exception):
+    """One increment did not converge; ``status`` and ``reason`` say why."""
+
+    def __init__(self, status, reason):
+        super().__init__(reason)
+        self.status, self.reason = status, reason
+
+
+def evaluate(system, u, load_factor, contact_state):
+    """Assemble potential, free residual and tangent at displacement ``u``."""
+    t0 = time.perf_counter()
+    energy, f_int, data, bad = assemble(
+        system.layout, u, system.dNdX, system.weights, system.mu, system.lam, system.nonlinear
+    )
+    system.timings["assembly"] += time.perf_counter() - t0
+    if system.contact is not None and contact_state is not None and len(bad) == 0:
+        t1 = time.perf_counter()
+        e_c, f_c = system.contact.add_to(data, u, contact_state)
+        energy += e_c
+        f_int = f_int + f_c
+        system.timings["contact"] += time.perf_counter() - t1
+    potential = energy - load_factor * float(system.f_ext @ u)
+    residual = (f_int - load_factor * system.f_ext)[system.layout.free]
+    admissible = len(bad) == 0 and np.isfinite(potential) and np.all(np.isfinite(residual))
+    return Evaluation(potential, residual, data, f_int, bad, bool(admissible))
+
+
+def newton(system, u, load_factor, contact_state, tol, max_iterations, deadline, counter):
+    """Solve one increment from the start ``u`` (not modified).
+
+    Returns
+    -------
+    u : ndarray (ndof,)
+        Converged displacement.
+    evaluation : Evaluation
+        At the converged state.
+
+    Raises
+    ------
+    IncrementFailed
+    """
+    from .result import Status
+
+    u = u.copy()
+    free = system.layout.free
+    current = evaluate(system, u, load_factor, contact_state)
+    if not current.admissible:
+        raise IncrementFailed(Status.INVERTED_ELEMENT, "the start of the increment is inadmissible")
+    symmetric = system.contact is None or system.contact.symmetric
+    variational = symmetric
+    for _ in range(max_iterations):
+        if np.linalg.norm(current.residual) <= tol:
+            return u, current
+        if time.monotonic() > deadline:
+            raise IncrementFailed(Status.TIMEOUT, "the analysis deadline passed")
+        counter[0] += 1
+        if system.contact is not None:
+            system.contact.iteration(contact_state)
+        t0 = time.perf_counter()
+        try:
+            du_free = solve(system.layout.matrix(current.data), -current.residual, symmetric)
+        except SingularSystem as err:
+            raise IncrementFailed(Status.SINGULAR_SYSTEM, str(err)) from None
+        finally:
+            system.timings["linear_solve"] += time.perf_counter() - t0
+        du = np.zeros_like(u)
+        du[free] = du_free
+        u, current = _line_search(system, u, du, current, load_factor, contact_state, variational)
+    if np.linalg.norm(current.residual) <= tol:
+        return u, current
+    raise IncrementFailed(
+        Status.NOT_CONVERGED,
+        f"Newton did not converge in {max_iterations} iterations "
+        f"(residual {np.linalg.norm(current.residual):.3g} N > {tol:.3g} N)",
+    )
+
+
+def _line_search(system, u, du, current, load_factor, contact_state, variational):
+    from .result import Status
+
+    slope = float(current.residual @ du[system.layout.free])
+    norm0 = np.linalg.norm(current.residual)
+    step = 1.0
+    for _ in range(MAX_LINE_SEARCH):
+        trial = evaluate(system, u + step * du, load_factor, contact_state)
+        if not trial.admissible:
+            step *= 0.1  # an inverted trial says the step is far too long
+        elif _acceptable(trial, current, step, slope, norm0, variational):
+            return u + step * du, trial
+        else:
+            step *= 0.5
+        if step < MIN_STEP:
+            break
+    if trial.admissible and np.linalg.norm(trial.residual) < 10 * norm0:
+        return u + step * du, trial  # let the iteration cap decide
+    raise IncrementFailed(
+        Status.INVERTED_ELEMENT if not trial.admissible else Status.NOT_CONVERGED,
+        "every line-search trial inverted an element" if not trial.admissible
+        else "the line search found no descent",
+    )
+
+
+def _acceptable(trial, current, step, slope, norm0, variational):
+    if np.linalg.norm(trial.residual) < norm0:
+        return True
+    if not variational:
+        return False
+    scale = 1e-12 * max(abs(current.potential), 1.0)
+    return trial.potential <= current.potential + 1e-4 * step * slope + scale
