@@ -46,7 +46,11 @@ def main(argv=None):
             raise
         print(f"ccm-campaign: subcommand {name!r} is not available in this build", file=sys.stderr)
         return 2
-    return impl.main(rest)
+    try:
+        return impl.main(rest)
+    except BrokenPipeError:  # output piped into `head` and closed: not an error
+        sys.stderr.close()
+        return 0
 
 
 if __name__ == "__main__":

@@ -325,7 +325,8 @@ def objective_terms(path, target, volume_fraction, weights=None):
     wanted = np.asarray(getattr(target, "points", target), dtype=float).reshape(-1, 2)
     if not (np.all(np.isfinite(actual)) and np.all(np.isfinite(wanted)) and math.isfinite(volume_fraction)):
         raise ValueError("objective_terms needs finite path, target and volume fraction")
-    kw = dict(harmonics=w.harmonics, resample=w.resample, net_turning=w.net_turning, degenerate_length=w.degenerate_length)
+    kw = dict(harmonics=w.harmonics, resample=w.resample, net_turning=w.net_turning,
+              degenerate_length=w.degenerate_length)
     dd = shape_descriptors(wanted, **kw)
     if dd.degenerate:
         raise ValueError(f"target path is degenerate (length {dd.length:g} mm)")

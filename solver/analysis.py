@@ -31,8 +31,8 @@ def analyze(scene, design, deadline=None):
     -------
     Result
         Never raises for a physics failure: the status says what happened. An
-        unexpected internal error is also returned (status ``non_finite`` is never
-        used for it; see ``reason``) so that a campaign goes on.
+        unexpected internal error is returned as ``internal_error`` with the
+        exception in ``reason``, so that a campaign goes on and the bug is visible.
     """
     start = time.perf_counter()
     budget = scene.limits.deadline if deadline is None else float(deadline)
@@ -40,7 +40,7 @@ def analyze(scene, design, deadline=None):
     try:
         result = _analyze(scene, design, time.monotonic() + budget, timings)
     except Exception as err:  # a bug must not stop a campaign; the reason says what broke
-        result = Result(Status.NON_FINITE, f"internal error: {type(err).__name__}: {err}")
+        result = Result(Status.INTERNAL_ERROR, f"{type(err).__name__}: {err}")
     timings["total"] = time.perf_counter() - start
     result.timings = timings
     return result
@@ -77,14 +77,31 @@ def _analyze(scene, design, deadline, timings):
         scene.effects.geometric_nonlinearity, f_ext, continuum.nodes, None, timings,
     )
     effects = {"geometric_nonlinearity": system.nonlinear, "contact": False, "friction": False}
-    stepping = _step_loads(system, scene, deadline)
-    factors, displacements, status, reason, iterations = stepping
+    discs = np.vstack([scene.obstacle_array, design.discs])
+    contact_history = []
+    if scene.effects.contact != "off" and len(discs):
+        from .contact import contact_term
+
+        term, reason = contact_term(scene, continuum, discs, f_ext)
+        if reason:
+            return Result(Status.INFEASIBLE, reason, discs=discs, **base)
+        system.contact = term
+    if system.contact is not None:
+        from .contact_stepping import step_loads_with_contact
+
+        stepping = step_loads_with_contact(system, scene, deadline)
+        factors, displacements, status, reason, iterations, contact_history = stepping
+        effects.update(system.contact.effects_ran())
+    else:
+        stepping = _step_loads(system, scene, deadline)
+        factors, displacements, status, reason, iterations = stepping
     out = continuum.output_node
     path = continuum.nodes[out] + np.array([d.reshape(-1, 2)[out] for d in displacements])
     return Result(
         status, reason, path=path, load_factors=np.array(factors),
         displacements=np.array([d.reshape(-1, 2) for d in displacements]),
-        effects=effects, newton_iterations=iterations, load_reached=factors[-1], **base,
+        effects=effects, newton_iterations=iterations, load_reached=factors[-1],
+        discs=discs, contact=contact_history, **base,
     )
 
 
@@ -108,8 +125,10 @@ def _step_loads(system, scene, deadline):
         if increments > scene.limits.max_increments:
             return factors, displacements, Status.NOT_CONVERGED, _stopped(level, "increment cap"), counter[0]
         target = min(level + step, math.floor(level * n + 1e-9) / n + 1.0 / n, 1.0)
+        guess = _extrapolated(factors, displacements, target)
         try:
-            u = newton(system, u, target, None, tol, scene.fidelity.max_newton_iterations, deadline, counter)[0]
+            u = newton(system, guess, target, None, tol, scene.fidelity.max_newton_iterations, deadline, counter,
+                       fallback=u)[0]
         except IncrementFailed as failure:
             if failure.status is Status.TIMEOUT:
                 return factors, displacements, Status.TIMEOUT, _stopped(level, failure.reason), counter[0]
@@ -124,6 +143,19 @@ def _step_loads(system, scene, deadline):
         cuts = 0
         step = min(2.0 * step, 1.0 / n)
     return factors, displacements, Status.CONVERGED, "", counter[0]
+
+
+def _extrapolated(factors, displacements, target):
+    """Secant predictor from the last two converged levels (the last level if only one).
+
+    Newton starts closer to the solution, which saves about one iteration per increment;
+    an inadmissible prediction (J <= 0) is caught by Newton, which then starts from
+    the last converged state.
+    """
+    if len(factors) < 2:
+        return displacements[-1]
+    span = factors[-1] - factors[-2]
+    return displacements[-1] + (target - factors[-1]) / span * (displacements[-1] - displacements[-2])
 
 
 def _linear_path(system, n, tol, deadline, counter):

@@ -8,7 +8,8 @@ The steps follow the paper (section 4.1) with the choices documented in docs/sce
 3. ``passes`` Jacobi sweeps move every free boundary node half-way to the clamped
    projection on the chord of its two boundary neighbours (the closed form of
    "project onto the segment joining the edge mid-points");
-4. cells whose six nodes did not move are removed (except cells holding a port node),
+4. cells that smoothing left untouched (no node moved, no frozen node on the boundary)
+   are removed (except cells holding a port node),
    islands are dropped again, positions are reset to the regular ones and smoothed again;
 5. cells that smoothing shrank below ``min_cell_area`` of a regular cell are dropped
    (their nodes stay put) and connectivity is checked a last time.
@@ -190,8 +191,7 @@ def build_continuum(scene, masks):
     passes = scene.smoothing.passes
     x = smooth(mesh, solid, passes, frozen)
     if scene.smoothing.remove_unaffected_cells and passes > 0:
-        moved = np.any(np.abs(x - mesh.nodes) > 1e-12 * mesh.radius, axis=1)
-        affected = moved[mesh.cells].any(axis=1) | np.isin(mesh.cells, ports).any(axis=1)
+        affected = _touched_by_smoothing(mesh, solid, x) | np.isin(mesh.cells, ports).any(axis=1)
         solid = connected_to(mesh, solid & affected, anchors)
         reason = _port_problem(mesh, solid, scene)
         if reason:
@@ -205,6 +205,18 @@ def build_continuum(scene, masks):
         if reason:
             return None, reason
     return _localise(mesh, solid, x, fixed_full, scene, areas), ""
+
+
+def _touched_by_smoothing(mesh, solid, x):
+    """Cells with a node that moved, or a frozen node on the boundary.
+
+    A frozen (supported or port) boundary node would have moved had it been free, so
+    its cells are boundary cells, not the "regular interior" cells the paper removes.
+    """
+    moved = np.any(np.abs(x - mesh.nodes) > 1e-12 * mesh.radius, axis=1)
+    on_boundary = np.zeros(len(mesh.nodes), dtype=bool)
+    on_boundary[boundary_neighbours(mesh, solid)[0]] = True
+    return (moved | on_boundary)[mesh.cells].any(axis=1)
 
 
 def _port_problem(mesh, solid, scene):

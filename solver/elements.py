@@ -37,6 +37,7 @@ import functools
 import itertools
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from .mvc import mvc_batch
@@ -195,13 +196,18 @@ def build_element_geometry(nodes, cells, points_per_triangle=3, gradient_correct
     origin = vertices.mean(axis=1)  # (c, 2)
     local = vertices - origin[:, None, :]
     with np.errstate(invalid="ignore", over="ignore"):
-        area, perimeter, bad = _cell_validity(local)
+        area, bad = _cell_validity(local)
     # Bad cells are swapped for a regular polygon so that every later step runs
     # on finite, valid data without masking; their results are zeroed at the end.
-    safe = np.where(bad[:, None, None], _regular_polygon(cells.shape[1]), local)
-    safe_area = np.where(bad, _signed_area(safe), area)
-    triangles, ear_clipped, fraction = _sub_triangulation(safe, safe_area, perimeter)
-    bad |= ~(fraction > BAD_FRACTION)  # NaN counts as bad
+    stand_in = _regular_polygon(cells.shape[1])
+    safe = np.where(bad[:, None, None], stand_in, local)
+    triangles, ear_clipped, fraction = _sub_triangulation(safe)
+    late = ~(fraction > BAD_FRACTION)  # no valid sub-triangulation; NaN included
+    if late.any():
+        # Their triangles may reach outside the cell, where MVC is undefined.
+        safe[late] = stand_in
+        triangles[late] = _sub_triangulation(safe[late])[0]
+        bad |= late
     points, weights = _quadrature(triangles, bary, rule_weights)  # local coordinates
     _, dNdX = mvc_batch(safe, points)
     if gradient_correction:
@@ -239,23 +245,34 @@ def _cross(a, b):
     return a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
 
 
+def _perimeter(local):
+    """Perimeters of polygons (c, n, 2) -> (c,) (mm)."""
+    edges = np.roll(local, -1, axis=1) - local
+    return np.hypot(edges[..., 0], edges[..., 1]).sum(axis=1)
+
+
 def _cell_validity(local):
-    """Signed areas (c,), perimeters (c,) and the bad flag (c,) of cells (c, n, 2)."""
+    """Signed areas (c,) and a first bad flag (c,) of cells (c, n, 2).
+
+    Checks what every later step relies on: finite vertices, positive area and
+    no degenerate edge. Simplicity is established later, more cheaply, by the
+    fan itself (:func:`_sub_triangulation`).
+    """
     edges = np.roll(local, -1, axis=1) - local  # (c, n, 2)
     lengths = np.hypot(edges[..., 0], edges[..., 1])
     perimeter = lengths.sum(axis=1)
     area = _signed_area(local)
-    good = np.isfinite(local).all(axis=(1, 2)) & (perimeter > 0)
+    good = np.isfinite(perimeter) & np.isfinite(area) & (perimeter > 0)
     good &= area > _AREA_TOL * perimeter**2
     good &= lengths.min(axis=1) > _EDGE_TOL * perimeter
-    good &= _is_simple(local, edges, perimeter)
-    return area, perimeter, ~good
+    return area, ~good
 
 
-def _is_simple(local, edges, perimeter):
+def _is_simple(local):
     """True where no two edges of a polygon (c, n, 2) cross or touch."""
     n = local.shape[1]
-    tol = _ORIENT_TOL * perimeter**2
+    edges = np.roll(local, -1, axis=1) - local  # (c, n, 2)
+    tol = _ORIENT_TOL * _perimeter(local) ** 2
     # Adjacent edges meet at their shared vertex only, unless the polygon folds
     # back on itself there (a zero-angle spike).
     turn = _cross(np.roll(edges, 1, axis=1), edges)
@@ -285,6 +302,20 @@ def _is_simple(local, edges, perimeter):
 def _kernel_centre(local, perimeter):
     """Chebyshev centre of each polygon's kernel, by vertex enumeration.
 
+    Compiled twin of :func:`_kernel_centre_numpy`, which documents the method;
+    same arguments and results.
+    """
+    local = np.ascontiguousarray(local, dtype=np.float64)
+    perimeter = np.ascontiguousarray(perimeter, dtype=np.float64)
+    centre = np.empty((local.shape[0], 2))
+    depth = np.empty(local.shape[0])
+    _kernel_centre_kernel(local, perimeter, centre, depth)
+    return centre, depth
+
+
+def _kernel_centre_numpy(local, perimeter):
+    """Chebyshev centre of each polygon's kernel, by vertex enumeration.
+
     Maximises t subject to m_e . (x - v_e) >= t for every edge e, with m_e the
     inward unit normal: a linear program in (x, y, t) whose optimum is a vertex
     where three constraints are active. With six edges there are only 20
@@ -307,21 +338,21 @@ def _kernel_centre(local, perimeter):
     """
     n = local.shape[1]
     edges = np.roll(local, -1, axis=1) - local
-    normal = np.stack([-edges[..., 1], edges[..., 0]], axis=-1)
-    normal /= np.hypot(normal[..., 0], normal[..., 1])[..., None]  # (c, n, 2) inward
-    offset = np.sum(normal * local, axis=-1)  # (c, n): m_e . x >= offset_e + t
-    i, j, k = np.array(list(itertools.combinations(range(n), 3))).T
+    length = np.hypot(edges[..., 0], edges[..., 1])
+    mx, my = -edges[..., 1] / length, edges[..., 0] / length  # (c, n) inward normal
+    offset = mx * local[..., 0] + my * local[..., 1]  # (c, n): m_e . x >= offset_e + t
+    i, j, k = _edge_triples(n)
     # Subtracting the active rows pairwise eliminates t: a 2x2 system for x.
-    d_ij, d_ik = normal[:, i] - normal[:, j], normal[:, i] - normal[:, k]  # (c, m, 2)
-    rhs_ij, rhs_ik = offset[:, i] - offset[:, j], offset[:, i] - offset[:, k]
-    det = _cross(d_ij, d_ik)  # 0 only if two normals coincide (parallel edges)
+    ax, ay, fa = mx[:, i] - mx[:, j], my[:, i] - my[:, j], offset[:, i] - offset[:, j]
+    bx, by, fb = mx[:, i] - mx[:, k], my[:, i] - my[:, k], offset[:, i] - offset[:, k]
+    det = ax * by - ay * bx  # (c, m); 0 only if two normals coincide (parallel edges)
     regular = np.abs(det) > 1e-12
     det = np.where(regular, det, 1.0)
-    x = (rhs_ij * d_ik[..., 1] - rhs_ik * d_ij[..., 1]) / det
-    y = (d_ij[..., 0] * rhs_ik - d_ik[..., 0] * rhs_ij) / det
-    candidates = np.stack([x, y], axis=-1)  # (c, m, 2)
-    t = np.sum(normal[:, i] * candidates, axis=-1) - offset[:, i]  # (c, m)
-    slack = np.einsum("cmd,ced->cme", candidates, normal) - offset[:, None, :] - t[..., None]
+    x = (fa * by - fb * ay) / det
+    y = (ax * fb - bx * fa) / det
+    t = mx[:, i] * x + my[:, i] * y - offset[:, i]  # (c, m)
+    slack = (x[..., None] * mx[:, None, :] + y[..., None] * my[:, None, :]
+             - offset[:, None, :] - t[..., None])  # (c, m, n)
     tol = (_DEPTH_TOL * perimeter)[:, None]
     feasible = regular & np.all(slack >= -tol[..., None], axis=-1)
     t = np.where(feasible, t, -np.inf)
@@ -330,8 +361,63 @@ def _kernel_centre(local, perimeter):
     count = best.sum(axis=1)
     # An empty kernel leaves no candidate: fall back to the vertex mean (the
     # local origin), whose fan then has a negative triangle and is rejected.
-    centre = np.sum(candidates * best[..., None], axis=1) / np.maximum(count, 1)[:, None]
-    return centre, depth
+    centre = np.stack([np.sum(x * best, axis=1), np.sum(y * best, axis=1)], axis=-1)
+    return centre / np.maximum(count, 1)[:, None], depth
+
+
+@numba.njit(cache=True, nogil=True)
+def _kernel_centre_kernel(local, perimeter, centre, depth):  # pragma: no cover - compiled
+    """Loop form of _kernel_centre_numpy, filling centre (c, 2) and depth (c,)."""
+    c, n = local.shape[0], local.shape[1]
+    mx, my, offset = np.empty(n), np.empty(n), np.empty(n)
+    m = n * (n - 1) * (n - 2) // 6
+    cand_x, cand_y, cand_t = np.empty(m), np.empty(m), np.empty(m)
+    for e in range(c):
+        for a in range(n):
+            b = (a + 1) % n
+            ex = local[e, b, 0] - local[e, a, 0]
+            ey = local[e, b, 1] - local[e, a, 1]
+            length = np.hypot(ex, ey)
+            mx[a], my[a] = -ey / length, ex / length
+            offset[a] = mx[a] * local[e, a, 0] + my[a] * local[e, a, 1]
+        tol = _DEPTH_TOL * perimeter[e]
+        best = -np.inf
+        idx = 0
+        for i in range(n):
+            for j in range(i + 1, n):
+                for k in range(j + 1, n):
+                    cand_t[idx] = -np.inf  # infeasible unless proven otherwise
+                    ax, ay, fa = mx[i] - mx[j], my[i] - my[j], offset[i] - offset[j]
+                    bx, by, fb = mx[i] - mx[k], my[i] - my[k], offset[i] - offset[k]
+                    det = ax * by - ay * bx
+                    if abs(det) > 1e-12:
+                        x = (fa * by - fb * ay) / det
+                        y = (ax * fb - bx * fa) / det
+                        t = mx[i] * x + my[i] * y - offset[i]
+                        feasible = True
+                        for a in range(n):
+                            if mx[a] * x + my[a] * y - offset[a] - t < -tol:
+                                feasible = False
+                                break
+                        if feasible:
+                            cand_x[idx], cand_y[idx], cand_t[idx] = x, y, t
+                            best = max(best, t)
+                    idx += 1
+        sx, sy, count = 0.0, 0.0, 0
+        for idx in range(m):
+            if cand_t[idx] > -np.inf and cand_t[idx] >= best - tol:
+                sx += cand_x[idx]
+                sy += cand_y[idx]
+                count += 1
+        count = max(count, 1)
+        centre[e, 0], centre[e, 1] = sx / count, sy / count
+        depth[e] = best
+
+
+@functools.lru_cache(maxsize=None)
+def _edge_triples(n):
+    """Index arrays (i, j, k) of all C(n, 3) edge triples, i < j < k."""
+    return tuple(np.array(list(itertools.combinations(range(n), 3)), dtype=np.intp).T)
 
 
 def _fan(local, centre):
@@ -418,23 +504,37 @@ def _split_largest(triangles, count):
     return np.concatenate([keep, first, second], axis=1)
 
 
-def _sub_triangulation(local, area, perimeter):
+def _sub_triangulation(local):
     """n positive sub-triangles per cell: a kernel fan, else a diagonal split.
+
+    Parameters
+    ----------
+    local : ndarray, shape (c, n, 2)
+        Cells with finite vertices, positive area and no degenerate edge (mm).
 
     Returns
     -------
     triangles : ndarray, shape (c, n, 3, 2)
+        CCW sub-triangles (mm).
     ear_clipped : ndarray of bool, shape (c,)
     fraction : ndarray, shape (c,)
-        Smallest triangle area over the cell area.
+        Smallest triangle area over the cell area; NaN or <= 0 where the cell
+        admits no valid sub-triangulation (not simple, or degenerate).
     """
-    centre, _ = _kernel_centre(local, perimeter)
+    area = _signed_area(local)
+    centre, _ = _kernel_centre(local, _perimeter(local))
     triangles = _fan(local, centre)
     fraction = _triangle_areas(triangles).min(axis=1) / area
+    # A fan of positive triangles whose angles at the centre add up to one turn
+    # proves the cell simple and star-shaped (each ray from the centre meets
+    # the boundary once); more turns mean a self-overlapping cell.
+    spokes = triangles[:, :, 1:] - triangles[:, :, :1]  # (c, n, 2, 2)
+    turn = np.arctan2(_cross(spokes[:, :, 0], spokes[:, :, 1]),
+                      np.sum(spokes[:, :, 0] * spokes[:, :, 1], axis=-1)).sum(axis=1)
+    fraction[turn > 3.0 * np.pi] = np.nan
     ear_clipped = np.zeros(len(local), dtype=bool)
-    n = local.shape[1]
     poor = np.flatnonzero(~(fraction >= FAN_GOOD_FRACTION))  # also NaN
-    if n < 4 or len(poor) == 0:
+    if local.shape[1] < 4 or len(poor) == 0:
         return triangles, ear_clipped, fraction
     clipped = _split_largest(_best_triangulation(local[poor]), 2)  # (m, n, 3, 2)
     clipped_fraction = _triangle_areas(clipped).min(axis=1) / area[poor]
@@ -443,6 +543,9 @@ def _sub_triangulation(local, area, perimeter):
     triangles[take] = clipped[better]
     fraction[take] = clipped_fraction[better]
     ear_clipped[take] = True
+    # The positivity argument for diagonal triangulations needs a simple
+    # boundary; only these few cells pay for the pairwise edge test.
+    fraction[poor[~_is_simple(local[poor])]] = np.nan
     return triangles, ear_clipped, fraction
 
 
@@ -456,33 +559,38 @@ def _quadrature(triangles, bary, rule_weights):
         Area measure (mm^2).
     """
     c, t = triangles.shape[:2]
-    points = np.einsum("kj,ctjd->ctkd", bary, triangles)  # (c, t, k, 2)
+    q = t * len(rule_weights)
+    points = bary @ triangles  # (k, 3) @ (c, t, 3, 2) -> (c, t, k, 2)
     weights = _triangle_areas(triangles)[..., None] * rule_weights  # (c, t, k)
-    return points.reshape(c, -1, 2), weights.reshape(c, -1)
+    return points.reshape(c, q, 2), weights.reshape(c, q)
 
 
 def _corrected(dNdX, weights, boundary):
-    """Divergence-consistent gradients (c, q, n, 2).
+    """Divergence-consistent gradients (c, q, n, 2), updating ``dNdX`` in place.
 
     Dividing by the quadrature area sum_q w_q (equal to |E| up to round-off)
     makes sum_q dN_i w_q reproduce ``boundary`` (c, n, 2) to round-off.
     """
-    integrated = np.einsum("cqid,cq->cid", dNdX, weights)
+    c, q, n, _ = dNdX.shape
+    integrated = (weights[:, None, :] @ dNdX.reshape(c, q, 2 * n)).reshape(c, n, 2)
     measure = weights.sum(axis=1)
-    return dNdX + ((boundary - integrated) / measure[:, None, None])[:, None]
+    dNdX += ((boundary - integrated) / measure[:, None, None])[:, None]
+    return dNdX
 
 
 def _finalised(dNdX, weights, area, points, origin, ear_clipped, fraction, bad):
-    """Zero bad cells, move points back to global coordinates, freeze arrays."""
-    keep = ~bad
-    # np.where, not a product: a cell found bad only after its triangulation
-    # may carry inf or NaN, and 0 * NaN is NaN.
-    dNdX = np.where(keep[:, None, None, None], dNdX, 0.0)
-    weights = np.where(keep[:, None], weights, 0.0)
+    """Zero bad cells, move points back to global coordinates, freeze arrays.
+
+    The arrays are this module's own temporaries, so they are edited in place.
+    """
+    # Bad cells were computed on a stand-in polygon: overwrite, do not mask.
+    dNdX[bad] = 0.0
+    weights[bad] = 0.0
     anchor = np.where(np.isfinite(origin), origin, 0.0)[:, None, :]
-    points = np.where(keep[:, None, None], points + anchor, anchor)
-    fraction = np.where(keep, fraction, 0.0)
-    ear_clipped = ear_clipped & keep
+    points += anchor
+    points[bad] = anchor[bad]
+    fraction[bad] = 0.0
+    ear_clipped[bad] = False
     arrays = [dNdX, weights, area, points, ear_clipped, fraction, bad]
     for array in arrays:
         array.setflags(write=False)

@@ -9,17 +9,27 @@ The formulas are those of ``paper-notes.md`` §4.2.
 For a point x and vertices v_i (cyclic indices):
 
 * s_i = v_i - x, r_i = |s_i|, A_i = det(s_i, s_{i+1}), D_i = s_i . s_{i+1};
-* t_i = tan(alpha_i / 2) = A_i / (r_i r_{i+1} + D_i), alpha_i the signed angle
-  subtended by edge (v_i, v_{i+1});
+* t_i = tan(alpha_i / 2) = A_i / (r_i r_{i+1} + D_i) = (r_i r_{i+1} - D_i) / A_i,
+  alpha_i the signed angle subtended by edge (v_i, v_{i+1}); the form without
+  cancellation is used (the second one when D_i < 0, i.e. near an edge);
 * w_i = (t_{i-1} + t_i) / r_i and N_i = w_i / sum_j w_j.
 
 The gradients follow by the quotient rule. They are with respect to the
 evaluation point, i.e. reference-configuration gradients dN/dX (1/mm) when the
 polygon is an undeformed cell in mm.
+
+Round-off grows like eps * (cell size) / (distance to the boundary) and like
+eps * (distance to the origin) / (cell size): pass coordinates relative to a
+point near the polygon (as :mod:`solver.elements` does) for full accuracy.
+
+:func:`mvc_batch` is a compiled (numba) kernel; :func:`mvc_batch_numpy` is its
+vectorised NumPy twin, kept as the readable reference and compared with it in
+the tests.
 """
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 
 
@@ -61,6 +71,36 @@ def mvc(polygon, points):
 
 def mvc_batch(polygons, points):
     """Mean value coordinates for many polygons at once (no input checks).
+
+    Compiled twin of :func:`mvc_batch_numpy` (same formulas, same results to
+    round-off, 10 to 25 times faster); the first call in a fresh checkout
+    compiles it (cached on disk afterwards).
+
+    Parameters
+    ----------
+    polygons : ndarray, shape (c, n, 2)
+        c simple polygons with n vertices each (mm).
+    points : ndarray, shape (c, q, 2)
+        q evaluation points strictly inside each polygon (mm).
+
+    Returns
+    -------
+    N : ndarray, shape (c, q, n)
+        Coordinates (-).
+    dN : ndarray, shape (c, q, n, 2)
+        Gradients with respect to the evaluation point (1/mm).
+    """
+    polygons = np.ascontiguousarray(polygons, dtype=np.float64)
+    points = np.ascontiguousarray(points, dtype=np.float64)
+    c, q, n = points.shape[0], points.shape[1], polygons.shape[1]
+    N = np.empty((c, q, n))
+    dN = np.empty((c, q, n, 2))
+    _mvc_kernel(polygons, points, N, dN)
+    return N, dN
+
+
+def mvc_batch_numpy(polygons, points):
+    """Pure-NumPy reference implementation of :func:`mvc_batch`.
 
     Parameters
     ----------
@@ -113,3 +153,55 @@ def mvc_batch(polygons, points):
     grad_w_total = grad_w.sum(axis=2, keepdims=True)  # (c, q, 1, 2)
     dN = (grad_w - N[..., None] * grad_w_total) / w_total[..., None]
     return N, dN
+
+
+@numba.njit(cache=True, nogil=True)
+def _mvc_kernel(polygons, points, N, dN):  # pragma: no cover - compiled
+    """Fill N (c, q, n) and dN (c, q, n, 2); the loop form of mvc_batch_numpy."""
+    c, q, n = points.shape[0], points.shape[1], polygons.shape[1]
+    sx, sy, inv_r = np.empty(n), np.empty(n), np.empty(n)
+    t, gtx, gty = np.empty(n), np.empty(n), np.empty(n)
+    w, gwx, gwy = np.empty(n), np.empty(n), np.empty(n)
+    for e in range(c):
+        for k in range(q):
+            for i in range(n):
+                sx[i] = polygons[e, i, 0] - points[e, k, 0]
+                sy[i] = polygons[e, i, 1] - points[e, k, 1]
+                inv_r[i] = 1.0 / np.sqrt(sx[i] * sx[i] + sy[i] * sy[i])
+            for i in range(n):
+                j = i + 1 if i + 1 < n else 0
+                area2 = sx[i] * sy[j] - sy[i] * sx[j]
+                dot = sx[i] * sx[j] + sy[i] * sy[j]
+                rr = 1.0 / (inv_r[i] * inv_r[j])
+                # gradient of r_i r_j, with grad r_i = -s_i / r_i
+                grrx = -rr * (sx[i] * inv_r[i] * inv_r[i] + sx[j] * inv_r[j] * inv_r[j])
+                grry = -rr * (sy[i] * inv_r[i] * inv_r[i] + sy[j] * inv_r[j] * inv_r[j])
+                gax = sy[i] - sy[j]  # gradient of A_i = (v_i,y - v_j,y, v_j,x - v_i,x)
+                gay = sx[j] - sx[i]
+                gdx = -(sx[i] + sx[j])  # gradient of D_i
+                gdy = -(sy[i] + sy[j])
+                if dot >= 0.0:  # same branch choice as mvc_batch_numpy
+                    num, den = area2, rr + dot
+                    gnx, gny, gmx, gmy = gax, gay, grrx + gdx, grry + gdy
+                else:
+                    num, den = rr - dot, area2
+                    gnx, gny, gmx, gmy = grrx - gdx, grry - gdy, gax, gay
+                inv_den = 1.0 / den
+                t[i] = num * inv_den
+                gtx[i] = (gnx - t[i] * gmx) * inv_den
+                gty[i] = (gny - t[i] * gmy) * inv_den
+            total, gtotx, gtoty = 0.0, 0.0, 0.0
+            for i in range(n):
+                h = i - 1 if i > 0 else n - 1
+                w[i] = (t[h] + t[i]) * inv_r[i]
+                gwx[i] = (gtx[h] + gtx[i] + w[i] * sx[i] * inv_r[i]) * inv_r[i]
+                gwy[i] = (gty[h] + gty[i] + w[i] * sy[i] * inv_r[i]) * inv_r[i]
+                total += w[i]
+                gtotx += gwx[i]
+                gtoty += gwy[i]
+            inv_total = 1.0 / total
+            for i in range(n):
+                Ni = w[i] * inv_total
+                N[e, k, i] = Ni
+                dN[e, k, i, 0] = (gwx[i] - Ni * gtotx) * inv_total
+                dN[e, k, i, 1] = (gwy[i] - Ni * gtoty) * inv_total

@@ -93,8 +93,11 @@ def evaluate(system, u, load_factor, contact_state):
     return Evaluation(potential, residual, data, f_int, bad, bool(admissible))
 
 
-def newton(system, u, load_factor, contact_state, tol, max_iterations, deadline, counter):
+def newton(system, u, load_factor, contact_state, tol, max_iterations, deadline, counter, fallback=None):
     """Solve one increment from the start ``u`` (not modified).
+
+    ``fallback`` is the last converged state, used when ``u`` (a prediction) is
+    inadmissible.
 
     Returns
     -------
@@ -112,12 +115,15 @@ def newton(system, u, load_factor, contact_state, tol, max_iterations, deadline,
     u = u.copy()
     free = system.layout.free
     current = evaluate(system, u, load_factor, contact_state)
+    if not current.admissible and fallback is not None:
+        u = fallback.copy()  # the predictor inverted an element: start from the last state
+        current = evaluate(system, u, load_factor, contact_state)
     if not current.admissible:
         raise IncrementFailed(Status.INVERTED_ELEMENT, "the start of the increment is inadmissible")
     symmetric = system.contact is None or system.contact.symmetric
     variational = symmetric
     for _ in range(max_iterations):
-        if np.linalg.norm(current.residual) <= tol:
+        if _converged(current, tol):
             return u, current
         if time.monotonic() > deadline:
             raise IncrementFailed(Status.TIMEOUT, "the analysis deadline passed")
@@ -134,13 +140,23 @@ def newton(system, u, load_factor, contact_state, tol, max_iterations, deadline,
         du = np.zeros_like(u)
         du[free] = du_free
         u, current = _line_search(system, u, du, current, load_factor, contact_state, variational)
-    if np.linalg.norm(current.residual) <= tol:
+    if _converged(current, tol):
         return u, current
     raise IncrementFailed(
         Status.NOT_CONVERGED,
         f"Newton did not converge in {max_iterations} iterations "
         f"(residual {np.linalg.norm(current.residual):.3g} N > {tol:.3g} N)",
     )
+
+
+#: Residuals below this fraction of the internal-force norm are round-off.
+ROUND_OFF = 1e-11
+
+
+def _converged(evaluation, tol):
+    """Residual below the tolerance, or below what round-off allows at this stress level."""
+    norm = np.linalg.norm(evaluation.residual)
+    return norm <= tol or norm <= ROUND_OFF * np.linalg.norm(evaluation.f_int)
 
 
 def _line_search(system, u, du, current, load_factor, contact_state, variational):

@@ -20,6 +20,7 @@ class Status(str, Enum):
     INFEASIBLE = "infeasible"  #: rejected before any FE work (empty, ports cut off, ...)
     CONTACT_NOT_CONVERGED = "contact_not_converged"  #: augmentation cap reached
     CONTACT_CHATTERING = "contact_chattering"  #: active set kept flipping after cut-backs
+    INTERNAL_ERROR = "internal_error"  #: a bug: the reason holds the exception; please report it
 
     @property
     def ok(self):

@@ -301,8 +301,6 @@ def _check_geometry(scene, root):
         p = np.asarray(point)
         if np.any(p < lo - scene.cell_radius) or np.any(p > hi + scene.cell_radius):
             raise InputError(key, f"lies outside the design region {tuple(lo)}-{tuple(hi)}", root.source)
-    if scene.input_node == scene.output_node:
-        raise InputError("output.point", "selects the same node as input.point", root.source)
 
 
 def _nodes_in_box(nodes, box):

@@ -1,0 +1,51 @@
+"""Helpers shared by the tests (import as ``from helpers import ...``)."""
+
+import os
+
+import numpy as np
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def config_path(*parts):
+    """Absolute path of a file under ``configs/``."""
+    return os.path.join(ROOT, "configs", *parts)
+
+
+def grid_masks(nx, ny, box, radius, s=0.0, f=0.0):
+    """A uniform nx x ny grid of masks over ``box`` = (x0, y0, x1, y1)."""
+    x0, y0, x1, y1 = box
+    xs = x0 + (np.arange(nx) + 0.5) * (x1 - x0) / nx
+    ys = y0 + (np.arange(ny) + 0.5) * (y1 - y0) / ny
+    X, Y = np.meshgrid(xs, ys, indexing="ij")
+    n = nx * ny
+    return np.column_stack([X.ravel(), Y.ravel(), np.full(n, radius), np.full(n, s), np.full(n, f)])
+
+
+def cantilever_scene(cells_x=40, cells_y=4, radius=1.0, load_steps=10, **changes):
+    """A honeycomb strip clamped at its left end, loaded vertically at the right end.
+
+    Returns the scene and its geometric length L (clamp line to tip node, mm) and
+    height h (between the smoothed top and bottom mean lines, mm).
+    """
+    from solver import Scene
+
+    width = cells_x * np.sqrt(3.0) * radius
+    height = 1.5 * cells_y * radius
+    clamp = 0.9 * radius
+    scene = Scene.from_mapping(
+        {
+            "name": "cantilever",
+            "domain": {"cells_x": cells_x, "cells_y": cells_y, "cell_radius": radius},
+            "supports": [{"box": [-0.1, -radius, clamp, height + radius], "fix": "xy"}],
+            "input": {"point": [width, height / 2.0], "direction": [0.0, 1.0]},
+            "output": {"point": [width, height / 2.0]},
+            "smoothing": {"passes": 10, "remove_unaffected_cells": False},
+            "effects": {"contact": "off"},
+            "fidelity": {"load_steps": load_steps},
+        }
+    )
+    if changes:
+        scene = scene.with_changes(**changes)
+    tip = scene.mesh.nodes[scene.input_node]
+    return scene, float(tip[0] - np.sqrt(3.0) / 2.0 * radius), height

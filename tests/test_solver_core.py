@@ -1,0 +1,210 @@
+"""Verification of the finite-element core: patch tests, tangents, kernels, statuses."""
+
+import numpy as np
+import pytest
+
+from solver import Design, Scene, Status, analyze
+from solver import _kernels
+from solver.assembly import assemble, dof_layout, element_forces
+from solver.continuum import build_continuum
+from solver.elements import build_element_geometry
+from solver.material import lame
+
+from helpers import cantilever_scene, grid_masks
+
+MU, LAM = lame(2100.0, 0.3)
+
+
+@pytest.fixture(scope="module")
+def concave_mesh(paper_scene):
+    """A smoothed honeycomb with holes: many concave cells."""
+    scene = paper_scene.with_changes(smoothing={"remove_unaffected_cells": False})
+    masks = grid_masks(5, 4, (0, 0, 43.3, 38), 2.2)
+    continuum, reason = build_continuum(scene, masks)
+    assert continuum is not None, reason
+    return continuum
+
+
+def _concave_fraction(nodes, cells):
+    p = nodes[cells]
+    a, b, c = p, np.roll(p, -1, axis=1), np.roll(p, -2, axis=1)
+    turn = (b[..., 0] - a[..., 0]) * (c[..., 1] - b[..., 1]) - (b[..., 1] - a[..., 1]) * (c[..., 0] - b[..., 0])
+    return np.mean(np.any(turn < -1e-9, axis=1))
+
+
+def _boundary_nodes(cells):
+    sides = np.sort(np.stack([cells, np.roll(cells, -1, axis=1)], axis=2).reshape(-1, 2), axis=1)
+    unique, counts = np.unique(sides, axis=0, return_counts=True)
+    return np.unique(unique[counts == 1])
+
+
+def _patch_residual(mesh, F0, points, correction):
+    geometry = build_element_geometry(mesh.nodes, mesh.cells, points, correction)
+    fixed = np.zeros((len(mesh.nodes), 2), dtype=bool)
+    fixed[_boundary_nodes(mesh.cells)] = True
+    layout = dof_layout(mesh.cells, fixed)
+    u = ((mesh.nodes @ (F0 - np.eye(2)).T) + [0.3, -0.2]).ravel()
+    _, f_int, _, bad = assemble(layout, u, geometry.dNdX, geometry.weights, MU, LAM, True)
+    assert len(bad) == 0
+    scale = np.abs(f_int).max()
+    return np.abs(f_int[layout.free]).max() / scale
+
+
+def test_mesh_has_concave_cells(concave_mesh):
+    assert _concave_fraction(concave_mesh.nodes, concave_mesh.cells) > 0.05
+
+
+@pytest.mark.parametrize("F0", [np.array([[1.3, 0.2], [-0.1, 0.8]]), np.array([[1.0, 0.05], [0.0, 1.0]])])
+def test_homogeneous_deformation_patch_test_with_correction(concave_mesh, F0):
+    # The affine field satisfies the discrete equations at every interior node.
+    assert _patch_residual(concave_mesh, F0, 3, True) < 1e-10
+
+
+def test_patch_test_fails_without_correction(concave_mesh):
+    # Guards the test itself: plain MVC quadrature is inconsistent on concave cells.
+    assert _patch_residual(concave_mesh, np.array([[1.3, 0.2], [-0.1, 0.8]]), 3, False) > 1e-6
+
+
+def test_linear_displacement_patch_test_solved(concave_mesh):
+    """Solve for the interior nodes with the boundary prescribed: affine to 1e-10."""
+    mesh = concave_mesh
+    geometry = build_element_geometry(mesh.nodes, mesh.cells, 3, True)
+    fixed = np.zeros((len(mesh.nodes), 2), dtype=bool)
+    fixed[_boundary_nodes(mesh.cells)] = True
+    layout = dof_layout(mesh.cells, fixed)
+    F0 = np.array([[1.02, 0.01], [0.015, 0.99]])
+    exact = ((mesh.nodes @ (F0 - np.eye(2)).T) + [0.1, 0.2]).ravel()
+    u = exact.copy()
+    u[layout.free] = 0.0  # start the interior from rest
+    for _ in range(10):
+        _, f_int, data, _ = assemble(layout, u, geometry.dNdX, geometry.weights, MU, LAM, True)
+        from scipy.sparse.linalg import spsolve
+
+        u[layout.free] -= spsolve(layout.matrix(data).tocsc(), f_int[layout.free])
+    assert np.abs(u - exact).max() / np.abs(exact).max() < 1e-10
+
+
+def test_rigid_rotation_by_90_degrees_gives_zero_stress(concave_mesh):
+    mesh = concave_mesh
+    geometry = build_element_geometry(mesh.nodes, mesh.cells, 3, True)
+    layout = dof_layout(mesh.cells, np.zeros((len(mesh.nodes), 2), dtype=bool))
+    R = np.array([[0.0, -1.0], [1.0, 0.0]])
+    u = (mesh.nodes @ (R - np.eye(2)).T + [5.0, -3.0]).ravel()
+    energy, f_int, _, bad = assemble(layout, u, geometry.dNdX, geometry.weights, MU, LAM, True)
+    assert len(bad) == 0
+    assert abs(energy) < 1e-9 * MU * geometry.weights.sum()
+    assert np.abs(f_int).max() < 1e-9 * MU * np.sqrt(geometry.weights.sum())
+
+
+@pytest.mark.parametrize("nonlinear", [True, False])
+def test_tangent_matches_finite_differences(concave_mesh, nonlinear):
+    mesh = concave_mesh
+    geometry = build_element_geometry(mesh.nodes, mesh.cells, 3, True)
+    fixed = np.zeros((len(mesh.nodes), 2), dtype=bool)
+    fixed[:3] = True
+    layout = dof_layout(mesh.cells, fixed)
+    rng = np.random.default_rng(0)
+    u = 0.05 * rng.standard_normal(layout.ndof)
+    _, f0, data, _ = assemble(layout, u, geometry.dNdX, geometry.weights, MU, LAM, nonlinear)
+    K = layout.matrix(data)
+    direction = np.zeros(layout.ndof)
+    direction[layout.free] = rng.standard_normal(layout.nfree)
+    h = 1e-6
+    fp = assemble(layout, u + h * direction, geometry.dNdX, geometry.weights, MU, LAM, nonlinear)[1]
+    fm = assemble(layout, u - h * direction, geometry.dNdX, geometry.weights, MU, LAM, nonlinear)[1]
+    fd = ((fp - fm) / (2 * h))[layout.free]
+    Kd = K @ direction[layout.free]
+    assert np.linalg.norm(fd - Kd) / np.linalg.norm(Kd) < 1e-7
+
+
+def test_residual_is_the_gradient_of_the_energy(concave_mesh):
+    mesh = concave_mesh
+    geometry = build_element_geometry(mesh.nodes, mesh.cells, 3, True)
+    layout = dof_layout(mesh.cells, np.zeros((len(mesh.nodes), 2), dtype=bool))
+    rng = np.random.default_rng(1)
+    u = 0.05 * rng.standard_normal(layout.ndof)
+    d = rng.standard_normal(layout.ndof)
+    e = lambda v: assemble(layout, v, geometry.dNdX, geometry.weights, MU, LAM, True)[0]
+    f = assemble(layout, u, geometry.dNdX, geometry.weights, MU, LAM, True)[1]
+    h = 1e-6
+    assert abs((e(u + h * d) - e(u - h * d)) / (2 * h) - f @ d) < 1e-6 * abs(f @ d)
+
+
+@pytest.mark.parametrize("nonlinear", [True, False])
+def test_numba_kernel_matches_numpy_twin(concave_mesh, nonlinear):
+    mesh = concave_mesh
+    g = build_element_geometry(mesh.nodes, mesh.cells, 7, True)
+    rng = np.random.default_rng(2)
+    u_e = 0.03 * rng.standard_normal((len(mesh.cells), 12))
+    fast = _kernels.element_forces(u_e, g.dNdX, g.weights, MU, LAM, nonlinear)
+    slow = element_forces(u_e, g.dNdX, g.weights, MU, LAM, nonlinear)
+    for a, b in zip(fast[:3], slow[:3]):
+        np.testing.assert_allclose(a, b, rtol=1e-11, atol=1e-11 * np.abs(b).max())
+    assert np.array_equal(fast[3], slow[3])
+
+
+def test_kernel_flags_inverted_cells_without_raising(concave_mesh):
+    mesh = concave_mesh
+    g = build_element_geometry(mesh.nodes, mesh.cells, 3, True)
+    u_e = np.zeros((len(mesh.cells), 12))
+    X = mesh.nodes[mesh.cells[5]]
+    u_e[5] = np.column_stack([-2.0 * X[:, 0], np.zeros(6)]).ravel()  # mirror x -> -x: J = -1
+    _, _, _, bad = _kernels.element_forces(u_e, g.dNdX, g.weights, MU, LAM, True)
+    assert bad[5] and bad.sum() == 1
+
+
+# --- statuses on deliberately bad cases ---------------------------------------------
+
+
+def test_excessive_load_returns_a_status():
+    scene, _, _ = cantilever_scene(30, 4, 1.0, load_steps=10)
+    result = analyze(scene, Design(np.zeros((0, 5)), 1.0e8))
+    assert result.status in (Status.NOT_CONVERGED, Status.INVERTED_ELEMENT, Status.SINGULAR_SYSTEM)
+    assert result.reason
+    assert np.all(np.isfinite(result.path)) and result.load_reached < 1.0
+
+
+def test_empty_design_is_infeasible(small_scene):
+    result = analyze(small_scene, Design([[8.0, 6.0, 100.0, 0, 0]], 10.0))
+    assert result.status is Status.INFEASIBLE and "no material" in result.reason
+    assert result.timings["assembly"] == 0.0  # decided before any FE work
+
+
+def test_ports_cut_off_is_infeasible(small_scene):
+    out = small_scene.mesh.nodes[small_scene.output_node]
+    result = analyze(small_scene, Design([[out[0], out[1], 2.5, 0, 0]], 10.0))
+    assert result.status is Status.INFEASIBLE and "output port" in result.reason
+
+
+def test_tiny_deadline_times_out(paper_scene):
+    result = analyze(paper_scene, Design(grid_masks(10, 8, (0, 0, 43.3, 38), 1.4), 500.0), deadline=0.002)
+    assert result.status in (Status.TIMEOUT, Status.INFEASIBLE)
+    if result.status is Status.TIMEOUT:
+        assert "deadline" in result.reason
+        assert result.timings["total"] < 1.0
+
+
+def test_converged_result_is_complete_and_finite(small_scene):
+    result = analyze(small_scene, Design(np.zeros((0, 5)), 50.0))
+    assert result.status is Status.CONVERGED and result.reason == ""
+    n = small_scene.fidelity.load_steps
+    assert result.path.shape == (n + 1, 2) and np.all(np.isfinite(result.path))
+    np.testing.assert_allclose(result.load_factors, np.linspace(0, 1, n + 1))
+    assert result.displacements.shape == (n + 1, len(result.nodes), 2)
+    assert np.all(result.displacements[0] == 0)
+    assert 0 < result.volume_fraction < 1
+    assert set(result.timings) >= {"mesh", "shape_functions", "assembly", "linear_solve", "total"}
+
+
+def test_small_strain_mode_runs_one_linear_solve():
+    scene, _, _ = cantilever_scene(30, 4, 1.0, load_steps=10)
+    linear = scene.with_changes(effects={"geometric_nonlinearity": False})
+    result = analyze(linear, Design(np.zeros((0, 5)), 0.5))
+    assert result.status is Status.CONVERGED and result.effects["geometric_nonlinearity"] is False
+    assert result.newton_iterations == 1
+    # linear theory: the path is a straight line scaled by the load factor
+    steps = np.diff(result.path, axis=0)
+    np.testing.assert_allclose(steps, np.broadcast_to(steps[0], steps.shape), rtol=1e-10, atol=1e-14)
+    nonlinear = analyze(scene, Design(np.zeros((0, 5)), 0.5))
+    # at a small load the two agree to first order
+    np.testing.assert_allclose(result.path[-1], nonlinear.path[-1], atol=2e-3 * np.ptp(nonlinear.path) + 1e-9)
