@@ -19,7 +19,7 @@ from solver import Design, InputError, Scene, analyze
 
 DEFAULT_SCENE = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
                              "configs", "scenes", "paper2016.yaml")
-SETTINGS = ((1, True), (3, True), (3, False), (7, True), (25, False), (25, True))
+SETTINGS = ((1, True), (3, True), (3, False), (6, True), (7, True), (12, True), (25, False), (25, True))
 
 
 def build_parser():
@@ -32,16 +32,22 @@ def build_parser():
 
 
 def random_designs(scene, count, seed, max_draws=2000):
-    """``count`` designs of jittered 10 x 8 mask grids that the solver analyses to the end."""
+    """``count`` designs of jittered mask grids that the solver analyses to the end.
+
+    The grid is the scene's ``design_space.masks`` (default 10 x 8), radii are drawn
+    in [0.8, 2.8] cell radii, no discs, loads of 50-800 N of either sign.
+    """
     rng = np.random.default_rng(seed)
     x0, y0, x1, y1 = scene.mesh.bounds
-    gx, gy = np.meshgrid((np.arange(10) + 0.5) / 10, (np.arange(8) + 0.5) / 8, indexing="ij")
+    nx, ny = (scene.extra.get("design_space") or {}).get("masks", (10, 8))
+    gx, gy = np.meshgrid((np.arange(nx) + 0.5) / nx, (np.arange(ny) + 0.5) / ny, indexing="ij")
+    a = scene.cell_radius
     designs = []
     for _ in range(max_draws):
         n = gx.size
         centres = np.column_stack([x0 + (x1 - x0) * gx.ravel(), y0 + (y1 - y0) * gy.ravel()])
-        centres += rng.normal(0.0, 0.8, centres.shape)
-        masks = np.column_stack([centres, rng.uniform(0.8, 2.8, n), np.zeros(n), np.zeros(n)])
+        centres += rng.normal(0.0, 0.8 * a, centres.shape)
+        masks = np.column_stack([centres, rng.uniform(0.8 * a, 2.8 * a, n), np.zeros(n), np.zeros(n)])
         design = Design(masks, rng.choice([-1, 1]) * rng.uniform(50.0, 800.0))
         if analyze(scene, design).ok:
             designs.append(design)
@@ -52,11 +58,13 @@ def random_designs(scene, count, seed, max_draws=2000):
 
 def time_setting(scene, designs, quadrature, correction):
     scene = scene.with_changes(fidelity={"quadrature": quadrature, "gradient_correction": correction})
-    totals, iterations, phases = [], [], {}
+    totals, iterations, factorizations, phases, paths = [], [], [], {}, []
     for design in designs:
         result = analyze(scene, design)
+        paths.append(result.path if result.ok else None)
         totals.append(result.timings["total"])
         iterations.append(result.newton_iterations)
+        factorizations.append(result.factorizations)
         for key, value in result.timings.items():
             phases.setdefault(key, []).append(value)
     newton_time = np.sum(phases["assembly"]) + np.sum(phases["linear_solve"])
@@ -66,9 +74,30 @@ def time_setting(scene, designs, quadrature, correction):
         "median_s": float(np.median(totals)),
         "p90_s": float(np.percentile(totals, 90)),
         "newton_iterations": float(np.median(iterations)),
+        "factorizations": float(np.median(factorizations)),
         "phases_median_s": {k: float(np.median(v)) for k, v in phases.items()},
         "newton_to_solve_ratio": float(newton_time / max(np.sum(phases["linear_solve"]), 1e-12)),
+        "paths": paths,
     }
+
+
+def path_error(path, reference):
+    """Largest distance between corresponding path points over the reference path length."""
+    if path is None or reference is None or path.shape != reference.shape:
+        return float("nan")
+    length = np.sum(np.linalg.norm(np.diff(reference, axis=0), axis=1))
+    return float(np.max(np.linalg.norm(path - reference, axis=1)) / max(length, 1e-12))
+
+
+def add_path_errors(rows):
+    """Median path error of every setting against the 25-point corrected rule."""
+    reference = next(r for r in rows if r["quadrature"] == 25 and r["gradient_correction"])
+    for row in rows:
+        errors = [path_error(p, q) for p, q in zip(row["paths"], reference["paths"])]
+        row["path_error_median"] = float(np.nanmedian(errors)) if np.any(np.isfinite(errors)) else None
+        row["path_error_max"] = float(np.nanmax(errors)) if np.any(np.isfinite(errors)) else None
+    for row in rows:
+        del row["paths"]
 
 
 def solid_newton_iteration_ms(scene):
@@ -76,7 +105,7 @@ def solid_newton_iteration_ms(scene):
                                fidelity={"load_steps": 10})
     result = analyze(solid, Design(np.zeros((0, 5)), 200.0))
     per_iter = (result.timings["total"] - result.timings["mesh"] - result.timings["shape_functions"])
-    return 1e3 * per_iter / max(result.newton_iterations, 1), 2 * len(result.nodes), result.newton_iterations
+    return 1e3 * per_iter / max(result.newton_iterations, 1), 2 * len(result.nodes), result.newton_iterations, result.factorizations
 
 
 def main(argv=None):
@@ -96,14 +125,19 @@ def main(argv=None):
     analyze(scene, Design(np.zeros((0, 5)), 1.0))  # compile the kernels outside the timings
     t0 = time.perf_counter()
     designs = random_designs(scene, args.designs, args.seed)
+    if not designs:
+        print(f"ccm-campaign bench: no feasible random design of {scene.name} found", file=sys.stderr)
+        return 1
     report = {
         "scene": scene.name,
         "designs": len(designs),
         "drawing_s": time.perf_counter() - t0,
         "analysis": [time_setting(scene, designs, q, c) for q, c in SETTINGS],
     }
-    ms, unknowns, iters = solid_newton_iteration_ms(scene)
-    report.update(solid_newton_iteration_ms=ms, solid_unknowns=unknowns, solid_newton_iterations=iters)
+    add_path_errors(report["analysis"])
+    ms, unknowns, iters, factors = solid_newton_iteration_ms(scene)
+    report.update(solid_newton_iteration_ms=ms, solid_unknowns=unknowns, solid_newton_iterations=iters,
+                  solid_factorizations=factors)
     if args.json:
         print(json.dumps(report, indent=1))
     else:
@@ -116,17 +150,22 @@ def _print_table(report):
     from rich.table import Table
 
     table = Table(title=f"{report['scene']}: {report['designs']} feasible random designs, one core")
-    for column in ("points/tri", "correction", "median s", "p90 s", "Newton it", "mesh", "shape fn",
-                   "assembly", "solve", "iter/solve"):
+    for column in ("points/tri", "correction", "median s", "p90 s", "Newton it", "factor", "mesh", "shape fn",
+                   "assembly", "solve", "iter/solve", "path err"):
         table.add_column(column, justify="right")
     for row in report["analysis"]:
         ph = row["phases_median_s"]
         table.add_row(str(row["quadrature"]), "yes" if row["gradient_correction"] else "no",
                       f"{row['median_s']:.3f}", f"{row['p90_s']:.3f}", f"{row['newton_iterations']:.0f}",
+                      f"{row['factorizations']:.0f}",
                       *(f"{1e3 * ph[k]:.1f} ms" for k in ("mesh", "shape_functions", "assembly", "linear_solve")),
-                      f"{row['newton_to_solve_ratio']:.2f}")
-    console = Console()
+                      f"{row['newton_to_solve_ratio']:.2f}",
+                      "-" if row["path_error_median"] is None else f"{row['path_error_median']:.1e}")
+    console = Console() if sys.stdout.isatty() else Console(width=150)
     console.print(table)
+    console.print("path err: median over the designs of the largest distance to the path of the "
+                  "25-point corrected rule, over that path's length")
     console.print(f"fully solid region: {report['solid_unknowns']} unknowns, "
                   f"{report['solid_newton_iteration_ms']:.2f} ms per Newton iteration "
-                  f"({report['solid_newton_iterations']} iterations)")
+                  f"({report['solid_newton_iterations']} iterations, "
+                  f"{report['solid_factorizations']} factorisations, 10 load steps)")

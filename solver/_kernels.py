@@ -14,7 +14,7 @@ from numba import njit
 
 
 @njit(cache=True, fastmath=False)
-def element_forces(u_e, dNdX, weights, mu, lam, nonlinear):
+def element_forces(u_e, dNdX, weights, mu, lam, nonlinear, with_tangent=True):
     """Energy, residual and tangent of every cell.
 
     Parameters
@@ -29,6 +29,8 @@ def element_forces(u_e, dNdX, weights, mu, lam, nonlinear):
         Lame constants (MPa).
     nonlinear : bool
         Neo-Hookean finite strain if True, else linear elasticity.
+    with_tangent : bool
+        False skips the tangent (most of the work); ``k`` is then all zeros.
 
     Returns
     -------
@@ -40,7 +42,7 @@ def element_forces(u_e, dNdX, weights, mu, lam, nonlinear):
     ncell, nq = weights.shape
     energy = np.zeros(ncell)
     r = np.zeros((ncell, 12))
-    k = np.zeros((ncell, 144))
+    k = np.zeros((ncell, 144) if with_tangent else (ncell, 0))
     bad = np.zeros(ncell, dtype=np.bool_)
     P = np.empty((2, 2))
     A = np.empty((2, 2, 2, 2))
@@ -118,9 +120,13 @@ def element_forces(u_e, dNdX, weights, mu, lam, nonlinear):
                 gy = dNdX[c, q, a, 1]
                 for i in range(2):
                     r[c, 2 * a + i] += w * (P[i, 0] * gx + P[i, 1] * gy)
+                    if not with_tangent:
+                        continue
                     for kk in range(2):
                         for L in range(2):
                             T[2 * a + i, kk, L] = w * (A[i, 0, kk, L] * gx + A[i, 1, kk, L] * gy)
+            if not with_tangent:
+                continue
             for row in range(12):
                 for b in range(6):
                     gx = dNdX[c, q, b, 0]

@@ -100,7 +100,8 @@ def _analyze(scene, design, deadline, timings):
     return Result(
         status, reason, path=path, load_factors=np.array(factors),
         displacements=np.array([d.reshape(-1, 2) for d in displacements]),
-        effects=effects, newton_iterations=iterations, load_reached=factors[-1],
+        effects=effects, newton_iterations=iterations, factorizations=system.factorizations,
+        load_reached=factors[-1],
         discs=discs, contact=contact_history, **base,
     )
 

@@ -81,7 +81,7 @@ def dof_layout(cells, fixed):
     return DofLayout(ndof, free, g2f, cell_dofs, indptr, indices, slot)
 
 
-def element_forces(u_e, dNdX, weights, mu, lam, nonlinear):
+def element_forces(u_e, dNdX, weights, mu, lam, nonlinear, with_tangent=True):
     """Readable NumPy twin of :func:`solver._kernels.element_forces` (same outputs)."""
     ncell, nq = weights.shape
     u = u_e.reshape(ncell, 6, 2)
@@ -92,12 +92,15 @@ def element_forces(u_e, dNdX, weights, mu, lam, nonlinear):
     W, P, A = (neo_hookean if nonlinear else linear_elastic)(F_safe, mu, lam)
     energy = np.einsum("cq,cq->c", weights, W)
     r = np.einsum("cq,cqiJ,cqaJ->cai", weights, P, dNdX).reshape(ncell, 12)
-    k = np.einsum("cq,cqaJ,cqiJkL,cqbL->caibk", weights, dNdX, A, dNdX).reshape(ncell, 144)
+    if with_tangent:
+        k = np.einsum("cq,cqaJ,cqiJkL,cqbL->caibk", weights, dNdX, A, dNdX).reshape(ncell, 144)
+    else:
+        k = np.zeros((ncell, 0))
     bad |= ~np.isfinite(energy)
     return energy, r, k, bad
 
 
-def assemble(layout, u, dNdX, weights, mu, lam, nonlinear, use_numba=True):
+def assemble(layout, u, dNdX, weights, mu, lam, nonlinear, use_numba=True, with_tangent=True):
     """Internal energy, force and free-free tangent.
 
     Parameters
@@ -111,6 +114,8 @@ def assemble(layout, u, dNdX, weights, mu, lam, nonlinear, use_numba=True):
     nonlinear : bool
     use_numba : bool
         False runs the NumPy twin (tests, debugging).
+    with_tangent : bool
+        False skips the tangent; ``data`` is then None.
 
     Returns
     -------
@@ -124,10 +129,12 @@ def assemble(layout, u, dNdX, weights, mu, lam, nonlinear, use_numba=True):
         Cells with J <= 0 or non-finite values.
     """
     kernel = _kernels.element_forces if use_numba else element_forces
-    energy_c, r, k, bad = kernel(u[layout.cell_dofs], dNdX, weights, mu, lam, nonlinear)
+    energy_c, r, k, bad = kernel(u[layout.cell_dofs], dNdX, weights, mu, lam, nonlinear, with_tangent)
     bad_cells = np.flatnonzero(bad)
     f_int = np.bincount(layout.cell_dofs.ravel(), weights=r.ravel(), minlength=layout.ndof)
-    data = np.zeros(len(layout.indices))
-    _kernels.scatter_add(data, layout.slot, k.ravel())
+    data = None
+    if with_tangent:
+        data = np.zeros(len(layout.indices))
+        _kernels.scatter_add(data, layout.slot, k.ravel())
     energy = float(energy_c.sum()) if len(bad_cells) == 0 else np.inf
     return energy, f_int, data, bad_cells

@@ -21,6 +21,44 @@ class SingularSystem(Exception):
     """The tangent could not be factorised or its solution is not finite."""
 
 
+class Factor:
+    """A factorised tangent; :meth:`solve` may be called many times."""
+
+    def __init__(self, lu, matrix):
+        self._lu, self._matrix = lu, matrix
+
+    def solve(self, rhs):
+        x = self._lu.solve(rhs, trans="T")
+        if not np.all(np.isfinite(x)):
+            raise SingularSystem("the solution of the linear system is not finite")
+        return x
+
+
+def factorize(matrix, symmetric=True):
+    """Factorise ``matrix`` (CSR) and check the factor on a probe right-hand side.
+
+    Raises
+    ------
+    SingularSystem
+    """
+    # The CSR arrays read as CSC are the transpose: factor that (no conversion cost)
+    # and solve with trans="T", which is right for unsymmetric tangents as well.
+    transposed = csc_matrix((matrix.data, matrix.indices, matrix.indptr), shape=matrix.shape)
+    attempts = [("MMD_AT_PLUS_A", {"SymmetricMode": True})] if symmetric else []
+    attempts.append(("COLAMD", {}))
+    probe = matrix @ np.ones(matrix.shape[0])
+    scale = np.linalg.norm(probe) + 1e-300
+    for permc, options in attempts:
+        try:
+            lu = splu(transposed, permc_spec=permc, options=options)
+            x = lu.solve(probe, trans="T")
+        except (RuntimeError, ValueError):
+            continue
+        if np.all(np.isfinite(x)) and np.linalg.norm(matrix @ x - probe) <= 1e-6 * scale:
+            return Factor(lu, matrix)
+    raise SingularSystem("the tangent stiffness is singular (a mechanism, or a limit point)")
+
+
 def solve(matrix, rhs, symmetric=True):
     """Solve ``matrix @ x = rhs``.
 

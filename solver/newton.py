@@ -4,6 +4,12 @@ The system is R(u) = f_int(u) + f_contact(u) - lam * f_ext = 0 over the free dof
 A trial state that is inadmissible (J <= 0 or non-finite) is rejected and the step
 shortened by 10x; an admissible trial is accepted when it lowers the total potential
 (Armijo) or, for non-variational (frictional) terms, the residual norm.
+
+Factor reuse: the factorisation is the dominant cost (about 10x a back-solve here),
+so an iteration keeps the previous factor while it still contracts the residual by
+at least ``REUSE_CONTRACTION`` with a full step, also across increments; otherwise the
+tangent is re-assembled and re-factorised at the current state (a full Newton step).
+The converged state satisfies the same residual test either way.
 """
 
 from __future__ import annotations
@@ -14,12 +20,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from .assembly import assemble
-from .linsolve import SingularSystem, solve
+from .linsolve import SingularSystem, factorize
 
 #: Smallest line-search step before an increment is declared failed.
 MIN_STEP = 1e-4
 #: Line-search trials per Newton iteration.
 MAX_LINE_SEARCH = 12
+#: Keep a factorisation while each iteration shrinks the residual at least this much.
+REUSE_CONTRACTION = 0.2
 
 
 @dataclass
@@ -54,6 +62,8 @@ class System:
     reference: np.ndarray
     contact: object
     timings: dict
+    factor: object = None  #: the last factorised tangent, reused while it still converges
+    factorizations: int = 0  #: tangent factorisations so far
 
 
 @dataclass
@@ -74,13 +84,16 @@ class IncrementFailed(Exception):
         self.status, self.reason = status, reason
 
 
-def evaluate(system, u, load_factor, contact_state):
-    """Assemble potential, free residual and tangent at displacement ``u``."""
+def evaluate(system, u, load_factor, contact_state, with_tangent=True):
+    """Assemble potential, free residual and (unless ``with_tangent`` is False) tangent."""
     t0 = time.perf_counter()
     energy, f_int, data, bad = assemble(
-        system.layout, u, system.dNdX, system.weights, system.mu, system.lam, system.nonlinear
+        system.layout, u, system.dNdX, system.weights, system.mu, system.lam, system.nonlinear,
+        with_tangent=with_tangent,
     )
     system.timings["assembly"] += time.perf_counter() - t0
+    if data is None:
+        data = np.zeros(len(system.layout.indices))  # contact may add into it; unused
     if system.contact is not None and contact_state is not None and len(bad) == 0:
         t1 = time.perf_counter()
         e_c, f_c = system.contact.add_to(data, u, contact_state)
@@ -122,25 +135,29 @@ def newton(system, u, load_factor, contact_state, tol, max_iterations, deadline,
         raise IncrementFailed(Status.INVERTED_ELEMENT, "the start of the increment is inadmissible")
     symmetric = system.contact is None or system.contact.symmetric
     variational = symmetric
-    for _ in range(max_iterations):
+    factor, with_tangent = system.factor, True
+    for iteration in range(max_iterations):
         if _converged(current, tol):
+            _keep_factor_if_cheap(system, iteration)
             return u, current
         if time.monotonic() > deadline:
             raise IncrementFailed(Status.TIMEOUT, "the analysis deadline passed")
         counter[0] += 1
         if system.contact is not None:
             system.contact.iteration(contact_state)
-        t0 = time.perf_counter()
-        try:
-            du_free = solve(system.layout.matrix(current.data), -current.residual, symmetric)
-        except SingularSystem as err:
-            raise IncrementFailed(Status.SINGULAR_SYSTEM, str(err)) from None
-        finally:
-            system.timings["linear_solve"] += time.perf_counter() - t0
+        if factor is None:
+            if not with_tangent:  # the current state was evaluated without its tangent
+                current = evaluate(system, u, load_factor, contact_state)
+            factor = system.factor = _factorize(system, current.data, symmetric)
         du = np.zeros_like(u)
-        du[free] = du_free
-        u, current = _line_search(system, u, du, current, load_factor, contact_state, variational)
+        du[free] = _back_solve(system, factor, -current.residual)
+        norm0 = np.linalg.norm(current.residual)
+        u, current, step = _line_search(system, u, du, current, load_factor, contact_state, variational)
+        with_tangent = False
+        if step < 1.0 or np.linalg.norm(current.residual) > REUSE_CONTRACTION * norm0:
+            factor = None
     if _converged(current, tol):
+        _keep_factor_if_cheap(system, max_iterations)
         return u, current
     raise IncrementFailed(
         Status.NOT_CONVERGED,
@@ -159,24 +176,64 @@ def _converged(evaluation, tol):
     return norm <= tol or norm <= ROUND_OFF * np.linalg.norm(evaluation.f_int)
 
 
+#: An increment that converged within this many iterations hands its factor to the next.
+REUSE_ACROSS_INCREMENTS = 3
+
+
+def _keep_factor_if_cheap(system, iterations):
+    """Pass the factor on only when the response looks mildly nonlinear.
+
+    A stale factor at a strongly nonlinear state costs a wasted iteration before the
+    contraction test rejects it, so it is carried over only after a quick increment.
+    """
+    if iterations > REUSE_ACROSS_INCREMENTS:
+        system.factor = None
+
+
+def _factorize(system, data, symmetric):
+    from .result import Status
+
+    system.factorizations += 1
+    t0 = time.perf_counter()
+    try:
+        return factorize(system.layout.matrix(data), symmetric)
+    except SingularSystem as err:
+        raise IncrementFailed(Status.SINGULAR_SYSTEM, str(err)) from None
+    finally:
+        system.timings["linear_solve"] += time.perf_counter() - t0
+
+
+def _back_solve(system, factor, rhs):
+    from .result import Status
+
+    t0 = time.perf_counter()
+    try:
+        return factor.solve(rhs)
+    except SingularSystem as err:
+        raise IncrementFailed(Status.SINGULAR_SYSTEM, str(err)) from None
+    finally:
+        system.timings["linear_solve"] += time.perf_counter() - t0
+
+
 def _line_search(system, u, du, current, load_factor, contact_state, variational):
+    """Return the accepted state, its evaluation (without tangent) and the step length."""
     from .result import Status
 
     slope = float(current.residual @ du[system.layout.free])
     norm0 = np.linalg.norm(current.residual)
     step = 1.0
     for _ in range(MAX_LINE_SEARCH):
-        trial = evaluate(system, u + step * du, load_factor, contact_state)
+        trial = evaluate(system, u + step * du, load_factor, contact_state, with_tangent=False)
         if not trial.admissible:
             step *= 0.1  # an inverted trial says the step is far too long
         elif _acceptable(trial, current, step, slope, norm0, variational):
-            return u + step * du, trial
+            return u + step * du, trial, step
         else:
             step *= 0.5
         if step < MIN_STEP:
             break
     if trial.admissible and np.linalg.norm(trial.residual) < 10 * norm0:
-        return u + step * du, trial  # let the iteration cap decide
+        return u + step * du, trial, step  # let the iteration cap decide
     raise IncrementFailed(
         Status.INVERTED_ELEMENT if not trial.admissible else Status.NOT_CONVERGED,
         "every line-search trial inverted an element" if not trial.admissible

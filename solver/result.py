@@ -83,6 +83,8 @@ class Result:
         ``linear_solve``, ``contact``, ``total``.
     newton_iterations : int
         Total Newton iterations over all increments and retries.
+    factorizations : int
+        Tangent factorisations (iterations reuse a factor while it converges fast).
     load_reached : float
         Largest converged load fraction.
     """
@@ -100,6 +102,7 @@ class Result:
     effects: dict = field(default_factory=dict)
     timings: dict = field(default_factory=dict)
     newton_iterations: int = 0
+    factorizations: int = 0
     load_reached: float = 0.0
 
     @property
