@@ -16,6 +16,8 @@ SUBCOMMANDS = {
     "evaluate": "cli_evaluate",
     "bench": "cli_bench",
     "report": "cli_report",
+    "accuracy": "cli_accuracy",
+    "stress": "cli_stress",
 }
 
 USAGE = (

@@ -39,7 +39,7 @@ def random_designs(scene, count, seed, max_draws=2000):
     """
     rng = np.random.default_rng(seed)
     x0, y0, x1, y1 = scene.mesh.bounds
-    nx, ny = (scene.extra.get("design_space") or {}).get("masks", (10, 8))
+    nx, ny = (scene.extra.get("design_space") or {}).get("grid", (10, 8))
     gx, gy = np.meshgrid((np.arange(nx) + 0.5) / nx, (np.arange(ny) + 0.5) / ny, indexing="ij")
     a = scene.cell_radius
     designs = []

@@ -24,17 +24,15 @@ from solver.yamlio import load_yaml_file, parse_yaml_text
 #: Schema version of campaign files this code reads.
 CONFIG_VERSION = 1
 
-#: Keys of each section (``""`` is the top level). Sections owned by other
-#: modules (design_space, mutation, objective) are validated by them when the
-#: chain is built; here they only have to be mappings.
+#: Keys of each section (``""`` is the top level). The sections in
+#: :data:`DELEGATED` belong to the chain's modules, which validate them.
 SECTIONS = {
     "": {
-        "version", "name", "seed", "output", "evaluator", "chains", "design_space",
-        "mutation", "objective", "stopping", "evaluation", "synthetic", "parallel",
+        "version", "name", "seed", "output", "evaluator", "chains", "design_space", "initial",
+        "mutation", "objective", "stopping", "restart", "evaluation", "synthetic", "parallel",
         "circuit_breaker", "store", "progress",
     },
-    "chains": {"scenes", "targets", "replicas", "steps", "initial_design"},
-    "stopping": {"stall_steps", "target_objective"},
+    "chains": {"scenes", "targets", "replicas"},
     "evaluation": {"deadline_s"},
     "synthetic": {"cost_s", "jitter", "work", "fault", "fault_fraction", "fault_sleep_s"},
     "parallel": {"speculation", "master_evaluates", "prefetch"},
@@ -43,16 +41,15 @@ SECTIONS = {
     "progress": {"mode", "log_interval_s"},
 }
 
-#: Sections passed through to the chain's own builders.
-DELEGATED = ("design_space", "mutation", "objective")
+#: Sections validated by the module that uses them (see :func:`_delegated`).
+DELEGATED = ("design_space", "initial", "mutation", "objective", "stopping", "restart")
 
 #: Fields whose change alters the trajectory of steps already taken. A resume
 #: with any of these changed is refused. Everything else (budgets, stopping
 #: rules, deadlines, parallelism, display, checkpoint cadence) may change.
 PHYSICS_FIELDS = (
-    "seed", "evaluator", "chains.scenes", "chains.targets", "chains.replicas",
-    "chains.initial_design", "design_space", "mutation", "objective",
-    "synthetic.fault", "synthetic.fault_fraction", "files",
+    "seed", "evaluator", "chains.scenes", "chains.targets", "chains.replicas", "design_space",
+    "initial", "mutation", "objective", "restart", "synthetic.fault", "synthetic.fault_fraction",
 )
 
 EVALUATORS = ("solver", "synthetic")
@@ -113,7 +110,8 @@ class CampaignConfig:
 
     @property
     def steps(self):
-        return self.data["chains"]["steps"]
+        """Step budget of every chain."""
+        return self.data["stopping"]["steps"]
 
     def section(self, name):
         """A copy of one section, safe to modify."""
@@ -140,7 +138,7 @@ class CampaignConfig:
         if isinstance(steps, bool) or not isinstance(steps, int) or steps < 1:
             raise InputError("--steps", f"must be a positive integer, got {steps!r}")
         data = copy.deepcopy(self.data)
-        data["chains"]["steps"] = steps
+        data["stopping"]["steps"] = steps
         return replace(self, data=data)
 
     def with_output(self, output):
@@ -156,13 +154,11 @@ class CampaignConfig:
         """
         out = {}
         for dotted in PHYSICS_FIELDS:
-            if dotted == "files":
-                continue
-            value = _get(self.data, dotted)
+            value = copy.deepcopy(_get(self.data, dotted))
             if dotted in ("chains.scenes", "chains.targets"):
                 value = [_sha256(self.files[p]) for p in value]
-            elif dotted == "chains.initial_design" and value is not None:
-                value = _sha256(self.files[value])
+            elif dotted == "initial" and "file" in value:
+                value["file"] = _sha256(self.files[value["file"]])
             _set(out, dotted, value)
         return out
 
@@ -230,7 +226,6 @@ def resolve(raw, source, text=""):
         "output": _string(root, "output", f"results/{name}.h5"),
         "evaluator": root.choice("evaluator", EVALUATORS, "solver"),
         "chains": _chains(root.sub("chains", SECTIONS["chains"]), base, files),
-        "stopping": _stopping(root.sub("stopping", SECTIONS["stopping"])),
         "evaluation": _evaluation(root.sub("evaluation", SECTIONS["evaluation"])),
         "synthetic": _synthetic(root.sub("synthetic", SECTIONS["synthetic"])),
         "parallel": _parallel(root.sub("parallel", SECTIONS["parallel"])),
@@ -239,10 +234,44 @@ def resolve(raw, source, text=""):
             "checkpoint_interval_s", 30.0, low=0.0, high=86_400.0, low_open=True)},
         "progress": _progress(root.sub("progress", SECTIONS["progress"])),
     }
-    for key in DELEGATED:
-        data[key] = _mapping(root, key)
+    data.update(_delegated(root, base, files))
     _check_plain(data, source)
     return CampaignConfig(source=source, text=text, data=data, files=files)
+
+
+def _delegated(root, base, files):
+    """The chain's sections, checked by their own modules, stored as written.
+
+    The design space needs the scene's box to be built; for validation any box
+    will do, since its keys and ranges do not depend on it.
+    """
+    from campaign.design_space import DesignSpace
+    from campaign.mutation import MutationSettings
+    from campaign.objective import ObjectiveWeights
+    from campaign.stopping import RestartPolicy, stopping_from_mapping
+
+    src = root.source
+    out = {key: copy.deepcopy(root.raw(key)) for key in DELEGATED}
+    out["design_space"] = _mapping(root, "design_space")
+    out["initial"] = _mapping(root, "initial")
+    out["objective"] = _mapping(root, "objective")
+    # Normal forms, so that a changed field is named as such on --resume.
+    if out["mutation"] is None or isinstance(out["mutation"], str):
+        out["mutation"] = {} if out["mutation"] is None else {"mode": out["mutation"]}
+    if out["restart"] is False:
+        out["restart"] = None
+    if not root.has("stopping"):
+        raise root.error("stopping", "missing (at least 'steps', the step budget of each chain)")
+    stopping_from_mapping(out["stopping"], src)
+    space = DesignSpace.from_mapping(out["design_space"], (0.0, 1.0, 0.0, 1.0), src)
+    if "file" in out["initial"]:
+        out["initial"]["file"] = _read_file(root.sub("initial", {"file"}), "file", out["initial"]["file"], base, files)
+    else:
+        space.initial_design_from_mapping(out["initial"], src)
+    MutationSettings.from_mapping(out["mutation"], src)
+    ObjectiveWeights.from_mapping(out["objective"], src)
+    RestartPolicy.from_mapping(out["restart"], src)
+    return out
 
 
 # -- sections ---------------------------------------------------------------
@@ -259,20 +288,11 @@ def _chains(r, base, files):
         "scenes": _file_list(r, "scenes", base, files),
         "targets": _file_list(r, "targets", base, files),
         "replicas": r.integer("replicas", 1, low=1, high=10_000),
-        "steps": r.integer("steps", low=1, high=100_000_000),
-        "initial_design": _optional_file(r, "initial_design", base, files),
-    }
-
-
-def _stopping(r):
-    return {
-        "stall_steps": _optional_int(r, "stall_steps", low=1),
-        "target_objective": _optional_number(r, "target_objective"),
     }
 
 
 def _evaluation(r):
-    return {"deadline_s": _optional_number(r, "deadline_s", low=0.0, low_open=True, default=120.0)}
+    return {"deadline_s": _optional_number(r, "deadline_s", low=0.0, high=86_400.0, low_open=True)}
 
 
 def _synthetic(r):
@@ -293,11 +313,10 @@ def _parallel(r):
     master = r.raw("master_evaluates", "auto")
     if master != "auto":
         master = r.boolean("master_evaluates")
-    return {
-        "speculation": speculation,
-        "master_evaluates": master,
-        "prefetch": r.integer("prefetch", 1, low=1, high=64),
-    }
+    prefetch = r.raw("prefetch", "auto")
+    if prefetch != "auto":
+        prefetch = r.integer("prefetch", low=1, high=64)
+    return {"speculation": speculation, "master_evaluates": master, "prefetch": prefetch}
 
 
 def _breaker(r):
@@ -340,12 +359,6 @@ def _optional_number(r, key, low=None, high=None, low_open=False, default=None):
     return r.number(key, low=low, high=high, low_open=low_open)
 
 
-def _optional_int(r, key, low=None, high=None):
-    if r.raw(key) is None:
-        return None
-    return r.integer(key, low=low, high=high)
-
-
 def _file_list(r, key, base, files):
     if not r.has(key):
         raise r.error(key, "missing (a list of YAML files)")
@@ -358,12 +371,6 @@ def _file_list(r, key, base, files):
     if len(set(paths)) != len(paths):
         raise r.error(key, "lists the same file twice")
     return paths
-
-
-def _optional_file(r, key, base, files):
-    if r.raw(key) is None:
-        return None
-    return _read_file(r, key, r.raw(key), base, files)
 
 
 def _read_file(r, key, value, base, files):
@@ -402,3 +409,92 @@ def _set(data, dotted, value):
 
 def _sha256(text):
     return hashlib.sha256(text.encode("utf-8")).hexdigest()
+
+
+# -- what the chains are built from -------------------------------------------
+#: Keys of a scene file's ``design_space`` section -> DesignSpace keys.
+SCENE_SPACE_KEYS = {"grid": "grid", "radius": "radius", "factor": "factor", "load": "load"}
+
+
+@dataclass(frozen=True)
+class ChainSettings:
+    """Everything a chain is built from, per scene where it depends on the scene.
+
+    Attributes
+    ----------
+    spaces, initial : list
+        DesignSpace and initial Design of each scene.
+    targets : list of TargetPath
+    mutation : MutationSettings
+    stopping : StoppingRule
+    restart : RestartPolicy or None
+    """
+
+    spaces: list
+    initial: list
+    targets: list
+    mutation: object
+    stopping: object
+    restart: object
+
+
+def chain_settings(config):
+    """Build the design spaces, initial designs and chain rules of ``config``.
+
+    Raises
+    ------
+    InputError
+        Naming the field and file (campaign or scene) of any problem.
+    """
+    import solver
+    from campaign.mutation import MutationSettings
+    from campaign.stopping import RestartPolicy, stopping_from_mapping
+
+    d, src = config.data, config.source
+    spaces, initial = [], []
+    for path in d["chains"]["scenes"]:
+        scene = solver.Scene.from_mapping(config.parsed_file(path), source=path)
+        space = space_for_scene(scene, d["design_space"], path, src)
+        spaces.append(space)
+        initial.append(_initial_design(config, space))
+    return ChainSettings(
+        spaces, initial, [load_target(config, p) for p in d["chains"]["targets"]],
+        MutationSettings.from_mapping(d["mutation"], src),
+        stopping_from_mapping(d["stopping"], src), RestartPolicy.from_mapping(d["restart"], src),
+    )
+
+
+def space_for_scene(scene, overrides, scene_source=None, source=None):
+    """The design space of a scene: its node bounding box, the scene file's
+    ``design_space`` section, then the campaign's ``design_space`` on top."""
+    from campaign.design_space import DesignSpace
+
+    x0, y0, x1, y1 = scene.mesh.bounds
+    from_scene = {}
+    for key, value in (scene.extra.get("design_space") or {}).items():
+        if key not in SCENE_SPACE_KEYS:
+            raise InputError(f"design_space.{key}", f"unknown key (allowed: {', '.join(SCENE_SPACE_KEYS)})",
+                             scene_source)
+        from_scene[SCENE_SPACE_KEYS[key]] = value
+    DesignSpace.from_mapping(from_scene, (x0, x1, y0, y1), scene_source)  # errors name the scene file
+    return DesignSpace.from_mapping({**from_scene, **overrides}, (x0, x1, y0, y1), source)
+
+
+def load_target(config, path):
+    """The TargetPath of a target file listed in ``config`` (named by its stem)."""
+    from campaign.targets import TargetPath
+
+    stem = os.path.splitext(os.path.basename(path))[0]
+    return TargetPath.from_mapping(config.parsed_file(path), source=path, name=stem)
+
+
+def _initial_design(config, space):
+    from solver.design import Design
+
+    spec = config.data["initial"]
+    if "file" not in spec:
+        return space.initial_design_from_mapping(spec, config.source)
+    path = spec["file"]
+    design = Design.from_mapping(config.parsed_file(path), source=path)
+    space.check(design, path)
+    return design

@@ -1,26 +1,25 @@
 """Contact of the continuum's boundary with rigid discs: set-up, broad phase, term.
 
-The formulation (``docs/contact.md``):
+The formulation (``docs/contact.md`` has the derivations and the measurements):
 
 * **Surfaces.** The slave surface is the boundary of the analysed continuum: the cell
   sides that belong to exactly one kept cell, oriented with the material on the left.
-  The masters are rigid discs (the scene's obstacles and every mask with s = 1), with
+  The masters are rigid discs (the scene's obstacles and every mask with s = 1) with
   the closed-form gap g = |x - c| - R and normal n = (x - c)/|x - c|.
-* **Contact points.** Every (edge, disc) pair that the broad phase keeps gets its own
-  composite midpoint rule on the edge. The spacing h = min(sqrt(8 R delta), R) is set
-  by the disc radius R and the penetration tolerance delta, so that between two points
-  that meet the tolerance the straight edge cannot penetrate the disc by more than
-  about 2 delta, and a disc smaller than an edge cannot slip between points.
-* **Augmented Lagrangian.** Per point a multiplier lam >= 0 (pressure, MPa) and the
-  penalty eps; the point is active when lam - eps g > 0 and then carries the pressure
-  p = lam - eps g. Energy sum w (<lam - eps g>+^2 - lam^2) / (2 eps). The nested Uzawa
-  update lam <- p runs in :mod:`solver.contact_stepping` after each converged Newton
-  solve.
-* **Coulomb friction** (mu > 0 only): stick/slip return mapping on the arc-length slip
-  against the disc, with tangential multipliers and anchors (see
-  :func:`solver._contact_kernels.friction_contact`).
+* **Closest points.** Every (edge, disc) pair the broad phase keeps has one contact
+  point: the point of the straight edge segment closest to the disc centre. Its gap
+  is the exact segment-to-circle distance, so a disc of any size, much smaller than an
+  edge included, cannot slip through the boundary, and the force of a straight edge
+  on a circle is exactly normal to it. A vertex belongs to the edge that starts there.
+* **Augmented Lagrangian.** Per pair a multiplier lam >= 0 (MPa, mean pressure over the
+  edge) and the penalty eps; active when lam - eps g > 0, with pressure
+  p = lam - eps g. The nested Uzawa update lam <- p runs in
+  :mod:`solver.contact_stepping` after each converged Newton solve.
+* **Coulomb friction** (mu > 0 only): stick/slip return mapping on the slip measured
+  against the disc, with tangential multipliers and anchors
+  (:func:`solver._contact_kernels.friction_contact`).
 
-The numba kernels live in :mod:`solver._contact_kernels`; their NumPy twins are
+The numba kernels are in :mod:`solver._contact_kernels`; their NumPy twins are
 :func:`normal_contact_numpy` and :func:`friction_contact_numpy`.
 """
 
@@ -34,17 +33,21 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import dijkstra
 
 from . import _contact_kernels as kernels
-from ._contact_kernels import FREE, FROZEN_OFF, FROZEN_ON
+from ._contact_kernels import FREE, FROZEN_OFF, FROZEN_ON, INTERIOR, OWNED_BY_NEXT, VERTEX
 from .result import ContactLevel
 
 #: Broad phase: largest stretch assumed along any material path (-). A boundary point
 #: at path distance rho from a fully fixed node then moves at most (1 + STRETCH) rho.
 STRETCH_BOUND = 2.0
-#: Contact points per (edge, disc) pair, fewest and most.
-MIN_POINTS, MAX_POINTS = 4, 1024
-#: Set to False to disable the effect pruning (benchmarks of what pruning saves):
-#: 'auto' then builds the term for every disc with no broad phase.
+#: Set to False to switch the effect pruning off (to measure what it saves): contact
+#: 'auto' then builds the term for every disc without a broad phase, and friction
+#: with mu > 0 keeps the unsymmetric solver even when no point sticks or slips.
 PRUNE = True
+#: No anchor yet.
+UNANCHORED = -1
+
+
+# -- geometry ------------------------------------------------------------------------------
 
 
 def boundary_edges(cells):
@@ -62,9 +65,19 @@ def boundary_edges(cells):
         a -> b is (b - a) rotated by -90 degrees.
     """
     sides = np.stack([cells, np.roll(cells, -1, axis=1)], axis=2).reshape(-1, 2)
-    keys = np.sort(sides, axis=1)
-    _, inverse, counts = np.unique(keys, axis=0, return_inverse=True, return_counts=True)
+    _, inverse, counts = np.unique(np.sort(sides, axis=1), axis=0, return_inverse=True, return_counts=True)
     return sides[counts[inverse.ravel()] == 1]
+
+
+def next_edges(edges):
+    """Index of the boundary edge that starts where each edge ends, shape (ne,).
+
+    In a honeycomb every boundary node starts exactly one boundary edge (two cells that
+    share a node share a side), so the map is defined everywhere.
+    """
+    starting = np.full(edges.max(initial=-1) + 1, -1, dtype=np.int64)
+    starting[edges[:, 0]] = np.arange(len(edges))
+    return starting[edges[:, 1]]
 
 
 def segment_gaps(a, b, centres, radii):
@@ -164,14 +177,31 @@ def displacement_bound(nodes, cells, fixed):
     return (1.0 + STRETCH_BOUND) * rho
 
 
-def points_per_edge(length, radius, delta):
-    """Number of midpoint-rule points on an edge of ``length`` for a disc of ``radius``.
+def reachable_pairs(nodes, edges, discs, simulated, bound, margin, extent):
+    """(edge, disc) pairs the broad phase keeps, disc-major and sorted.
 
-    The spacing h = min(sqrt(8 R delta), R) keeps the sagitta of the disc between two
-    points, h^2 / (8 R), below delta, and h below R.
+    A pair is kept when the reference gap of the edge to the disc is at most the
+    larger displacement bound of its two nodes plus ``margin`` plus the disc's own
+    travel ``extent``; the edge that owns the end vertex of a kept edge is kept too.
+
+    Returns
+    -------
+    pair_edge, pair_disc : ndarray of int, shape (m,)
     """
-    spacing = np.minimum(np.sqrt(8.0 * radius * delta), radius)
-    return np.clip(np.ceil(length / spacing), MIN_POINTS, MAX_POINTS).astype(np.int64)
+    ne = len(edges)
+    disc_ids = np.flatnonzero(simulated)
+    if ne == 0 or len(disc_ids) == 0:
+        return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
+    e_idx = np.tile(np.arange(ne), len(disc_ids))
+    d_idx = np.repeat(disc_ids, ne)
+    gaps = segment_gaps(nodes[edges[e_idx, 0]], nodes[edges[e_idx, 1]], discs[d_idx, :2], discs[d_idx, 2])
+    reach = np.maximum(bound[edges[e_idx, 0]], bound[edges[e_idx, 1]]) + margin + extent[d_idx]
+    keep = gaps <= reach
+    keys = np.union1d(d_idx[keep] * ne + e_idx[keep], d_idx[keep] * ne + next_edges(edges)[e_idx[keep]])
+    return keys % ne, keys // ne
+
+
+# -- data of one analysis -----------------------------------------------------------------------
 
 
 @dataclass
@@ -180,9 +210,9 @@ class DiscMotion:
 
     Attributes
     ----------
-    knots : ndarray, shape (m,)
+    knots : ndarray, shape (j,)
         Increasing load factors.
-    offsets : ndarray, shape (m, k, 2)
+    offsets : ndarray, shape (j, k, 2)
         Disc-centre offsets (mm) at the knots; linear in between, constant outside.
     """
 
@@ -191,9 +221,9 @@ class DiscMotion:
 
     def at(self, load_factor):
         """Offsets (k, 2) at ``load_factor``."""
-        m, k, _ = self.offsets.shape
-        flat = self.offsets.reshape(m, 2 * k)
-        return np.array([np.interp(load_factor, self.knots, flat[:, j]) for j in range(2 * k)]).reshape(k, 2)
+        j, k, _ = self.offsets.shape
+        flat = self.offsets.reshape(j, 2 * k)
+        return np.array([np.interp(load_factor, self.knots, flat[:, i]) for i in range(2 * k)]).reshape(k, 2)
 
     @property
     def extent(self):
@@ -203,16 +233,17 @@ class DiscMotion:
 
 @dataclass
 class ContactState:
-    """Per-point history and solver flags of one analysis (copied on snapshot).
+    """Per-pair history and solver flags of one analysis (copied on snapshot).
 
     Attributes
     ----------
-    lam_n, lam_t : ndarray, shape (n,)
+    lam_n, lam_t : ndarray, shape (m,)
         Normal (>= 0) and tangential multipliers (MPa).
-    theta0 : ndarray, shape (n,)
-        Stick anchors: angle on the disc (rad).
-    anchored : ndarray of bool, shape (n,)
-    mode, fmode : ndarray of int8, shape (n,)
+    xi0, theta0 : ndarray, shape (m,)
+        Stick anchor: contact point on the edge (-) and on the disc (rad).
+    anchor : ndarray of int8, shape (m,)
+        Regime the anchor was set in (INTERIOR, VERTEX) or UNANCHORED.
+    mode, fmode : ndarray of int8, shape (m,)
         Frozen normal / friction flags (FREE when not frozen).
     frozen : bool
     iterations : int
@@ -220,13 +251,14 @@ class ContactState:
     load_factor : float
         Where the discs are (moving discs only).
     last : Evaluation or None
-        The last evaluation (used for freezing and for the level record).
+        The last evaluation (freezing uses it; after an augmentation, the level record).
     """
 
     lam_n: np.ndarray
     lam_t: np.ndarray
+    xi0: np.ndarray
     theta0: np.ndarray
-    anchored: np.ndarray
+    anchor: np.ndarray
     mode: np.ndarray
     fmode: np.ndarray
     frozen: bool = False
@@ -234,30 +266,41 @@ class ContactState:
     load_factor: float = 0.0
     last: object = None
 
+    HISTORY = ("lam_n", "lam_t", "xi0", "theta0", "anchor")
+
+    @classmethod
+    def empty(cls, m):
+        return cls(
+            np.zeros(m), np.zeros(m), np.zeros(m), np.zeros(m), np.full(m, UNANCHORED, dtype=np.int8),
+            np.zeros(m, dtype=np.int8), np.zeros(m, dtype=np.int8),
+        )
+
     def copy(self):
         return ContactState(
-            self.lam_n.copy(), self.lam_t.copy(), self.theta0.copy(), self.anchored.copy(),
-            self.mode.copy(), self.fmode.copy(), self.frozen, self.iterations, self.load_factor, None,
+            *(getattr(self, name).copy() for name in self.HISTORY), self.mode.copy(), self.fmode.copy(),
+            self.frozen, self.iterations, self.load_factor, None,
         )
 
 
 @dataclass
 class Evaluation:
-    """Per-point results of one contact evaluation (arrays of shape (n,) unless noted)."""
+    """Per-pair results of one contact evaluation (arrays of shape (m,) unless noted)."""
 
     energy: float
-    force: np.ndarray  # (ndof,)
-    gap: np.ndarray
-    pressure: np.ndarray
-    normal: np.ndarray  # (n, 2)
+    force: np.ndarray  #: (ndof,) contact force (N)
+    gap: np.ndarray  #: exact segment gap (mm)
+    pressure: np.ndarray  #: MPa, 0 where inactive
+    normal: np.ndarray  #: (m, 2)
     dist: np.ndarray
+    xi: np.ndarray
+    regime: np.ndarray
     active: np.ndarray
-    seg_gap: np.ndarray  # (m,)
-    tau: np.ndarray
+    tau: np.ndarray  #: tangential traction (MPa)
     trial: np.ndarray
     slip: np.ndarray
     theta: np.ndarray
-    friction: bool  # the friction kernel ran
+    grad_t: np.ndarray  #: (m, 4) dg_T/dz
+    friction: bool  #: the friction kernel ran
 
 
 @dataclass
@@ -266,8 +309,8 @@ class Augmentation:
 
     converged: bool
     penetration: float  #: largest penetration (mm)
-    stick_slip: float  #: largest elastic slip of a sticking point (mm)
-    change: float  #: |change of the multiplier nodal forces| / |their value| (-)
+    stick_slip: float  #: largest elastic slip of a sticking pair (mm)
+    change: float  #: |change of the multipliers' nodal forces| / |their value| (-)
 
 
 @dataclass(eq=False)
@@ -275,29 +318,26 @@ class ContactTerm:
     """Contact of one continuum with its discs; the object Newton talks to.
 
     Built by :func:`contact_term`; :meth:`bind` attaches the dof layout. Newton calls
-    :meth:`add_to` per evaluation and :meth:`iteration` per iteration, and reads
-    :attr:`symmetric`; :mod:`solver.contact_stepping` drives everything else.
+    :meth:`add_to` per evaluation and :meth:`iteration` per iteration and reads
+    :attr:`symmetric`; :mod:`solver.contact_stepping` drives the rest.
     """
 
     reference: np.ndarray  #: (p, 2) reference node positions (mm)
-    edges: np.ndarray  #: (ne, 2) boundary edges
+    edges: np.ndarray  #: (ne, 2) boundary edges, material on the left
     discs: np.ndarray  #: (k, 3) every disc of the analysis, in the caller's order
-    simulated: np.ndarray  #: (k,) bool, disc large enough to be simulated
+    simulated: np.ndarray  #: (k,) bool: the disc is larger than the penetration tolerance
     penalty: float  #: eps (N/mm^3)
     thickness: float  #: out-of-plane thickness (mm)
     bound: np.ndarray  #: (p,) displacement bound of the broad phase (mm)
     delta: float  #: penetration tolerance (mm)
-    eps_t_factor: float
-    mu: float
+    eps_t_factor: float  #: tangential over normal penalty
+    mu: float  #: Coulomb coefficient
     settings: object  #: the scene's ContactSettings
     motion: DiscMotion = None
     pair_edge: np.ndarray = None  #: (m,) edge of each (edge, disc) pair, disc-major order
     pair_disc: np.ndarray = None  #: (m,)
-    pair_start: np.ndarray = None  #: (m + 1,) first point of each pair
-    pair_eps: np.ndarray = None  #: (m,) penalty of each pair (N/mm^3)
-    xi: np.ndarray = None  #: (n,) edge parameter of each point
-    w: np.ndarray = None  #: (n,) weight: edge length share times thickness (mm^2)
-    point_pair: np.ndarray = None  #: (n,)
+    pair_eps: np.ndarray = None  #: (m,) penalty (N/mm^3)
+    w: np.ndarray = None  #: (m,) reference edge length times thickness (mm^2)
     setup_time: float = 0.0
     edge_dofs: np.ndarray = None
     edge_slots: np.ndarray = None
@@ -305,56 +345,14 @@ class ContactTerm:
     _symmetric: bool = True
     _friction_ran: bool = False
 
-    # -- set-up ---------------------------------------------------------------------
+    # -- set-up -----------------------------------------------------------------------------
     def set_pairs(self, pair_edge, pair_disc):
-        """Lay out the contact points of the given (edge, disc) pairs (disc-major order)."""
-        nodes = self.reference
-        lengths = np.linalg.norm(nodes[self.edges[pair_edge, 1]] - nodes[self.edges[pair_edge, 0]], axis=1)
-        counts = points_per_edge(lengths, self.discs[pair_disc, 2], self.delta)
+        """Contact points of the given (edge, disc) pairs."""
+        ends = self.reference[self.edges[pair_edge]]
         self.pair_edge = np.asarray(pair_edge, dtype=np.int64)
         self.pair_disc = np.asarray(pair_disc, dtype=np.int64)
-        self.pair_start = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
-        self.pair_eps = np.full(len(counts), self.penalty)
-        self.point_pair = np.repeat(np.arange(len(counts)), counts)
-        local = np.arange(self.pair_start[-1]) - self.pair_start[self.point_pair]
-        self.xi = (local + 0.5) / counts[self.point_pair]
-        self.w = lengths[self.point_pair] / counts[self.point_pair] * self.thickness
-
-    def widen(self, state):
-        """Take every (edge, disc) pair from now on (the broad-phase bound was exceeded).
-
-        Returns
-        -------
-        ContactState
-            ``state`` carried over to the new points (new points start open).
-        """
-        ne = len(self.edges)
-        old_keys = self.pair_disc * ne + self.pair_edge
-        old_start, old_counts = self.pair_start[:-1], np.diff(self.pair_start)
-        self.bound = np.full(len(self.reference), np.inf)
-        pair_edge, pair_disc = _reachable_pairs(
-            self.reference, self.edges, self.discs, self.simulated, self.bound, 0.0, np.zeros(len(self.discs))
-        )
-        self.set_pairs(pair_edge, pair_disc)
-        new = self.initial_state()
-        where = np.searchsorted(self.pair_disc * ne + self.pair_edge, old_keys)
-        source = np.repeat(old_start, old_counts) + _ranges(old_counts)
-        target = np.repeat(self.pair_start[where], old_counts) + _ranges(old_counts)
-        for name in ("lam_n", "lam_t", "theta0", "anchored"):
-            getattr(new, name)[target] = getattr(state, name)[source]
-        return new
-
-    @property
-    def npoints(self):
-        return len(self.xi)
-
-    @property
-    def point_disc(self):
-        return self.pair_disc[self.point_pair]
-
-    @property
-    def point_edge(self):
-        return self.pair_edge[self.point_pair]
+        self.pair_eps = np.full(len(pair_edge), float(self.penalty))
+        self.w = np.linalg.norm(ends[:, 1] - ends[:, 0], axis=1) * self.thickness
 
     def bind(self, layout, timings=None):
         """Attach the dof layout (slot map of the edge blocks) and a timings dict."""
@@ -365,13 +363,32 @@ class ContactTerm:
             self.timings = timings
         return self
 
+    @property
+    def npairs(self):
+        return len(self.pair_edge)
+
     def initial_state(self):
-        n = self.npoints
-        zeros = np.zeros(n)
-        return ContactState(
-            zeros.copy(), zeros.copy(), zeros.copy(), np.zeros(n, dtype=bool),
-            np.zeros(n, dtype=np.int8), np.zeros(n, dtype=np.int8),
-        )
+        return ContactState.empty(self.npairs)
+
+    def widen(self, state):
+        """Take every (edge, disc) pair from now on (the broad-phase bound was exceeded).
+
+        Returns
+        -------
+        ContactState
+            ``state`` carried over to the new pairs (the added pairs start open).
+        """
+        ne = len(self.edges)
+        old_keys = self.pair_disc * ne + self.pair_edge
+        self.bound = np.full(len(self.reference), np.inf)
+        self.set_pairs(*reachable_pairs(
+            self.reference, self.edges, self.discs, self.simulated, self.bound, 0.0, np.zeros(len(self.discs))
+        ))
+        new = self.initial_state()
+        where = np.searchsorted(self.pair_disc * ne + self.pair_edge, old_keys)
+        for name in ContactState.HISTORY:
+            getattr(new, name)[where] = getattr(state, name)
+        return new
 
     def discs_at(self, load_factor):
         """Disc array (k, 3) at ``load_factor`` (moved if a motion is prescribed)."""
@@ -381,21 +398,22 @@ class ContactTerm:
         moved[:, :2] += self.motion.at(load_factor)
         return moved
 
-    # -- the Newton interface --------------------------------------------------------
+    # -- the Newton interface -----------------------------------------------------------------
     @property
     def symmetric(self):
         """False while friction forces are present (the tangent is then unsymmetric)."""
         return self._symmetric
 
     def prepare(self, state, load_factor):
-        """Start a Newton solve at ``load_factor``: unfreeze, decide symmetry."""
+        """Start a Newton solve at ``load_factor``: unfreeze, decide the symmetry."""
         state.load_factor = float(load_factor)
         state.iterations = 0
         state.frozen = False
         state.mode[:] = FREE
         state.fmode[:] = FREE
-        # Friction acts only at anchored points; without them the tangent is symmetric.
-        self._symmetric = not (self.mu > 0.0 and bool(state.anchored.any()))
+        # Friction acts only at anchored pairs; without any the tangent is symmetric.
+        anchored = bool(np.any(state.anchor != UNANCHORED))
+        self._symmetric = not (self.mu > 0.0 and (anchored or not PRUNE))
 
     def add_to(self, data, u, state):
         """Add the contact tangent to ``data`` in place.
@@ -405,7 +423,7 @@ class ContactTerm:
         energy : float
             Contact energy (N mm).
         force : ndarray, shape (ndof,)
-            Contact force, gradient of the energy plus friction (N).
+            Contact force: gradient of the energy, plus friction (N).
         """
         ev = self.evaluate(u, state, data)
         state.last = ev
@@ -425,67 +443,65 @@ class ContactTerm:
     def effects_ran(self):
         return {"contact": True, "friction": self._friction_ran}
 
-    # -- evaluation --------------------------------------------------------------------
+    # -- evaluation ------------------------------------------------------------------------------
     def evaluate(self, u, state, data=None, free=False, use_numba=True):
-        """Contact forces, tangent (into ``data``) and per-point results at ``u``.
+        """Contact force, tangent (added to ``data``) and per-pair results at ``u``.
 
-        ``free`` ignores frozen flags (the re-check of a frozen solve).
+        ``free`` ignores the frozen flags (the re-check of a frozen solve).
         """
         x = self.reference + u.reshape(-1, 2)
         discs = self.discs_at(state.load_factor)
-        n, m = self.npoints, len(self.pair_edge)
-        mode = np.zeros(n, dtype=np.int8) if free else state.mode
-        fmode = np.zeros(n, dtype=np.int8) if free else state.fmode
+        m = self.npairs
+        mode = np.zeros(m, dtype=np.int8) if free else state.mode
+        fmode = np.zeros(m, dtype=np.int8) if free else state.fmode
         if data is None:
             data = np.zeros(int(self.edge_slots.max(initial=-1)) + 1)
         force = np.zeros(u.size)
+        gap, pressure, dist, xi = np.empty(m), np.empty(m), np.empty(m), np.empty(m)
+        normal, regime, active = np.empty((m, 2)), np.empty(m, dtype=np.int8), np.empty(m, dtype=bool)
         normal_kernel = kernels.normal_contact if use_numba else normal_contact_numpy
-        gap, pressure, dist = np.empty(n), np.empty(n), np.empty(n)
-        normal, active, seg_gap = np.empty((n, 2)), np.empty(n, dtype=bool), np.empty(m)
         energy = normal_kernel(
             x, discs, self.edges, self.edge_dofs, self.edge_slots, self.pair_edge, self.pair_disc,
-            self.pair_start, self.pair_eps, self.xi, self.w, state.lam_n, mode,
-            force, data, gap, pressure, normal, dist, active, seg_gap,
+            self.pair_eps, self.w, state.lam_n, mode, force, data, gap, pressure, normal, dist, xi,
+            regime, active,
         )
-        tau, trial, theta = np.zeros(n), np.zeros(n), np.zeros(n)
-        slip = np.zeros(n, dtype=bool)
-        run_friction = self.mu > 0.0 and bool(np.any(active & state.anchored))
+        tau, trial, theta, grad_t = np.zeros(m), np.zeros(m), np.zeros(m), np.zeros((m, 4))
+        slip = np.zeros(m, dtype=bool)
+        run_friction = self.mu > 0.0 and bool(np.any(active & (state.anchor == regime)))
         if run_friction:
             t0 = time.perf_counter()
             friction_kernel = kernels.friction_contact if use_numba else friction_contact_numpy
             friction_kernel(
-                discs, self.edges, self.edge_dofs, self.edge_slots, self.pair_edge, self.pair_disc,
-                self.pair_start, self.pair_eps, self.xi, self.w, active, pressure, normal, dist,
-                state.lam_t, state.theta0, state.anchored, fmode, self.mu, self.eps_t_factor,
-                force, data, tau, trial, slip, theta,
+                x, discs, self.edges, self.edge_dofs, self.edge_slots, self.pair_edge, self.pair_disc,
+                self.pair_eps, self.w, active, pressure, normal, dist, xi, regime, gap,
+                state.lam_t, state.xi0, state.theta0, state.anchor, fmode, self.mu, self.eps_t_factor,
+                force, data, tau, trial, slip, theta, grad_t,
             )
             self._friction_ran = True
             self.timings["friction"] = self.timings.get("friction", 0.0) + time.perf_counter() - t0
         return Evaluation(
-            float(energy), force, gap, pressure, normal, dist, active, seg_gap, tau, trial, slip,
-            theta, run_friction,
+            float(energy), force, gap, pressure, normal, dist, xi, regime, active, tau, trial, slip,
+            theta, grad_t, run_friction,
         )
 
-    def point_forces(self, ev):
-        """Force each point exerts on its disc, shape (n, 2) (N)."""
-        f = -(self.w * ev.pressure)[:, None] * ev.normal
-        if ev.friction:
-            radius = self.discs[self.point_disc, 2]
-            scale = np.where(ev.dist > 0.0, radius / np.maximum(ev.dist, 1e-300), 0.0)
-            tangent = np.column_stack([-ev.normal[:, 1], ev.normal[:, 0]])
-            f += (self.w * ev.tau * scale)[:, None] * tangent
-        return f
+    def _pair_vectors(self, ev, lam_n, lam_t):
+        """Nodal force of multipliers on each pair's four edge dofs, shape (m, 4) (N)."""
+        shape = np.column_stack([1.0 - ev.xi, 1.0 - ev.xi, ev.xi, ev.xi])
+        nq = shape * np.tile(ev.normal, (1, 2))  # dg/dz
+        return self.w[:, None] * (-lam_n[:, None] * nq + lam_t[:, None] * ev.grad_t)
 
     def _nodal(self, vectors, ndof):
-        """Spread point vectors (n, 2) to the edge nodes, shape (ndof,)."""
-        dofs = self.edge_dofs[self.point_edge]  # (n, 4)
-        shape = np.column_stack([1.0 - self.xi, 1.0 - self.xi, self.xi, self.xi])
-        values = shape * np.tile(vectors, (1, 2))
-        return np.bincount(dofs.ravel(), weights=values.ravel(), minlength=ndof)
+        """Sum per-pair (m, 4) vectors onto the dofs, shape (ndof,)."""
+        dofs = self.edge_dofs[self.pair_edge]
+        return np.bincount(dofs.ravel(), weights=vectors.ravel(), minlength=ndof)
 
-    # -- augmentation and checks --------------------------------------------------------
+    # -- augmentation and checks ----------------------------------------------------------------
     def recheck(self, u, state):
-        """Points whose frozen flag is wrong at ``u`` by more than the tolerance band.
+        """Pairs whose frozen flag is wrong at ``u`` by more than the tolerance band.
+
+        A frozen-active pair may pull by up to eps * delta and a frozen-open pair may
+        penetrate by up to delta before it counts as a flip (the tolerances allow that
+        much anyway); stick/slip flags get the same band on the tangential traction.
 
         Returns
         -------
@@ -495,13 +511,13 @@ class ContactTerm:
         if not state.frozen:
             return 0
         ev = self.evaluate(u, state, free=True)
-        eps = self.pair_eps[self.point_pair]
-        band = eps * self.delta
-        trial = state.lam_n - eps * ev.gap
-        flips = np.count_nonzero((state.mode == FROZEN_ON) & (trial < -band))
-        flips += np.count_nonzero((state.mode == FROZEN_OFF) & (trial > band))
+        band = self.pair_eps * self.delta
+        trial = state.lam_n - self.pair_eps * ev.gap
+        owned = ev.regime != OWNED_BY_NEXT
+        flips = np.count_nonzero(owned & (state.mode == FROZEN_ON) & (trial < -band))
+        flips += np.count_nonzero(owned & (state.mode == FROZEN_OFF) & (trial > band))
         if ev.friction:
-            both = ev.active & state.anchored & (state.mode == FROZEN_ON)
+            both = ev.active & (state.anchor == ev.regime) & (state.mode == FROZEN_ON)
             limit = self.mu * np.maximum(ev.pressure, 0.0)
             band_t = self.eps_t_factor * band
             flips += np.count_nonzero(both & (state.fmode == FROZEN_ON) & (np.abs(ev.trial) > limit + band_t))
@@ -518,93 +534,131 @@ class ContactTerm:
         ----------
         u : ndarray, shape (ndof,)
         state : ContactState
-            Updated in place (multipliers, anchors); ``state.last`` holds the evaluation.
+            Updated in place (multipliers, anchors); ``state.last`` keeps the evaluation.
         force_tol : float
             Absolute floor of the multiplier-force change (N).
         """
         ev = self.evaluate(u, state)
         state.last = ev
-        ndof = u.size
-        eps = self.pair_eps[self.point_pair]
         lam_n = np.where(ev.active, np.maximum(ev.pressure, 0.0), 0.0)
-        tangent = np.column_stack([-ev.normal[:, 1], ev.normal[:, 0]])
-        delta_vec = (self.w * (lam_n - state.lam_n))[:, None] * ev.normal
-        value_vec = (self.w * lam_n)[:, None] * ev.normal
-        stick_slip = 0.0
+        lam_t, stick_slip = state.lam_t, 0.0
         if self.mu > 0.0:
-            lam_t, theta0, anchored, stick_slip = self._friction_update(ev, state, eps)
-            radius = self.discs[self.point_disc, 2]
-            scale = np.where(ev.dist > 0.0, radius / np.maximum(ev.dist, 1e-300), 0.0)
-            delta_vec += (self.w * scale * (lam_t - state.lam_t))[:, None] * tangent
-            value_vec += (self.w * scale * lam_t)[:, None] * tangent
-            state.lam_t, state.theta0, state.anchored = lam_t, theta0, anchored
-        penetration = float(max(0.0, -ev.gap.min(initial=np.inf))) if self.npoints else 0.0
-        change = np.linalg.norm(self._nodal(delta_vec, ndof))
-        scale = np.linalg.norm(self._nodal(value_vec, ndof))
-        state.lam_n = lam_n
+            lam_t, stick_slip = self._friction_update(ev, state)
+        old = self._pair_vectors(ev, state.lam_n, state.lam_t)
+        new = self._pair_vectors(ev, lam_n, lam_t)
+        change = np.linalg.norm(self._nodal(new - old, u.size))
+        scale = np.linalg.norm(self._nodal(new, u.size))
+        penetration = float(max(0.0, -ev.gap.min(initial=np.inf)))
+        state.lam_n, state.lam_t = lam_n, lam_t
         converged = (
             penetration <= self.delta
             and stick_slip <= self.delta
             and change <= self.settings.multiplier_tol * scale + force_tol
         )
-        return Augmentation(bool(converged), penetration, stick_slip, float(change / max(scale, 1e-300)))
+        return Augmentation(bool(converged), penetration, stick_slip, float(change / max(scale, change, 1e-300)))
 
-    def _friction_update(self, ev, state, eps):
-        """Return mapping update: stick keeps the anchor, slip moves it to the point."""
-        active = ev.active & (ev.pressure > 0.0)
-        old = active & state.anchored
-        lam_t = np.where(old, ev.tau, 0.0)
-        theta0 = np.where(old & ev.slip, ev.theta, state.theta0)
-        new = active & ~state.anchored
-        # A newly touching point is anchored where it is, with no tangential traction.
-        theta0 = np.where(new, np.arctan2(ev.normal[:, 1], ev.normal[:, 0]), theta0)
-        stick = old & ~ev.slip
-        eps_t = self.eps_t_factor * eps
-        elastic = np.abs(ev.trial - state.lam_t) / eps_t
-        stick_slip = float(elastic[stick].max(initial=0.0))
-        return lam_t, theta0, active, stick_slip
+    def _friction_update(self, ev, state):
+        """Return-mapping update of anchors and tangential multipliers (in ``state``).
 
-    # -- history and broad-phase checks ---------------------------------------------------
+        Stick keeps the anchor and takes lam_t <- trial; slip takes lam_t <- mu p sign
+        and moves the anchor to the current contact point; a pair that starts touching
+        (or changed regime) is anchored where it is with lam_t = 0.
+
+        Returns
+        -------
+        lam_t : ndarray, shape (m,)
+        stick_slip : float
+            Largest elastic slip |trial - lam_t| / eps_t of a sticking pair (mm).
+        """
+        touching = ev.active & (ev.pressure > 0.0)
+        kept = touching & (state.anchor == ev.regime)
+        lam_t = np.where(kept, ev.tau, 0.0)
+        moved = touching & ~(kept & ~ev.slip)  # slipping, or anchored afresh
+        stick = kept & ~ev.slip
+        eps_t = self.eps_t_factor * self.pair_eps
+        stick_slip = float((np.abs(ev.trial - state.lam_t) / eps_t)[stick].max(initial=0.0))
+        theta_now = np.arctan2(ev.normal[:, 1], ev.normal[:, 0])
+        state.xi0 = np.where(moved, ev.xi, state.xi0)
+        state.theta0 = np.where(moved, theta_now, state.theta0)
+        state.anchor = np.where(touching, ev.regime, UNANCHORED).astype(np.int8)
+        return lam_t, stick_slip
+
+    # -- history and increment checks -------------------------------------------------------------
     def level_record(self, state):
         """:class:`~solver.result.ContactLevel` of the last augmentation's evaluation."""
         k = len(self.discs)
         ev = state.last
-        if ev is None or self.npoints == 0:
+        if ev is None or self.npairs == 0:
             return empty_level(k)
-        disc = self.point_disc
-        on = ev.active
-        active = np.bincount(disc[on], minlength=k) > 0
-        f = self.point_forces(ev)
-        force = np.column_stack([np.bincount(disc, weights=f[:, i], minlength=k) for i in range(2)])
+        disc = self.pair_disc
+        active = np.bincount(disc[ev.active], minlength=k) > 0
+        vectors = self._pair_vectors(ev, ev.pressure, ev.tau)  # force on the material: -vectors
+        force = np.column_stack([
+            np.bincount(disc, weights=vectors[:, 0] + vectors[:, 2], minlength=k),
+            np.bincount(disc, weights=vectors[:, 1] + vectors[:, 3], minlength=k),
+        ])
         stick = np.where(active, 2, 0).astype(np.int8)
         if self.mu > 0.0:
-            slipping = np.bincount(disc[on & ev.slip], minlength=k) > 0
+            slipping = np.bincount(disc[ev.active & ev.slip], minlength=k) > 0
             stick[active & ~slipping] = 1
         penetration = float(max(0.0, -ev.gap.min(initial=np.inf)))
         return ContactLevel(active, force, penetration, stick)
 
     def disc_gaps(self, u, load_factor):
-        """Smallest exact gap of each disc to the boundary edges of its pairs (mm), (k,)."""
+        """Smallest exact gap of each disc to the edges of its pairs (mm), shape (k,)."""
         x = self.reference + u.reshape(-1, 2)
         discs = self.discs_at(load_factor)
         gaps = np.full(len(self.discs), np.inf)
-        if len(self.pair_edge):
+        if self.npairs:
             e = self.edges[self.pair_edge]
             d = self.pair_disc
-            g = segment_gaps(x[e[:, 0]], x[e[:, 1]], discs[d, :2], discs[d, 2])
-            np.minimum.at(gaps, d, g)
+            np.minimum.at(gaps, d, segment_gaps(x[e[:, 0]], x[e[:, 1]], discs[d, :2], discs[d, 2]))
         return gaps
+
+    def tunnelled(self, u0, u1, lf0, lf1):
+        """Discs whose centre entered the material during an increment, and when they touched.
+
+        The boundary is taken to move linearly from ``u0`` to ``u1`` (and the discs
+        from their place at ``lf0`` to that at ``lf1``). A disc smaller than the motion
+        of one increment could otherwise pass through the boundary unseen: at the end
+        of the increment every gap would be positive again.
+
+        Returns
+        -------
+        ndarray, shape (k,)
+            Per disc, the fraction of the increment at which the line of the crossed
+            edge first came within R of the centre; inf when no centre crossed an edge.
+        """
+        fractions = np.full(len(self.discs), np.inf)
+        if self.npairs == 0:
+            return fractions
+        e = self.edges[self.pair_edge]
+        d = self.pair_disc
+        x0, x1 = self.reference + u0.reshape(-1, 2), self.reference + u1.reshape(-1, 2)
+        c0, c1 = self.discs_at(lf0)[d, :2], self.discs_at(lf1)[d, :2]
+        q0, q1 = x0[e[:, 1]] - x0[e[:, 0]], x1[e[:, 1]] - x1[e[:, 0]]  # edge vectors
+        p0, p1 = c0 - x0[e[:, 0]], c1 - x1[e[:, 0]]  # centre relative to the edge start
+        dq, dp = q1 - q0, p1 - p0
+        # cross(q(t), p(t)) > 0 with the centre on the material (left) side of the edge.
+        a2, a1, a0 = _cross(dq, dp), _cross(q0, dp) + _cross(dq, p0), _cross(q0, p0)
+        t_cross = _first_root(a2, a1, a0)
+        t_eval = np.where(np.isfinite(t_cross), t_cross, 0.0)[:, None]
+        q_t, p_t = q0 + t_eval * dq, p0 + t_eval * dp
+        s = np.einsum("ij,ij->i", p_t, q_t) / np.maximum(np.einsum("ij,ij->i", q_t, q_t), 1e-300)
+        crossed = np.isfinite(t_cross) & (a0 < 0.0) & (s >= 0.0) & (s <= 1.0)
+        if not crossed.any():
+            return fractions
+        # Touching: centre at distance R outside the edge line, cross = -R |q0|.
+        t_touch = _first_root(a2, a1, a0 + self.discs[d, 2] * np.linalg.norm(q0, axis=1))
+        t_touch = np.where(np.isfinite(t_touch) & (t_touch <= t_cross), t_touch, 0.0)
+        np.minimum.at(fractions, d[crossed], t_touch[crossed])
+        return fractions
 
     def outside_bound(self, u):
         """True if a boundary node moved farther than the broad phase assumed."""
         nodes = np.unique(self.edges)
         moved = np.linalg.norm(u.reshape(-1, 2)[nodes], axis=1)
         return bool(np.any(moved > self.bound[nodes]))
-
-
-def _ranges(counts):
-    """0..c-1 for every c in ``counts``, concatenated."""
-    return np.arange(counts.sum()) - np.repeat(np.cumsum(counts) - counts, counts)
 
 
 def empty_level(k):
@@ -622,14 +676,34 @@ def edge_slot_map(layout, edge_dofs):
     rows = np.repeat(np.arange(nfree, dtype=np.int64), np.diff(layout.indptr))
     keys = rows * nfree + layout.indices  # sorted: CSR rows, sorted columns
     local = layout.global_to_free[edge_dofs]  # (ne, 4)
-    r = np.repeat(local, 4, axis=1)
-    c = np.tile(local, (1, 4))
+    r, c = np.repeat(local, 4, axis=1), np.tile(local, (1, 4))
     valid = (r >= 0) & (c >= 0)
     wanted = np.where(valid, r * nfree + c, 0)
-    slots = np.searchsorted(keys, wanted)
-    if np.any(valid & ((slots >= len(keys)) | (keys[np.minimum(slots, len(keys) - 1)] != wanted))):
+    slots = np.minimum(np.searchsorted(keys, wanted), max(len(keys) - 1, 0))
+    if np.any(valid & (keys[slots] != wanted)):
         raise ValueError("a boundary-edge block is missing from the tangent pattern")
     return np.where(valid, slots, -1).astype(np.int64)
+
+
+def _cross(a, b):
+    return a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
+
+
+def _first_root(a2, a1, a0):
+    """Smallest root in [0, 1] of a2 t^2 + a1 t + a0 per row, inf where there is none."""
+    scale = np.abs(a2) + np.abs(a1) + np.abs(a0) + 1e-300
+    quadratic = np.abs(a2) > 1e-12 * scale
+    disc = a1 * a1 - 4.0 * a2 * a0
+    root = np.sqrt(np.maximum(disc, 0.0))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        r1 = np.where(quadratic, (-a1 - root) / (2.0 * a2), -a0 / a1)
+        r2 = np.where(quadratic, (-a1 + root) / (2.0 * a2), np.inf)
+    real = ~quadratic | (disc >= 0.0)
+    best = np.full(len(a0), np.inf)
+    for r in (r1, r2):
+        ok = real & np.isfinite(r) & (r >= 0.0) & (r <= 1.0)
+        best = np.where(ok & (r < best), r, best)
+    return best
 
 
 def contact_term(scene, continuum, discs, f_ext, motion=None):
@@ -643,7 +717,7 @@ def contact_term(scene, continuum, discs, f_ext, motion=None):
     discs : ndarray, shape (k, 3)
         Every disc (scene obstacles, then the design's): x, y, radius (mm).
     f_ext : ndarray, shape (ndof,)
-        Unused by the geometric broad phase; kept for the analysis interface.
+        Not needed by the geometric broad phase (kept for the analysis interface).
     motion : DiscMotion, optional
         Prescribed disc translation with the load factor.
 
@@ -654,28 +728,28 @@ def contact_term(scene, continuum, discs, f_ext, motion=None):
         infeasible.
     reason : str
         "disc penetrates material at rest: ..." when a disc overlaps the material
-        before load (the design is then infeasible), else "".
+        before load (the design is infeasible), else "".
     """
-    del f_ext  # the bound is geometric (see docs/contact.md, "Broad phase")
+    del f_ext  # the bound is geometric (docs/contact.md, "Broad phase")
     t0 = time.perf_counter()
     settings = scene.contact
     discs = np.asarray(discs, dtype=float).reshape(-1, 3)
     delta = settings.penetration_tol * scene.cell_radius
     edges = boundary_edges(continuum.cells)
-    # A disc no larger than the penetration tolerance cannot be resolved: ignored.
+    # A disc no larger than the penetration tolerance cannot be told from no disc.
     simulated = discs[:, 2] > delta
-    reason = rest_penetration(continuum.nodes, edges, discs[simulated], delta, np.flatnonzero(simulated))
+    labels = np.flatnonzero(simulated)
+    reason = rest_penetration(continuum.nodes, edges, discs[simulated], delta, labels)
     if reason:
         return None, reason
-    prune = PRUNE or scene.effects.contact == "on"
     bound = displacement_bound(continuum.nodes, continuum.cells, continuum.fixed)
-    if not prune:
+    if not PRUNE:
         bound = np.full(len(continuum.nodes), np.inf)
     extent = motion.extent if motion is not None else np.zeros(len(discs))
-    pair_edge, pair_disc = _reachable_pairs(
+    pairs = reachable_pairs(
         continuum.nodes, edges, discs, simulated, bound, settings.reach_margin * scene.cell_radius, extent
     )
-    if len(pair_edge) == 0 and scene.effects.contact == "auto" and PRUNE:
+    if len(pairs[0]) == 0 and scene.effects.contact == "auto" and PRUNE:
         return None, ""
     term = ContactTerm(
         reference=continuum.nodes, edges=edges, discs=discs, simulated=simulated,
@@ -683,117 +757,125 @@ def contact_term(scene, continuum, discs, f_ext, motion=None):
         bound=bound, delta=delta, eps_t_factor=settings.tangential_penalty,
         mu=float(scene.effects.friction), settings=settings, motion=motion,
     )
-    term.set_pairs(pair_edge, pair_disc)
+    term.set_pairs(*pairs)
     term.setup_time = time.perf_counter() - t0
     return term, ""
 
 
-def _reachable_pairs(nodes, edges, discs, simulated, bound, margin, extent):
-    """(edge, disc) pairs whose reference gap is within the edge's displacement bound."""
-    ne = len(edges)
-    disc_ids = np.flatnonzero(simulated)
-    if ne == 0 or len(disc_ids) == 0:
-        return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
-    e_idx = np.tile(np.arange(ne), len(disc_ids))
-    d_idx = np.repeat(disc_ids, ne)
-    gaps = segment_gaps(nodes[edges[e_idx, 0]], nodes[edges[e_idx, 1]], discs[d_idx, :2], discs[d_idx, 2])
-    reach = np.maximum(bound[edges[e_idx, 0]], bound[edges[e_idx, 1]]) + margin + extent[d_idx]
-    keep = gaps <= reach
-    order = np.lexsort((e_idx[keep], d_idx[keep]))  # disc-major: each disc's pairs together
-    return e_idx[keep][order], d_idx[keep][order]
+# -- NumPy twins of the kernels ------------------------------------------------------------------
 
 
-# -- NumPy twins of the kernels ---------------------------------------------------------
+def _closest_numpy(a, b, c):
+    """Closest-point parameter (m,) and regime (m,) of segments a -> b to points c."""
+    e = b - a
+    length2 = np.einsum("ij,ij->i", e, e)
+    t = np.einsum("ij,ij->i", c - a, e) / np.where(length2 > 0.0, length2, 1.0)
+    t = np.where(length2 > 0.0, t, 0.0)
+    regime = np.where(t >= 1.0, OWNED_BY_NEXT, np.where(t <= 0.0, VERTEX, INTERIOR)).astype(np.int8)
+    return np.clip(t, 0.0, 1.0), regime
 
 
 def normal_contact_numpy(
-    x, discs, edges, edge_dofs, edge_slots, pair_edge, pair_disc, pair_start, pair_eps,
-    xi, w, lam, mode, force, data, gap, pressure, normal, dist, active, seg_gap,
+    x, discs, edges, edge_dofs, edge_slots, pair_edge, pair_disc, pair_eps, w, lam, mode,
+    force, data, gap, pressure, normal, dist, xi, regime, active,
 ):
     """Readable NumPy twin of :func:`solver._contact_kernels.normal_contact` (same outputs)."""
-    counts = np.diff(pair_start)
-    pair = np.repeat(np.arange(len(pair_edge)), counts)
-    e = pair_edge[pair]
-    d = pair_disc[pair]
-    eps = pair_eps[pair]
-    a, b = x[edges[:, 0]], x[edges[:, 1]]
-    seg_gap[:] = segment_gaps(a[pair_edge], b[pair_edge], discs[pair_disc, :2], discs[pair_disc, 2])
-    lam_max = np.zeros(len(pair_edge))
-    np.maximum.at(lam_max, pair, lam)
-    forced = np.zeros(len(pair_edge), dtype=bool)
-    np.logical_or.at(forced, pair, mode == FROZEN_ON)
-    skipped = (~forced & (pair_eps * seg_gap >= lam_max))[pair]
-    edge_vec = b[e] - a[e]
-    length = np.linalg.norm(edge_vec, axis=1)
-    length = np.where(length > 0.0, length, 1.0)
-    fallback = -np.column_stack([edge_vec[:, 1], -edge_vec[:, 0]]) / length[:, None]
-    r_vec = a[e] + xi[:, None] * edge_vec - discs[d, :2]
+    a, b = x[edges[pair_edge, 0]], x[edges[pair_edge, 1]]
+    c, radius = discs[pair_disc, :2], discs[pair_disc, 2]
+    t, where = _closest_numpy(a, b, c)
+    e = b - a
+    length = np.linalg.norm(e, axis=1)
+    unit = np.where(length[:, None] > 0.0, e / np.where(length > 0.0, length, 1.0)[:, None], [1.0, 0.0])
+    r_vec = a + t[:, None] * e - c
     r = np.linalg.norm(r_vec, axis=1)
-    radius = discs[d, 2]
-    ok = r > 1e-14 * (radius + length)
-    n = np.where(ok[:, None], r_vec / np.where(ok, r, 1.0)[:, None], fallback)
+    tiny = 1e-14 * (radius + length)
+    fallback = np.column_stack([-unit[:, 1], unit[:, 0]])  # minus the outward normal
+    n = np.where((r > tiny)[:, None], r_vec / np.where(r > tiny, r, 1.0)[:, None], fallback)
     g = r - radius
-    trial = lam - eps * g
-    on = np.where(mode == FREE, trial > 0.0, mode == FROZEN_ON) & ~skipped
-    gap[:] = np.where(skipped, seg_gap[pair], g)
-    dist[:] = np.where(skipped, 0.0, r)
-    normal[:] = np.where(skipped[:, None], 0.0, n)
-    active[:] = on
+    trial = lam - pair_eps * g
+    on = np.where(mode == FREE, trial > 0.0, mode == FROZEN_ON) & (where != OWNED_BY_NEXT)
     p = np.where(on, trial, 0.0)
-    pressure[:] = p
-    energy = np.sum(w * (p * p - lam * lam) / (2.0 * eps))
-    f_point = -(w * p)[:, None] * n
-    soft = p / np.maximum(r, 1e-14 * (radius + length))
-    nn = np.einsum("ki,kj->kij", n, n)
-    k_point = w[:, None, None] * (eps[:, None, None] * nn - soft[:, None, None] * (np.eye(2) - nn))
-    k_point[~on] = 0.0
-    _scatter_numpy(f_point, k_point, xi, edge_dofs[e], edge_slots[e], force, data)
+    gap[:], dist[:], xi[:], regime[:], active[:], pressure[:] = g, r, t, where, on, p
+    normal[:] = n
+    energy = np.sum(w * (p * p - lam * lam) / (2.0 * pair_eps))
+    shape = np.column_stack([1.0 - t, t])  # (m, 2)
+    nq = (shape[:, :, None] * n[:, None, :]).reshape(-1, 4)  # dg/dz
+    f4 = -(w * p)[:, None] * nq
+    k44 = (w * pair_eps)[:, None, None] * np.einsum("mi,mj->mij", nq, nq)
+    rr = np.maximum(r, tiny)
+    nn = np.einsum("mi,mj->mij", n, n)
+    vertex = np.zeros((len(t), 4, 4))
+    vertex[:, :2, :2] = (np.eye(2) - nn) / rr[:, None, None]
+    A = (shape[:, :, None] * unit[:, None, :]).reshape(-1, 4)
+    Ne = np.column_stack([-n, n])
+    line = -(np.einsum("mi,mj->mij", A, Ne) + np.einsum("mi,mj->mij", Ne, A)) / length[:, None, None]
+    line -= (r / length**2)[:, None, None] * np.einsum("mi,mj->mij", Ne, Ne)
+    hessian = np.where((where == VERTEX)[:, None, None], vertex, line)
+    k44 -= (w * p)[:, None, None] * hessian
+    f4[~on], k44[~on] = 0.0, 0.0
+    _scatter_numpy(f4, k44, edge_dofs[pair_edge], edge_slots[pair_edge], force, data)
     return energy
 
 
 def friction_contact_numpy(
-    discs, edges, edge_dofs, edge_slots, pair_edge, pair_disc, pair_start, pair_eps,
-    xi, w, active, pressure, normal, dist, lam_t, theta0, anchored, fmode, mu, eps_t_factor,
-    force, data, tau, trial, slip, theta,
+    x, discs, edges, edge_dofs, edge_slots, pair_edge, pair_disc, pair_eps, w,
+    active, pressure, normal, dist, xi, regime, gap,
+    lam_t, xi0, theta0, anchor, fmode, mu, eps_t_factor,
+    force, data, tau, trial, slip, theta, grad,
 ):
     """Readable NumPy twin of :func:`solver._contact_kernels.friction_contact` (same outputs)."""
-    pair = np.repeat(np.arange(len(pair_edge)), np.diff(pair_start))
-    e = pair_edge[pair]
-    radius = discs[pair_disc[pair], 2]
-    eps = pair_eps[pair]
-    eps_t = eps_t_factor * eps
-    on = active & anchored
+    on = active & (anchor == regime)
+    radius = discs[pair_disc, 2]
+    eps = pair_eps
+    e = x[edges[pair_edge, 1]] - x[edges[pair_edge, 0]]
+    length = np.linalg.norm(e, axis=1)
+    unit = e / length[:, None]
     n = normal
-    t = np.column_stack([-n[:, 1], n[:, 0]])
-    r = np.maximum(dist, 1e-14 * (radius + 1.0))
+    tvec = np.column_stack([-n[:, 1], n[:, 0]])
+    r = np.maximum(dist, 1e-14 * (radius + length))
     th = np.arctan2(n[:, 1], n[:, 0])
     dth = th - theta0
     dth -= 2.0 * np.pi * np.floor((dth + np.pi) / (2.0 * np.pi))
-    tr = lam_t + eps_t * radius * dth
+    shape = np.column_stack([1.0 - xi, xi])
+    nq = (shape[:, :, None] * n[:, None, :]).reshape(-1, 4)
+    vertex = regime == VERTEX
+    sigma = np.where(np.einsum("mi,mi->m", tvec, unit) >= 0.0, 1.0, -1.0)
+    shift = np.where(vertex, 0.0, xi - xi0)
+    A = (shape[:, :, None] * unit[:, None, :]).reshape(-1, 4)
+    Ne, Ee = np.column_stack([-n, n]), np.column_stack([-unit, unit])
+    G_line = sigma[:, None] * (A + (gap / length)[:, None] * Ne - shift[:, None] * Ee)
+    G_vertex = np.column_stack([(radius / r)[:, None] * tvec, np.zeros((len(xi), 2))])
+    G = np.where(vertex[:, None], G_vertex, G_line)
+    gt = radius * dth - np.where(vertex, 0.0, sigma * length * shift)
+    tr = lam_t + eps_t_factor * eps * gt
     limit = mu * np.maximum(pressure, 0.0)
     slipping = np.where(fmode == FREE, np.abs(tr) > limit, fmode == FROZEN_OFF) & on
     s = np.where(tr >= 0.0, 1.0, -1.0)
     value = np.where(slipping, s * limit, tr)
-    G = (radius / r)[:, None] * t  # d g_T / dx
     coef = np.where(pressure > 0.0, -s * mu * eps, 0.0)
-    dtau = np.where(slipping[:, None], coef[:, None] * n, eps_t[:, None] * G)
-    H = (-radius / (r * r))[:, None, None] * (np.einsum("ki,kj->kij", n, t) + np.einsum("ki,kj->kij", t, n))
-    k_point = w[:, None, None] * (np.einsum("ki,kj->kij", G, dtau) + value[:, None, None] * H)
-    f_point = (w * value)[:, None] * G
-    f_point[~on] = 0.0
-    k_point[~on] = 0.0
-    tau[:] = np.where(on, value, 0.0)
-    trial[:] = np.where(on, tr, 0.0)
-    theta[:] = np.where(on, th, 0.0)
+    dtau = np.where(slipping[:, None], coef[:, None] * nq, (eps_t_factor * eps)[:, None] * G)
+    h_vertex = np.zeros((len(xi), 4, 4))
+    h_vertex[:, :2, :2] = (-radius / r**2)[:, None, None] * (
+        np.einsum("mi,mj->mij", n, tvec) + np.einsum("mi,mj->mij", tvec, n)
+    )
+    outer = lambda p, q: np.einsum("mi,mj->mij", p, q) + np.einsum("mi,mj->mij", q, p)  # noqa: E731
+    h_line = (sigma / length)[:, None, None] * (
+        outer(nq, Ne) - (gap / length)[:, None, None] * outer(Ne, Ee)
+        - shift[:, None, None] * np.einsum("mi,mj->mij", Ne, Ne)
+    )
+    hessian = np.where(vertex[:, None, None], h_vertex, h_line)
+    k44 = w[:, None, None] * (np.einsum("mi,mj->mij", G, dtau) + value[:, None, None] * hessian)
+    f4 = (w * value)[:, None] * G
+    f4[~on], k44[~on] = 0.0, 0.0
+    tau[:], trial[:], theta[:] = np.where(on, value, 0.0), np.where(on, tr, 0.0), np.where(on, th, 0.0)
     slip[:] = slipping
-    _scatter_numpy(f_point, k_point, xi, edge_dofs[e], edge_slots[e], force, data)
+    grad[:] = np.where(on[:, None], G, 0.0)
+    _scatter_numpy(f4, k44, edge_dofs[pair_edge], edge_slots[pair_edge], force, data)
 
 
-def _scatter_numpy(f_point, k_point, xi, dofs, slots, force, data):
-    """NumPy twin of the kernels' per-point scatter: (n, 2) forces, (n, 2, 2) tangents."""
-    shape = np.column_stack([1.0 - xi, xi])  # (n, 2)
-    f_nodes = shape[:, :, None] * f_point[:, None, :]  # (n, 2 nodes, 2)
-    np.add.at(force, dofs.ravel(), f_nodes.reshape(-1))
-    block = np.einsum("ka,kb,kij->kaibj", shape, shape, k_point).reshape(len(xi), 16)
+def _scatter_numpy(f4, k44, dofs, slots, force, data):
+    """NumPy twin of the kernels' scatter: (m, 4) forces and (m, 4, 4) tangents."""
+    np.add.at(force, dofs.ravel(), f4.ravel())
+    flat = k44.reshape(len(f4), 16)
     valid = slots >= 0
-    np.add.at(data, slots[valid], block[valid])
+    np.add.at(data, slots[valid], flat[valid])

@@ -19,7 +19,7 @@ smoothing: {passes: 10, remove_unaffected_cells: true}
 effects:   {geometric_nonlinearity: true, contact: auto, friction: 0.0}
 fidelity:  {quadrature: 3, gradient_correction: true, load_steps: 20}
 design_space:
-  masks: [10, 8]
+  grid: [10, 8]
   radius: [0.1, 6.0]
-  disc_factor: [0.0, 0.5]
+  factor: [0.0, 0.5]
   load: [-2000.0, 2000.0]

@@ -15,7 +15,7 @@ smoothing: {passes: 10, remove_unaffected_cells: true}
 effects:   {geometric_nonlinearity: true, contact: auto, friction: 0.0}
 fidelity:  {quadrature: 3, gradient_correction: true, load_steps: 10}
 design_space:
-  masks: [4, 3]
+  grid: [4, 3]
   radius: [0.1, 3.0]
-  disc_factor: [0.0, 0.5]
+  factor: [0.0, 0.5]
   load: [-500.0, 500.0]

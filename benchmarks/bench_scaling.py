@@ -1,0 +1,190 @@
+"""Scaling of the campaign service with the synthetic evaluator.
+
+Three measurements (numbers go to docs/scaling.md):
+
+1. ``throughput``: evaluations per second of ``--serial`` and of
+   ``mpirun -n 2`` (master evaluates in a thread beside a worker rank) for
+   CPU-bound 0.1 s evaluations. The issue asks for -n 2 >= 1.8 x serial.
+2. ``overhead``: the master's CPU time per evaluation at ``-n 2 ... 8``,
+   master not evaluating, sleeping workers (so ranks can be oversubscribed on
+   a small machine without the workers competing for cores). From it: the
+   rank count at which one master saturates with 0.1 s evaluations,
+   N_sat ~ 0.1 s / (master CPU per evaluation).
+3. ``store``: time of one atomic checkpoint (rewrite of the whole store) for
+   growing numbers of logged evaluations.
+
+Usage::
+
+    python benchmarks/bench_scaling.py              # all three, a few minutes
+    python benchmarks/bench_scaling.py throughput --evals 160
+    python benchmarks/bench_scaling.py overhead --ranks 2 4 8
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+TARGETS = ["kink1_mid_45.yaml", "kink1_late_60.yaml", "kink2_hook.yaml", "kink2_jog.yaml"]
+
+
+def write_config(directory, name, chains, steps, cost, work, master_evaluates="auto", jitter=0.0, prefetch="auto"):
+    """A synthetic campaign of ``chains`` chains (targets x replicas) on the small scene."""
+    import yaml
+
+    targets = TARGETS[: min(chains, len(TARGETS))]
+    data = {
+        "version": 1, "name": name, "seed": 1, "evaluator": "synthetic",
+        "output": os.path.join(directory, f"{name}.h5"),
+        "chains": {"scenes": [os.path.join(ROOT, "configs", "scenes", "small.yaml")],
+                   "targets": [os.path.join(ROOT, "configs", "targets", t) for t in targets],
+                   "replicas": max(1, chains // len(targets))},
+        "stopping": {"steps": steps},
+        "synthetic": {"cost_s": cost, "jitter": jitter, "work": work},
+        "parallel": {"master_evaluates": master_evaluates, "prefetch": prefetch},
+        "store": {"checkpoint_interval_s": 30.0},
+        "progress": {"mode": "quiet"},
+    }
+    path = os.path.join(directory, f"{name}.yaml")
+    with open(path, "w") as fh:
+        yaml.safe_dump(data, fh)
+    return path, data["output"]
+
+
+def run(cmd, timeout=1800):
+    t0 = time.perf_counter()
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)
+    if proc.returncode != 0:
+        raise RuntimeError(f"{' '.join(cmd)} failed:\n{proc.stderr}")
+    return time.perf_counter() - t0
+
+
+def last_run(store):
+    sys.path.insert(0, ROOT)
+    from campaign.store import HDF5Store
+
+    return HDF5Store(store).read().meta["runs"][-1]
+
+
+def throughput(evals, cost=0.1, prefetch="auto"):
+    """Serial vs mpirun -n 2, CPU-bound evaluations of ``cost`` seconds."""
+    out = {}
+    with tempfile.TemporaryDirectory() as d:
+        chains = 4
+        steps = max(2, evals // chains)
+        cfg, store = write_config(d, "tp", chains, steps, cost, "spin", prefetch=prefetch)
+        for label, cmd in (("serial", ["ccm-campaign", cfg, "--serial", "--overwrite"]),
+                           ("mpi -n 2", ["mpirun", "-n", "2", "ccm-campaign", cfg, "--overwrite"])):
+            wall = run(cmd)
+            r = last_run(store)
+            out[label] = {"evaluations": r["evaluations"], "run_s": r["wall_s"], "command_s": wall,
+                          "evals_per_s": r["evaluations"] / r["wall_s"]}
+    out["ratio"] = out["mpi -n 2"]["evals_per_s"] / out["serial"]["evals_per_s"]
+    out["ratio_including_startup"] = out["serial"]["command_s"] / out["mpi -n 2"]["command_s"]
+    return out
+
+
+def overhead(ranks, cost=0.01, evals_per_worker=150):
+    """Master CPU time per evaluation at each rank count (master not evaluating)."""
+    rows = []
+    with tempfile.TemporaryDirectory() as d:
+        for n in ranks:
+            workers = n - 1
+            chains = max(4, 2 * workers)
+            steps = max(2, evals_per_worker * workers // chains)
+            cfg, store = write_config(d, f"oh{n}", chains, steps, cost, "sleep", master_evaluates=False)
+            run(["mpirun", "-n", str(n), "ccm-campaign", cfg, "--overwrite"])
+            r = last_run(store)
+            per_eval = r["master_cpu_s"] / r["evaluations"]
+            ideal = workers / cost
+            rows.append({
+                "ranks": n, "workers": workers, "evaluations": r["evaluations"],
+                "evals_per_s": r["evaluations"] / r["wall_s"], "ideal_evals_per_s": ideal,
+                "efficiency": r["evaluations"] / r["wall_s"] / ideal,
+                "master_cpu_per_eval_ms": 1e3 * per_eval,
+                "saturation_ranks_at_0.1s": 1 + 0.1 / per_eval,
+            })
+    return rows
+
+
+def store_writes(sizes=(10_000, 100_000, 1_000_000)):
+    """Seconds per checkpoint for a store with ``n`` logged evaluations (8 chains)."""
+    sys.path.insert(0, ROOT)
+    import numpy as np
+
+    from campaign.store import CampaignState, ChainRecord, HDF5Store
+
+    rows = []
+    with tempfile.TemporaryDirectory() as d:
+        for n in sizes:
+            state = CampaignState({"status": "running"}, {"scenes": [], "targets": [], "files": {}}, [])
+            steps = n // 8
+            for c in range(8):
+                rec = ChainRecord(c, 0, 0, c, steps)
+                rec.history = {
+                    "step": list(range(steps)), "status": ["converged"] * steps,
+                    "objective": [1.0 / (i + 1) for i in range(steps)],
+                    "accepted": [i % 20 == 0 for i in range(steps)], "epoch": [0] * steps,
+                    **{k: [1.0] * steps for k in ("current_objective", "best_objective", "wall_time",
+                                                  "terms.total", "current.total", "best.total")},
+                    "n_converged": list(range(1, steps + 1)),
+                }
+                rec.accepted = [{"step": i, "objective": 1.0, "load": 1.0, "masks": np.ones((80, 5)),
+                                 "path": np.ones((21, 2))} for i in range(0, steps, 20)]
+                state.chains.append(rec)
+            log = state.evaluations.columns
+            for name, value in (("eval_id", 0), ("chain", 0), ("step", 0), ("status", "converged"),
+                                ("objective", 1.0), ("used", True), ("detail", False), ("worker", 1),
+                                ("t_submit", 0.0), ("t_start", 0.0), ("t_end", 0.0), ("message", "")):
+                log[name] = [value] * n
+            store = HDF5Store(os.path.join(d, f"s{n}.h5"))
+            t0 = time.perf_counter()
+            store.write(state)
+            rows.append({"evaluations": n, "write_s": time.perf_counter() - t0,
+                         "size_mb": os.path.getsize(store.path) / 1e6})
+    return rows
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("what", nargs="*", default=["throughput", "overhead", "store"])
+    p.add_argument("--evals", type=int, default=160, help="evaluations of the throughput runs")
+    p.add_argument("--prefetch", type=lambda v: v if v == "auto" else int(v), default="auto",
+                   help="parallel.prefetch of the throughput runs (auto or N)")
+    p.add_argument("--ranks", type=int, nargs="+", default=[2, 3, 4, 5, 6, 8])
+    p.add_argument("--json", action="store_true", help="print raw results as JSON")
+    args = p.parse_args(argv)
+    if shutil.which("mpirun") is None:
+        sys.exit("mpirun not found (pip install mpich)")
+    results = {}
+    if "throughput" in args.what:
+        results["throughput"] = throughput(args.evals, prefetch=args.prefetch)
+        t = results["throughput"]
+        print(f"throughput, 0.1 s CPU-bound evaluations: serial {t['serial']['evals_per_s']:.2f}/s, "
+              f"-n 2 {t['mpi -n 2']['evals_per_s']:.2f}/s, ratio {t['ratio']:.2f} "
+              f"(whole commands incl. startup: {t['ratio_including_startup']:.2f})", flush=True)
+    if "overhead" in args.what:
+        results["overhead"] = overhead(args.ranks)
+        print("ranks  workers  evals/s  ideal  efficiency  master CPU/eval (ms)  saturation ranks @0.1 s")
+        for r in results["overhead"]:
+            print(f"{r['ranks']:5d}  {r['workers']:7d}  {r['evals_per_s']:7.1f}  {r['ideal_evals_per_s']:5.0f}  "
+                  f"{r['efficiency']:10.2f}  {r['master_cpu_per_eval_ms']:20.3f}  {r['saturation_ranks_at_0.1s']:10.0f}",
+                  flush=True)
+    if "store" in args.what:
+        results["store"] = store_writes()
+        for r in results["store"]:
+            print(f"checkpoint of {r['evaluations']:>9,d} evaluations: {r['write_s']:.2f} s, {r['size_mb']:.1f} MB",
+                  flush=True)
+    if args.json:
+        print(json.dumps(results, indent=2))
+
+
+if __name__ == "__main__":
+    main()

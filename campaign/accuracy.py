@@ -1,0 +1,664 @@
+"""Accuracy-cost study: what each fidelity setting costs in time and in error.
+
+The study (``ccm-campaign accuracy``, ``docs/accuracy.md``) analyses a fixed,
+seeded set of designs (:func:`study_designs`: parents from several random
+families, some with active contact, each with one mutant, as a hill climber would
+compare them) at many settings (:func:`sweep_settings`) and compares each with a
+converged reference (:data:`REFERENCE`):
+
+* **path error** of a design: the largest distance between the output-port
+  displacement path and the reference's, at the same load factors (the reference
+  interpolated linearly in the load factor), over the reference path's length;
+* **objective error**: |f - f_ref| / |f_ref| of the campaign objective
+  (:func:`campaign.objective.score_result`) against every target of
+  ``configs/targets``;
+* **ranking**: Kendall tau-b between the objectives of all designs and the
+  reference's (per target, then averaged), and **pair agreement**: the share of
+  (parent, mutant, target) triples in which the better of the two stays the better,
+  the comparison a hill climber makes at every step. A failed analysis (any status
+  but converged) counts as the worst objective, as the climber rejects it;
+* **time** per analysis: median and p90 over the designs of ``timings["total"]``.
+
+Mesh resolution (the same physical region with k times finer cells) and the
+number of smoothing passes change the model, not only its discretisation: they
+are measured against their own references and kept off the Pareto front.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+#: Fidelity presets, chosen from the Pareto front of ``ccm-campaign accuracy`` on the
+#: paper scene (docs/accuracy.md lists the measured error and time of each).
+PRESETS = {
+    "draft": {"quadrature": 1, "gradient_correction": True, "load_steps": 10, "residual_tol": 1e-6,
+              "max_newton_iterations": 25},
+    "standard": {"quadrature": 3, "gradient_correction": True, "load_steps": 20, "residual_tol": 1e-9,
+                 "max_newton_iterations": 25},
+    "paper": {"quadrature": 12, "gradient_correction": True, "load_steps": 40, "residual_tol": 1e-9,
+              "max_newton_iterations": 25},
+}
+#: The preset the measurements justify as the scene default.
+DEFAULT_PRESET = "standard"
+
+#: Scene changes of the converged reference of the numerical settings.
+REFERENCE = {
+    "fidelity": {"quadrature": 25, "gradient_correction": True, "load_steps": 80, "residual_tol": 1e-12,
+                 "max_newton_iterations": 50},
+    "contact": {"penetration_tol": 1e-5, "multiplier_tol": 1e-4, "max_augmentations": 100, "onset_tol": 0.01},
+    "limits": {"max_increments": 20_000},
+}
+#: Preset rules: the fastest numerical setting with no failure whose p90 path error,
+#: mean Kendall tau and pair agreement meet these bounds.
+PRESET_RULES = {
+    "draft": {"path_error_p90": 5e-2, "kendall_tau": 0.85, "pair_agreement": 0.90},
+    "standard": {"path_error_p90": 1e-2, "kendall_tau": 0.95, "pair_agreement": 0.98},
+    "paper": {"path_error_p90": 1e-3, "kendall_tau": 0.99, "pair_agreement": 1.0},
+}
+#: Groups whose settings change the model (own reference, not on the Pareto front).
+MODEL_GROUPS = ("smoothing", "mesh")
+#: Groups that are not candidates for the front and the presets.
+EXCLUDED_GROUPS = MODEL_GROUPS + ("reference",)
+#: An analysis of the study gets this wall-clock budget (s).
+STUDY_DEADLINE = 600.0
+#: Paths shorter than this (mm) have no meaningful relative error.
+MIN_PATH_LENGTH = 1e-9
+
+
+@dataclass(frozen=True)
+class Setting:
+    """One point of the study: scene changes (``Scene.with_changes`` keywords)."""
+
+    group: str
+    label: str
+    changes: dict = field(default_factory=dict, hash=False)
+
+    def scene(self, base):
+        return base.with_changes(**self.changes) if self.changes else base
+
+
+@dataclass
+class Run:
+    """Results of one setting on every design: per design a dict of what the metrics need."""
+
+    setting: Setting
+    outcomes: list
+
+
+# -- presets -----------------------------------------------------------------------
+
+
+def preset(name):
+    """A copy of the fidelity keys of preset ``name`` (``draft``, ``standard``, ``paper``)."""
+    if name not in PRESETS:
+        raise KeyError(f"unknown fidelity preset {name!r} (one of {', '.join(PRESETS)})")
+    return dict(PRESETS[name])
+
+
+def with_preset(scene, name):
+    """``scene`` with the fidelity section of preset ``name``."""
+    return scene.with_changes(fidelity=preset(name))
+
+
+# -- the designs ---------------------------------------------------------------------
+
+
+def study_designs(scene, space, seed=2016, parents=(4, 4, 4), mutants_per_parent=1, max_draws=3000,
+                  progress=None):
+    """The study's designs: parents of three families, each with its mutants.
+
+    Parameters
+    ----------
+    scene : Scene
+    space : DesignSpace
+    seed : int
+    parents : tuple of int
+        Parents from the ``mutation``, ``sparse`` and ``discs`` families; the
+        ``discs`` parents must touch a disc.
+    mutants_per_parent : int
+        Single mutations of each parent that also converge.
+    progress : callable, optional
+        ``progress(message)``.
+
+    Returns
+    -------
+    designs : list of Design
+    labels : list of str
+    pairs : list of (int, int)
+        (parent index, mutant index) into ``designs``.
+    """
+    from solver import analyze
+
+    from .random_designs import feasible_samples, mutants
+
+    def moving(result):
+        return result.ok and _length(result.path - result.path[0]) > MIN_PATH_LENGTH
+
+    def touching(result):
+        return moving(result) and any(np.any(lvl.active) for lvl in result.contact)
+
+    designs, labels, pairs = [], [], []
+    for kind, count, accept in zip(("mutation", "sparse", "discs"), parents, (moving, moving, touching)):
+        if count == 0:
+            continue
+        found = feasible_samples(scene, space, count, seed, (kind,), accept, max_draws)
+        if progress:
+            progress(f"{len(found)} {kind} parents")
+        for sample, _ in found:
+            children = [c for c in mutants(space, sample.design, seed + sample.index, 10)
+                        if moving(analyze(scene, c, deadline=30.0))][:mutants_per_parent]
+            designs.append(sample.design)
+            labels.append(sample.label)
+            parent = len(designs) - 1
+            for j, child in enumerate(children):
+                designs.append(child)
+                labels.append(f"{sample.label}.m{j}")
+                pairs.append((parent, len(designs) - 1))
+    return designs, labels, pairs
+
+
+# -- the settings --------------------------------------------------------------------
+
+
+def sweep_settings(scene, quick=False):
+    """The settings of the study around ``scene``'s own fidelity.
+
+    One-factor sweeps: points per sub-triangle with and without the gradient
+    correction, load steps, Newton tolerance, contact tolerance and penalty,
+    smoothing passes; then a grid of the three cheapest-to-trade keys
+    (quadrature, load steps, Newton tolerance) for the Pareto front. ``quick``
+    keeps a handful (tests).
+    """
+    f = scene.fidelity
+    if quick:
+        return [
+            Setting("quadrature", "q1", {"fidelity": {"quadrature": 1}}),
+            Setting("quadrature", f"q{f.quadrature}", {}),
+            Setting("load_steps", "n5", {"fidelity": {"load_steps": 5}}),
+        ]
+    out = []
+    for q in (1, 3, 6, 7, 12, 25):
+        for corrected in (True, False):
+            out.append(Setting("quadrature", f"q{q}{'' if corrected else ' plain'}",
+                               {"fidelity": {"quadrature": q, "gradient_correction": corrected}}))
+    for n in (5, 10, 20, 40, 80):
+        out.append(Setting("load_steps", f"n{n}", {"fidelity": {"load_steps": n}}))
+    for tol in (1e-4, 1e-6, 1e-8, 1e-9, 1e-10, 1e-12):
+        out.append(Setting("newton", f"tol {tol:g}", {"fidelity": {"residual_tol": tol}}))
+    for tol in (1e-2, 3e-3, 1e-3, 1e-4):
+        out.append(Setting("contact", f"pen.tol {tol:g}", {"contact": {"penetration_tol": tol}}))
+    for penalty in (1.0, 10.0, 100.0):
+        out.append(Setting("contact", f"penalty {penalty:g}", {"contact": {"penalty": penalty}}))
+    for passes in (0, 2, 5, 10, 20):
+        out.append(Setting("smoothing", f"passes {passes}", {"smoothing": {"passes": passes}}))
+    for q, corrected in ((1, True), (3, True), (6, True), (12, True), (25, False)):
+        for n in (5, 10, 20, 40):
+            for tol in (1e-6, 1e-9):
+                out.append(Setting("grid", f"q{q}{'' if corrected else ' plain'} n{n} tol {tol:g}", {
+                    "fidelity": {"quadrature": q, "gradient_correction": corrected, "load_steps": n,
+                                 "residual_tol": tol}}))
+    return out
+
+
+def mesh_settings(scene, levels=(1, 2, 3)):
+    """The same physical region with ``k`` times finer cells, for k in ``levels``.
+
+    ``remove_unaffected_cells`` is off (with it the members are 1-2 cells wide at
+    every resolution, so refining would change the topology, not resolve it) and
+    the passes grow as k, so that the smoothed band keeps about its physical width
+    (k^2 passes, which would keep the diffusion length sqrt(passes) h, leave
+    degenerate cells at k = 3 on the paper scene).
+    """
+    out = []
+    for k in levels:
+        out.append(Setting("mesh", f"{k}x cells", {
+            "cells_x": scene.cells_x * k, "cells_y": scene.cells_y * k, "cell_radius": scene.cell_radius / k,
+            "smoothing": {"passes": scene.smoothing.passes * k, "remove_unaffected_cells": False}}))
+    return out
+
+
+# -- running -------------------------------------------------------------------------
+
+
+def run_setting(scene, setting, designs, deadline=STUDY_DEADLINE):
+    """Analyse every design at ``setting``; returns a :class:`Run`."""
+    from solver import analyze
+
+    local = setting.scene(scene)
+    outcomes = []
+    for design in designs:
+        result = analyze(local, design, deadline=deadline)
+        outcomes.append({
+            "status": result.status.value,
+            "path": np.array(result.path),
+            "load_factors": np.array(result.load_factors),
+            "volume_fraction": float(result.volume_fraction),
+            "seconds": float(result.timings.get("total", math.nan)),
+            "newton_iterations": int(result.newton_iterations),
+            "touched": any(bool(np.any(lvl.active)) for lvl in result.contact),
+        })
+    return Run(setting, outcomes)
+
+
+# -- metrics -------------------------------------------------------------------------
+
+
+def _length(path):
+    path = np.asarray(path, dtype=float).reshape(-1, 2)
+    return float(np.sum(np.linalg.norm(np.diff(path, axis=0), axis=1)))
+
+
+def path_error(path, factors, ref_path, ref_factors):
+    """Largest distance between two displacement paths at the same load factors, over
+    the reference length (-). Both paths are taken relative to their first point.
+
+    Parameters
+    ----------
+    path, ref_path : ndarray, shape (n+1, 2), (m+1, 2)
+        Output-port positions (mm).
+    factors, ref_factors : ndarray, shape (n+1,), (m+1,)
+        Their load factors; the reference is interpolated linearly at ``factors``.
+    """
+    u = np.asarray(path, dtype=float) - path[0]  # (n+1, 2)
+    v = np.asarray(ref_path, dtype=float) - ref_path[0]  # (m+1, 2)
+    at = np.column_stack([np.interp(factors, ref_factors, v[:, k]) for k in range(2)])
+    return float(np.max(np.linalg.norm(u - at, axis=1)) / max(_length(v), MIN_PATH_LENGTH))
+
+
+def objectives(run, targets, weights=None):
+    """Objective of every design against every target: array (designs, targets); inf
+    where the analysis failed (the climber rejects it)."""
+    from .objective import score_result
+
+    out = np.full((len(run.outcomes), len(targets)), np.inf)
+    for i, o in enumerate(run.outcomes):
+        record = _Scored(o)
+        for j, target in enumerate(targets):
+            status, value, _ = score_result(record, target, weights)
+            if status == "converged":
+                out[i, j] = value
+    return out
+
+
+@dataclass
+class _Scored:
+    """What :func:`score_result` reads, from an outcome dict."""
+
+    outcome: dict
+
+    @property
+    def status(self):
+        return self.outcome["status"]
+
+    @property
+    def path(self):
+        return self.outcome["path"]
+
+    @property
+    def load_factors(self):
+        return self.outcome["load_factors"]
+
+    @property
+    def volume_fraction(self):
+        return self.outcome["volume_fraction"]
+
+
+def kendall_tau(values, reference):
+    """Kendall tau-b of two score vectors; failures (inf) rank last, together."""
+    from scipy.stats import kendalltau
+
+    a, b = _ranked(values), _ranked(reference)
+    if len(a) < 2:
+        return math.nan
+    tau = kendalltau(a, b).statistic
+    return float(tau) if math.isfinite(tau) else (1.0 if np.array_equal(a, b) else 0.0)
+
+
+def _ranked(values):
+    v = np.asarray(values, dtype=float)
+    finite = np.isfinite(v)
+    worst = (np.max(np.abs(v[finite])) + 1.0) * 10.0 if finite.any() else 1.0
+    return np.where(finite, v, worst)
+
+
+def pair_agreement(values, reference, pairs):
+    """Share of (parent, mutant) pairs ordered as in the reference (NaN without pairs).
+
+    Pairs the reference cannot order (equal or both failed) are left out."""
+    ref, got = _ranked(reference), _ranked(values)
+    agree = total = 0
+    for p, c in pairs:
+        want = np.sign(ref[c] - ref[p])
+        if want == 0:
+            continue
+        total += 1
+        agree += int(np.sign(got[c] - got[p]) == want)
+    return agree / total if total else math.nan
+
+
+def summarise(run, reference, targets, pairs, contact_designs=(), weights=None):
+    """One row of the study table: cost and error of ``run`` against ``reference``."""
+    ok_ref = [o["status"] == "converged" for o in reference.outcomes]
+    errors, failures = [], 0
+    for o, r, ok in zip(run.outcomes, reference.outcomes, ok_ref):
+        if not ok:
+            errors.append(math.nan)
+        elif o["status"] != "converged":
+            failures += 1
+            errors.append(math.nan)
+        else:
+            errors.append(path_error(o["path"], o["load_factors"], r["path"], r["load_factors"]))
+    errors = np.array(errors)
+    f = objectives(run, targets, weights)
+    f_ref = objectives(reference, targets, weights)
+    both = np.isfinite(f) & np.isfinite(f_ref)
+    rel = np.abs(f[both] - f_ref[both]) / np.maximum(np.abs(f_ref[both]), 1e-12)
+    taus = [kendall_tau(f[:, j], f_ref[:, j]) for j in range(f.shape[1])]
+    agreements = [pair_agreement(f[:, j], f_ref[:, j], pairs) for j in range(f.shape[1])]
+    seconds = np.array([o["seconds"] for o in run.outcomes])
+    contact_err = errors[list(contact_designs)] if len(contact_designs) else np.array([math.nan])
+    return {
+        "group": run.setting.group,
+        "label": run.setting.label,
+        "changes": run.setting.changes,
+        "designs": len(run.outcomes),
+        "failures": failures,
+        "median_s": float(np.median(seconds)),
+        "p90_s": float(np.percentile(seconds, 90)),
+        "newton_iterations": float(np.median([o["newton_iterations"] for o in run.outcomes])),
+        "path_error_median": _stat(np.nanmedian, errors),
+        "path_error_p90": _stat(lambda e: np.nanpercentile(e, 90), errors),
+        "path_error_max": _stat(np.nanmax, errors),
+        "contact_path_error_max": _stat(np.nanmax, contact_err),
+        "objective_error_median": float(np.median(rel)) if len(rel) else None,
+        "objective_error_p90": float(np.percentile(rel, 90)) if len(rel) else None,
+        "kendall_tau": _stat(np.nanmean, np.array(taus)),
+        "kendall_tau_min": _stat(np.nanmin, np.array(taus)),
+        "pair_agreement": _stat(np.nanmean, np.array(agreements)),
+    }
+
+
+def _stat(fn, values):
+    values = np.asarray(values, dtype=float)
+    if not np.any(np.isfinite(values)):
+        return None
+    return float(fn(values))
+
+
+# -- front and presets ---------------------------------------------------------------
+
+
+def pareto_front(rows):
+    """Rows of numerical settings with no failure that no other such row beats in
+    both median time and p90 path error, fastest first."""
+    pool = [r for r in rows if r["group"] not in EXCLUDED_GROUPS and r["failures"] == 0
+            and r["path_error_p90"] is not None]
+    front = []
+    for r in sorted(pool, key=lambda r: (r["median_s"], r["path_error_p90"])):
+        if not front or r["path_error_p90"] < front[-1]["path_error_p90"]:
+            front.append(r)
+    return front
+
+
+def choose_presets(rows, rules=None):
+    """{name: row}: the fastest failure-free numerical row meeting each rule (or None)."""
+    rules = PRESET_RULES if rules is None else rules
+    pool = [r for r in rows if r["group"] not in EXCLUDED_GROUPS and r["failures"] == 0]
+    chosen = {}
+    for name, rule in rules.items():
+        fits = [r for r in pool if all(r[k] is not None and (r[k] <= v if k.startswith("path") else r[k] >= v)
+                                       for k, v in rule.items())]
+        chosen[name] = min(fits, key=lambda r: r["median_s"]) if fits else None
+    return chosen
+
+
+def preset_fidelity(scene, row):
+    """The full fidelity section a chosen row stands for (scene defaults + its changes)."""
+    from dataclasses import asdict
+
+    values = asdict(scene.fidelity)
+    values.update(row["changes"].get("fidelity", {}))
+    return values
+
+
+# -- the whole study -----------------------------------------------------------------
+
+
+def run_study(scene, space, targets, seed=2016, quick=False, mesh_levels=(1, 2, 3), progress=None,
+              parents=(4, 4, 4)):
+    """Run the study; returns the JSON-ready report (see ``docs/accuracy.md``)."""
+    say = progress or (lambda message: None)
+    t0 = time.perf_counter()
+    designs, labels, pairs = study_designs(scene, space, seed, parents, progress=say)
+    say(f"{len(designs)} designs, {len(pairs)} parent-mutant pairs ({time.perf_counter() - t0:.0f} s)")
+    reference_setting = Setting("reference", "reference", REFERENCE)
+    reference = run_setting(scene, reference_setting, designs)
+    keep = [i for i, o in enumerate(reference.outcomes) if o["status"] == "converged"]
+    if len(keep) < len(designs):
+        say(f"{len(designs) - len(keep)} design(s) fail at the reference and are left out")
+        designs, labels, pairs, reference = _subset(designs, labels, pairs, reference, keep)
+    contact = [i for i, o in enumerate(reference.outcomes) if o["touched"]]
+    rows = [summarise(reference, reference, targets, pairs, contact)]
+    settings = sweep_settings(scene, quick)
+    seen = {}
+    for k, setting in enumerate(settings):
+        key = repr(sorted(_flat(setting.changes).items()))
+        if key in seen:  # the same scene under another label: reuse the measurement
+            run = Run(setting, seen[key].outcomes)
+        else:
+            run = seen[key] = run_setting(scene, setting, designs)
+        rows.append(summarise(run, reference, targets, pairs, contact))
+        say(f"[{k + 1}/{len(settings)}] {setting.group} {setting.label}: median {rows[-1]['median_s']:.3f} s, "
+            f"p90 path error {_fmt(rows[-1]['path_error_p90'])}")
+    mesh_rows = []
+    if mesh_levels:
+        mesh_runs = [run_setting(scene, s, designs) for s in mesh_settings(scene, mesh_levels)]
+        finest = mesh_runs[-1]
+        for run in mesh_runs:
+            mesh_rows.append(summarise(run, finest, targets, pairs, contact))
+            say(f"mesh {run.setting.label}: median {mesh_rows[-1]['median_s']:.3f} s, "
+                f"p90 path error {_fmt(mesh_rows[-1]['path_error_p90'])}")
+    front = pareto_front(rows)
+    chosen = choose_presets(rows)
+    return {
+        "scene": scene.name,
+        "seed": seed,
+        "designs": labels,
+        "pairs": pairs,
+        "contact_designs": [labels[i] for i in contact],
+        "targets": [getattr(t, "name", "") for t in targets],
+        "reference": REFERENCE,
+        "rows": rows,
+        "mesh": mesh_rows,
+        "front": [row_key(r) for r in front],
+        "presets": {name: (None if row is None else {"label": row_key(row),
+                                                      "fidelity": preset_fidelity(scene, row),
+                                                      **{k: row[k] for k in _PRESET_KEYS}})
+                    for name, row in chosen.items()},
+        "seconds": time.perf_counter() - t0,
+    }
+
+
+_PRESET_KEYS = ("median_s", "p90_s", "path_error_median", "path_error_p90", "objective_error_median",
+                "kendall_tau", "pair_agreement")
+
+
+def _subset(designs, labels, pairs, reference, keep):
+    index = {old: new for new, old in enumerate(keep)}
+    pairs = [(index[p], index[c]) for p, c in pairs if p in index and c in index]
+    reference = Run(reference.setting, [reference.outcomes[i] for i in keep])
+    return [designs[i] for i in keep], [labels[i] for i in keep], pairs, reference
+
+
+def _flat(changes, prefix=""):
+    out = {}
+    for key, value in changes.items():
+        if isinstance(value, dict):
+            out.update(_flat(value, f"{prefix}{key}."))
+        else:
+            out[f"{prefix}{key}"] = value
+    return out
+
+
+def _fmt(value, digits=1):
+    return "-" if value is None else f"{value:.{digits}e}"
+
+
+# -- output ----------------------------------------------------------------------------
+
+def row_key(row):
+    """Unique name of a study row, ``"group: label"``."""
+    return f"{row['group']}: {row['label']}"
+
+
+_COLUMNS = (
+    ("setting", row_key),
+    ("median s", lambda r: f"{r['median_s']:.3f}"),
+    ("p90 s", lambda r: f"{r['p90_s']:.3f}"),
+    ("Newton it", lambda r: f"{r['newton_iterations']:.0f}"),
+    ("fail", lambda r: str(r["failures"])),
+    ("path err med", lambda r: _fmt(r["path_error_median"])),
+    ("path err p90", lambda r: _fmt(r["path_error_p90"])),
+    ("path err max", lambda r: _fmt(r["path_error_max"])),
+    ("contact max", lambda r: _fmt(r["contact_path_error_max"])),
+    ("obj err med", lambda r: _fmt(r["objective_error_median"])),
+    ("tau", lambda r: "-" if r["kendall_tau"] is None else f"{r['kendall_tau']:.3f}"),
+    ("pairs", lambda r: "-" if r["pair_agreement"] is None else f"{r['pair_agreement']:.3f}"),
+)
+
+
+def markdown_table(rows, front=()):
+    """Rows as a Markdown table; rows on the Pareto front are marked with a star."""
+    lines = ["| " + " | ".join(name for name, _ in _COLUMNS) + " |",
+             "|---|" + "---:|" * (len(_COLUMNS) - 1)]
+    for r in rows:
+        cells = [fn(r) for _, fn in _COLUMNS]
+        if row_key(r) in front:
+            cells[0] = f"**{cells[0]}** *"
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def preset_table(report):
+    """The chosen presets as a Markdown table."""
+    lines = ["| preset | fidelity | median s | p90 s | path err med | path err p90 | obj err med | tau | pairs |",
+             "|---|---|---:|---:|---:|---:|---:|---:|---:|"]
+    for name, p in report["presets"].items():
+        if p is None:
+            lines.append(f"| `{name}` | no setting meets the rule | | | | | | | |")
+            continue
+        fid = p["fidelity"]
+        text = (f"{fid['quadrature']} pt{'' if fid['gradient_correction'] else ' plain'}, "
+                f"{fid['load_steps']} steps, tol {fid['residual_tol']:g}")
+        lines.append(f"| `{name}` | {text} | {p['median_s']:.3f} | {p['p90_s']:.3f} | "
+                     f"{_fmt(p['path_error_median'])} | {_fmt(p['path_error_p90'])} | "
+                     f"{_fmt(p['objective_error_median'])} | {p['kendall_tau']:.3f} | {p['pair_agreement']:.3f} |")
+    return "\n".join(lines)
+
+
+def markdown_report(report, figures=(), command=""):
+    """Everything the study measured, as Markdown (the generated part of docs/accuracy.md)."""
+    n = len(report["designs"])
+    parts = []
+    if command:
+        parts += [f"`{command}` ({report['seconds'] / 60:.0f} min on this machine)", ""]
+    parts += [
+        f"{n} designs of `{report['scene']}` (seed {report['seed']}), {len(report['pairs'])} parent-mutant pairs, "
+        f"{len(report['contact_designs'])} with active contact at the reference; objectives against "
+        f"{len(report['targets'])} targets ({', '.join(report['targets'])}).",
+        "",
+        "Reference: " + ", ".join(f"`{k}: {v}`" for k, v in _flat(report["reference"]).items()) + ".",
+        "",
+        "### Presets",
+        "",
+        preset_table(report),
+        "",
+        "### All settings",
+        "",
+        "Starred rows are on the Pareto front (failure-free numerical settings no other setting "
+        "beats in both median time and p90 path error).",
+        "",
+        markdown_table(report["rows"], report["front"]),
+    ]
+    if report["mesh"]:
+        parts += ["", "### Mesh resolution", "",
+                  "Against the finest mesh (its own row is the reference), at the scene's fidelity. "
+                  "Smoothing passes scale with k, `remove_unaffected_cells` is off.", "",
+                  markdown_table(report["mesh"])]
+    for path in figures:
+        parts += ["", f"![{os.path.splitext(os.path.basename(path))[0]}]({path})"]
+    return "\n".join(parts)
+
+
+def save_figures(report, directory):
+    """Draw the Pareto front (p90 path error and pair agreement against median time);
+    returns the PNG paths."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    os.makedirs(directory, exist_ok=True)
+    rows = [r for r in report["rows"] if r["group"] not in EXCLUDED_GROUPS and r["path_error_p90"] is not None]
+    front = [r for r in rows if row_key(r) in report["front"]]
+    fig, ax = plt.subplots(figsize=(7.5, 5.0))
+    for group in sorted({r["group"] for r in rows}):
+        sel = [r for r in rows if r["group"] == group]
+        ax.scatter([r["median_s"] for r in sel], [max(r["path_error_p90"], 1e-9) for r in sel], s=18,
+                   label=group, alpha=0.8)
+    failed = [r for r in rows if r["failures"]]
+    if failed:
+        ax.scatter([r["median_s"] for r in failed], [max(r["path_error_p90"], 1e-9) for r in failed], s=60,
+                   facecolors="none", edgecolors="red", label="with failures")
+    ax.step([r["median_s"] for r in front], [max(r["path_error_p90"], 1e-9) for r in front], where="post",
+            color="black", lw=1.0, label="Pareto front")
+    for name, p in report["presets"].items():
+        if p is not None:
+            ax.annotate(name, (p["median_s"], max(p["path_error_p90"], 1e-9)), textcoords="offset points",
+                        xytext=(6, 6), fontsize=9, weight="bold")
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("median time per analysis (s)")
+    ax.set_ylabel("p90 path error / path length")
+    ax.set_title(f"{report['scene']}: accuracy against cost ({len(report['designs'])} designs)")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    path = os.path.join(directory, "accuracy_pareto.png")
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return [path]
+
+
+#: Markers delimiting a generated block of a docs page.
+_BEGIN, _END = "<!-- BEGIN generated:{key} -->", "<!-- END generated:{key} -->"
+
+
+def write_doc_section(path, key, body):
+    """Replace the generated block ``key`` of the Markdown file ``path`` by ``body``.
+
+    The block lies between ``<!-- BEGIN generated:key -->`` and
+    ``<!-- END generated:key -->``; it is appended when the file has none, and the
+    file is created when missing. The text around the block is left alone.
+    """
+    begin, end = _BEGIN.format(key=key), _END.format(key=key)
+    block = f"{begin}\n{body.rstrip()}\n{end}"
+    text = ""
+    if os.path.exists(path):
+        with open(path, encoding="utf-8") as fh:
+            text = fh.read()
+    if begin in text and end in text:
+        head, rest = text.split(begin, 1)
+        tail = rest.split(end, 1)[1]
+        text = head + block + tail
+    else:
+        text = (text.rstrip() + "\n\n" if text.strip() else "") + block + "\n"
+    tmp = f"{path}.tmp"
+    with open(tmp, "w", encoding="utf-8") as fh:
+        fh.write(text)
+    os.replace(tmp, path)

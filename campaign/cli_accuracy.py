@@ -1,0 +1,118 @@
+"""``ccm-campaign accuracy [SCENE] [--json] [--figures DIR]``: what accuracy costs in time.
+
+Analyses a fixed, seeded set of feasible designs (some with active contact) at many
+fidelity settings and prints, for each, the time per analysis and the error against
+a converged reference: path error, objective error, and agreement of the ranking of
+designs (Kendall tau, parent-mutant pair agreement). ``--figures`` draws the Pareto
+front; ``--docs`` writes the tables and the plot into a Markdown page. See
+``campaign/accuracy.py`` and ``docs/accuracy.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import glob
+import json
+import os
+import sys
+import time
+
+from solver import InputError, Scene
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+DEFAULT_SCENE = os.path.join(ROOT, "configs", "scenes", "paper2016.yaml")
+DEFAULT_TARGETS = os.path.join(ROOT, "configs", "targets")
+
+
+def build_parser():
+    parser = argparse.ArgumentParser(prog="ccm-campaign accuracy", description=__doc__.split("\n\n")[1])
+    parser.add_argument("scene", nargs="?", default=DEFAULT_SCENE, help="scene YAML (default: paper2016)")
+    parser.add_argument("--json", action="store_true", help="print the report as JSON")
+    parser.add_argument("--figures", metavar="DIR", help="draw the Pareto front as DIR/accuracy_pareto.png")
+    parser.add_argument("--docs", metavar="FILE", help="write the tables (and figures) into FILE")
+    parser.add_argument("--targets", default=DEFAULT_TARGETS, metavar="DIR",
+                        help="directory of target YAML files for the objective (default: configs/targets)")
+    parser.add_argument("--seed", type=int, default=2016, help="seed of the designs (default 2016)")
+    parser.add_argument("--parents", default="4,4,4", metavar="M,S,D",
+                        help="parents from the mutation, sparse and discs families (default 4,4,4; "
+                             "each gets one mutant)")
+    parser.add_argument("--mesh", default="1,2,3", metavar="K,...",
+                        help="mesh refinement levels, the last is the reference; 'none' to skip (default 1,2,3)")
+    parser.add_argument("--quick", action="store_true", help="three settings only (a smoke test)")
+    parser.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    return parser
+
+
+def main(argv=None):
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as stop:
+        return int(stop.code or 0)
+    try:
+        scene, space, targets, parents, levels = _checked(args)
+    except InputError as err:
+        print(f"ccm-campaign accuracy: {err}", file=sys.stderr)
+        return 2
+    from solver import Design, analyze
+
+    from . import accuracy
+
+    analyze(scene, Design(space.initial_design().masks, 1.0))  # compile the kernels outside the timings
+    start = time.perf_counter()
+
+    def progress(message):
+        if not args.quiet:
+            print(f"accuracy [{time.perf_counter() - start:6.0f} s] {message}", file=sys.stderr)
+
+    report = accuracy.run_study(scene, space, targets, args.seed, args.quick, levels, progress, parents)
+    if len(report["designs"]) == 0:
+        print(f"ccm-campaign accuracy: no feasible design of {scene.name} found", file=sys.stderr)
+        return 1
+    figures = accuracy.save_figures(report, args.figures) if args.figures else []
+    if args.json:
+        print(json.dumps(report, indent=1, default=_plain))
+    else:
+        print(accuracy.markdown_report(report))
+    if args.docs:
+        shown = [os.path.relpath(p, os.path.dirname(os.path.abspath(args.docs))) for p in figures]
+        command = "ccm-campaign accuracy " + " ".join(_quoted(a) for a in (argv if argv is not None else sys.argv[1:]))
+        accuracy.write_doc_section(args.docs, "accuracy", accuracy.markdown_report(report, shown, command.strip()))
+    return 0
+
+
+def _checked(args):
+    from .random_designs import scene_space
+    from .targets import TargetPath
+
+    scene = Scene.from_yaml(args.scene)
+    paths = sorted(glob.glob(os.path.join(args.targets, "*.yaml")))
+    if not paths:
+        raise InputError("--targets", f"no target YAML files in {args.targets}")
+    targets = [TargetPath.from_yaml(p) for p in paths]
+    try:
+        parents = tuple(int(v) for v in args.parents.split(","))
+    except ValueError:
+        parents = ()
+    if len(parents) != 3 or not all(0 <= p <= 100 for p in parents) or sum(parents) < 1:
+        raise InputError("--parents", f"must be three counts M,S,D in 0..100, not all zero, got {args.parents!r}")
+    if args.mesh.strip().lower() == "none":
+        levels = ()
+    else:
+        try:
+            levels = tuple(int(v) for v in args.mesh.split(","))
+        except ValueError:
+            levels = (0,)
+        if not levels or not all(1 <= k <= 8 for k in levels) or list(levels) != sorted(set(levels)):
+            raise InputError("--mesh", f"must be increasing levels in 1..8 or 'none', got {args.mesh!r}")
+    return scene, scene_space(scene), targets, parents, levels
+
+
+def _plain(value):
+    if hasattr(value, "tolist"):
+        return value.tolist()
+    raise TypeError(f"not JSON serialisable: {type(value).__name__}")
+
+
+def _quoted(arg):
+    return f"'{arg}'" if any(c.isspace() for c in arg) else arg

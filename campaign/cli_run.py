@@ -1,0 +1,391 @@
+"""``ccm-campaign [run] CONFIG.yaml``: run or resume a design campaign.
+
+Modes (all give identical stores, compare ``ccm-campaign report STORE --digest``):
+
+* ``mpirun -n N ccm-campaign CONFIG.yaml``: rank 0 is the master, the other
+  ranks evaluate; with two ranks the master evaluates too;
+* ``ccm-campaign CONFIG.yaml --processes N``: the same on N spawned local processes;
+* ``ccm-campaign CONFIG.yaml --serial`` (also plain runs outside ``mpirun``
+  and ``mpirun -n 1``): everything in this process, ``mpi4py`` never imported.
+
+Exit codes: 0 complete (or nothing to do), 1 internal error, 2 bad config or
+usage, 3 interrupted by SIGTERM/SIGINT with a checkpoint written (resumable:
+run again with ``--resume``), 4 stopped by the circuit breaker.
+"""
+
+from __future__ import annotations
+
+from .transport import pin_threads
+
+# Before numpy/numba load anywhere: one compute thread per rank.
+pin_threads()
+
+import argparse  # noqa: E402
+import math  # noqa: E402
+import os  # noqa: E402
+import signal  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+import traceback  # noqa: E402
+from dataclasses import dataclass  # noqa: E402
+
+EXIT_OK, EXIT_ERROR, EXIT_USAGE, EXIT_INTERRUPTED, EXIT_BROKEN = 0, 1, 2, 3, 4
+
+#: Environment variables by which MPI launchers announce the job size.
+#: (MPICH/Intel MPI hydra and PMI-2 srun, Open MPI, MVAPICH.) Job scripts pass
+#: ``--mpi`` so that they do not depend on this list.
+LAUNCHER_SIZE_VARS = ("PMI_SIZE", "OMPI_COMM_WORLD_SIZE", "MV2_COMM_WORLD_SIZE")
+
+
+def build_parser():
+    p = argparse.ArgumentParser(prog="ccm-campaign run", description="Run or resume a design campaign.")
+    p.add_argument("config", help="campaign YAML file")
+    mode = p.add_mutually_exclusive_group()
+    mode.add_argument("--serial", action="store_true", help="run everything in this process (no MPI)")
+    mode.add_argument("--processes", type=int, metavar="N", help="evaluate on N local spawned processes")
+    mode.add_argument("--mpi", action="store_true", help="use MPI even if no launcher was detected")
+    p.add_argument("--steps", type=int, metavar="N", help="override every chain's step budget")
+    p.add_argument("--resume", action="store_true", help="continue the campaign in the store to its budgets")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing store")
+    p.add_argument("--output", metavar="STORE", help="store path (default: the config's 'output')")
+    p.add_argument("--progress", choices=("auto", "live", "log", "quiet"), help="override progress.mode")
+    return p
+
+
+def main(argv=None):
+    """Entry point; returns the exit code."""
+    args = build_parser().parse_args(argv)
+    if args.processes is not None and args.processes < 1:
+        print("ccm-campaign: --processes: must be >= 1", file=sys.stderr)
+        return EXIT_USAGE
+    if args.mpi or (not args.serial and args.processes is None and launcher_size() > 1):
+        return _main_mpi(args)
+    return _main_local(args)
+
+
+def launcher_size():
+    """Job size announced by an MPI launcher (1 if none), read without importing MPI."""
+    for name in LAUNCHER_SIZE_VARS:
+        value = os.environ.get(name, "")
+        if value.isdigit():
+            return int(value)
+    return 1
+
+
+# -- preparation (rank 0 only) ----------------------------------------------
+@dataclass
+class Prepared:
+    """A campaign ready to run: validated config, store, state and chains."""
+
+    config: object
+    store: object
+    lock: object
+    state: object
+    drivers: list
+    resumed: bool
+    nothing_to_do: bool
+
+
+def prepare(args):
+    """Validate the config, check the store, build or restore the chains.
+
+    Raises
+    ------
+    InputError, StoreError
+        For anything the user has to fix; nothing has been written then.
+    """
+    from solver.errors import InputError
+
+    from .config import load_config
+    from .store import HDF5Store, RunLock
+
+    if args.resume and args.overwrite:
+        raise InputError("--resume", "cannot be combined with --overwrite")
+    config = load_config(args.config)
+    if args.steps is not None:
+        config = config.with_steps(args.steps)
+    if args.output:
+        config = config.with_output(args.output)
+    store = HDF5Store(config.output)
+    lock = RunLock(store.path)
+    lock.acquire()
+    try:
+        return _prepare_locked(config, store, lock, args)
+    except BaseException:
+        lock.release()
+        raise
+
+
+def _prepare_locked(config, store, lock, args):
+    from solver.errors import InputError
+
+    from .scheduler import build_drivers
+    from .store import new_state, update_for_resume
+
+    store.remove_stale_temporaries()
+    resumed = store.exists() and not args.overwrite
+    if resumed and not args.resume:
+        raise InputError(
+            "output", f"{store.path} already exists: add --resume to continue it or --overwrite to start over",
+            config.source,
+        )
+    if resumed:
+        state = store.read()
+        check_resumable(state, config)
+        update_for_resume(state, config)
+    else:
+        state = new_state(config)
+    drivers = build_drivers(config, state)
+    nothing = resumed and state.status == "complete" and all(d.chain.done and not d.needs_detail() for d in drivers)
+    return Prepared(config, store, lock, state, drivers, resumed, nothing)
+
+
+def check_resumable(state, config):
+    """Refuse a resume whose physics (anything that shapes past steps) changed."""
+    import json
+
+    from solver.errors import InputError
+
+    from .config import physics_differences
+
+    if state.meta.get("physics_sha256") == config.physics_sha256():
+        return
+    changed = physics_differences(json.loads(state.meta.get("physics_json", "{}")), config.physics())
+    raise InputError(
+        ", ".join(changed) or "physics",
+        "changed since the store was started, so --resume would mix two campaigns; "
+        "restore them, or use --overwrite or another --output",
+        config.source,
+    )
+
+
+# -- local runs ---------------------------------------------------------------
+def _main_local(args):
+    from .evaluator import build_evaluator
+    from .transport import PoolTransport, SerialTransport
+
+    prep = _prepare_or_report(args)
+    if isinstance(prep, int):
+        return prep
+    config = prep.config
+    deadline = config.data["evaluation"]["deadline_s"]
+    try:
+        evaluator = build_evaluator(config)
+        evaluator.warm_up()  # in the master first, so the numba cache is written once
+        if args.processes is not None:
+            transport = PoolTransport(config, args.processes, deadline, prefetch(config, "processes"))
+        else:
+            transport = SerialTransport(evaluator, deadline)
+    except BaseException:
+        prep.lock.release()
+        raise
+    return run_master(prep, transport, args)
+
+
+def _prepare_or_report(args):
+    """``prepare(args)``, or the exit code after printing why it failed."""
+    from solver.errors import InputError
+
+    from .store import StoreError
+
+    try:
+        prep = prepare(args)
+    except (InputError, StoreError) as err:
+        print(f"ccm-campaign: {err}", file=sys.stderr)
+        return EXIT_USAGE
+    if prep.nothing_to_do:
+        prep.lock.release()
+        print(f"{prep.store.path}: campaign already complete ({len(prep.drivers)} chains at their budgets); "
+              "nothing to do")
+        return EXIT_OK
+    return prep
+
+
+def prefetch(config, transport):
+    """Tasks per worker: ``parallel.prefetch``, where ``auto`` is 2 under MPI (a
+    queued task hides the master's reply latency; measured in docs/scaling.md)
+    and 1 for local processes (a queue hop is ~0.1 ms)."""
+    value = config.data["parallel"]["prefetch"]
+    if value == "auto":
+        return 2 if transport == "mpi" else 1
+    return value
+
+
+# -- MPI runs ----------------------------------------------------------------
+def _main_mpi(args):
+    from .transport import mpi_comm
+
+    comm = mpi_comm()
+    if comm.Get_size() == 1:
+        return _main_local(args)
+    rank = comm.Get_rank()
+    prep = payload = None
+    try:
+        if rank == 0:  # rank 0 alone reads and checks everything, then tells the others
+            prep = _prepare_or_report(args)
+            payload = ("exit", prep) if isinstance(prep, int) else ("run", prep.config)
+        payload = comm.bcast(payload, root=0)
+    except BaseException:  # an unexpected error before the broadcast would leave the workers waiting
+        traceback.print_exc()
+        comm.Abort(EXIT_ERROR)
+    kind, value = payload
+    if kind == "exit":
+        return value if rank == 0 else EXIT_OK
+    if rank == 0:
+        return _mpi_master(comm, prep, args)
+    return _mpi_worker(comm, value)
+
+
+def _warm_up_in_turn(comm, evaluator):
+    """Rank 0 compiles (and writes the numba cache) first; the others then load it."""
+    if comm.Get_rank() == 0:
+        evaluator.warm_up()
+    comm.Barrier()
+    if comm.Get_rank() != 0:
+        evaluator.warm_up()
+
+
+def _mpi_worker(comm, config):
+    from .evaluator import build_evaluator
+    from .transport import ignore_stop_signals, mpi_worker
+
+    ignore_stop_signals()
+    try:
+        evaluator = build_evaluator(config)
+        _warm_up_in_turn(comm, evaluator)
+    except BaseException:
+        traceback.print_exc()
+        comm.Abort(EXIT_ERROR)
+    mpi_worker(comm, evaluator, config.data["evaluation"]["deadline_s"])
+    return EXIT_OK
+
+
+def _mpi_master(comm, prep, args):
+    from .evaluator import build_evaluator
+    from .transport import MPITransport
+
+    config = prep.config
+    par = config.data["parallel"]
+    master_evaluates = par["master_evaluates"]
+    if master_evaluates == "auto":
+        master_evaluates = comm.Get_size() == 2  # otherwise one of two cores would idle
+    try:
+        evaluator = build_evaluator(config)
+        _warm_up_in_turn(comm, evaluator)
+        transport = MPITransport(comm, evaluator, config.data["evaluation"]["deadline_s"], master_evaluates,
+                                 prefetch(config, "mpi"))
+        return run_master(prep, transport, args)
+    except BaseException:
+        traceback.print_exc()
+        sys.stderr.flush()
+        comm.Abort(EXIT_ERROR)
+
+
+# -- the master -----------------------------------------------------------------
+class StopFlag:
+    """Set by SIGTERM/SIGINT; a second SIGINT interrupts at once."""
+
+    def __init__(self):
+        self.reason = None
+        self.previous = {}
+
+    def install(self):
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            self.previous[sig] = signal.signal(sig, self._handle)
+
+    def restore(self):
+        for sig, handler in self.previous.items():
+            signal.signal(sig, handler)
+
+    def _handle(self, signum, frame):
+        if self.reason is not None and signum == signal.SIGINT:
+            raise KeyboardInterrupt
+        self.reason = f"stopped by {signal.Signals(signum).name}"
+
+    def __call__(self):
+        return self.reason
+
+
+def run_master(prep, transport, args):
+    """Run the scheduler on ``transport``; checkpoint whatever happens."""
+    from .progress import make_progress
+    from .scheduler import CircuitBreaker, Scheduler
+    from .transport import mpi_abort
+
+    config, state = prep.config, prep.state
+    _note_run(state, transport, prep.resumed)
+    cb = config.data["circuit_breaker"]
+    breaker = CircuitBreaker(cb["window"], cb["max_failure_fraction"]) if cb["enabled"] else None
+    prog = config.data["progress"]
+    progress = make_progress(args.progress or prog["mode"], prog["log_interval_s"],
+                             config.data["evaluation"]["deadline_s"])
+    scheduler = Scheduler(prep.drivers, transport, state, prep.store, config.data["parallel"]["speculation"],
+                          breaker, config.data["store"]["checkpoint_interval_s"], progress,
+                          elapsed_before=float(state.meta.get("elapsed_s", 0.0)))
+    stop = StopFlag()
+    stop.install()
+    clean = False
+    try:
+        outcome = scheduler.run(stop)
+    except BaseException as err:
+        _checkpoint_after_failure(scheduler, err)
+        raise
+    finally:
+        stop.restore()
+        progress.close()
+        clean = transport.close()
+        prep.lock.release()
+    code = _report_outcome(outcome, scheduler, prep, _resume_command(prep, transport, args))
+    if not clean and transport.kind == "mpi":
+        # A worker is stuck in an evaluation past the grace period: the
+        # checkpoint is written, so end the job now rather than wait in Finalize.
+        print("ccm-campaign: a worker did not stop in time; aborting the MPI job", file=sys.stderr, flush=True)
+        sys.stdout.flush()
+        mpi_abort(code)
+    return code
+
+
+def _note_run(state, transport, resumed):
+    runs = state.meta.setdefault("runs", [])
+    runs.append({"started": time.time(), "resumed": resumed, "host": os.uname().nodename, **transport.describe()})
+
+
+def _checkpoint_after_failure(scheduler, err):
+    scheduler.message = f"aborted: {type(err).__name__}: {err}"
+    try:
+        scheduler.checkpoint("aborted")
+    except Exception:  # noqa: BLE001 - the original error matters more
+        traceback.print_exc()
+
+
+def _resume_command(prep, transport, args):
+    """The command that continues this campaign, as the user would type it."""
+    launch = f"mpirun -n {transport.comm.Get_size()} " if transport.kind == "mpi" else ""
+    mode = f" --processes {len(transport.workers)}" if transport.kind == "processes" else ""
+    output = f" --output {args.output}" if args.output else ""
+    return f"{launch}ccm-campaign {prep.config.source}{mode}{output} --resume"
+
+
+def _report_outcome(outcome, scheduler, prep, resume_command):
+    from .scheduler import BROKEN, COMPLETE
+
+    store = prep.store.path
+    if outcome == COMPLETE:
+        best = min((d for d in prep.drivers if math.isfinite(d.chain.best_objective)),
+                   key=lambda d: d.chain.best_objective, default=None)
+        best_text = (f"best objective {best.chain.best_objective:.6g} (chain {best.chain_id})"
+                     if best else "no chain found a scored design")
+        print(f"campaign complete: {len(prep.drivers)} chains, {best_text}.\n"
+              f"Inspect it with:  ccm-campaign report {store}\n"
+              f"Check it with:    ccm-campaign report {store} --digest")
+        return EXIT_OK
+    if outcome == BROKEN:
+        print(f"ccm-campaign: {scheduler.message}\nThe store {store} holds everything up to now.", file=sys.stderr)
+        return EXIT_BROKEN
+    print(f"ccm-campaign: {scheduler.message}; checkpoint written to {store}.\n"
+          f"Resume with:  {resume_command}", file=sys.stderr)
+    return EXIT_INTERRUPTED
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,326 @@
+"""Task -> Evaluation: the only code that runs on workers.
+
+Two evaluators share one contract, ``evaluator(task, deadline_s) -> Evaluation``:
+
+* :class:`SolverEvaluator` runs ``solver.analyze`` and scores the result with
+  :func:`campaign.objective.score_result`;
+* :class:`SyntheticEvaluator` is a deterministic stand-in with a tunable cost
+  and fault injection, for tests and the scaling benchmark.
+
+:func:`evaluate` wraps either so that nothing escapes: an exception becomes
+status ``"error"`` with a short message, a NaN objective ``"non_finite"``, and
+an evaluation that overran its deadline ``"timeout"``. A worker therefore
+never dies from a Python exception.
+
+Everything an evaluator returns is a pure function of the task (the design and
+which scene/target it is for), never of the worker, so results and digests do
+not depend on how many ranks ran them. The only exception is a wall-clock
+timeout, which the store flags.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from .chain import Evaluation
+
+#: Status of an evaluation that produced a usable objective.
+OK = "converged"
+#: Statuses added by this module on top of the solver's and objective's.
+ERROR, NON_FINITE, TIMEOUT = "error", "non_finite", "timeout"
+
+#: Longest failure message kept per evaluation (characters).
+MESSAGE_CHARS = 200
+
+#: Deadline of a synthetic evaluation when the config sets none (s).
+SYNTHETIC_DEADLINE_S = 60.0
+
+
+@dataclass
+class Task:
+    """One candidate to evaluate, as sent to a worker.
+
+    Attributes
+    ----------
+    eval_id : int
+        Master-side serial number (unique within a run, not deterministic).
+    chain_id, step : int
+        Which chain and step the candidate is for.
+    masks : ndarray, shape (m, 5)
+    load : float
+    scene, target : int
+        Indices into the campaign's scene and target lists.
+    detail : bool
+        Also return the mesh, displacements and contact history (used once per
+        chain for its best design).
+    parent : int or None
+        ``Candidate.parent``, echoed in the Evaluation so that the chain can
+        recognise outcomes of superseded proposals.
+    """
+
+    eval_id: int
+    chain_id: int
+    step: int
+    masks: np.ndarray
+    load: float
+    scene: int
+    target: int
+    detail: bool = False
+    parent: int | None = None
+
+
+def evaluate(evaluator, task, deadline_s):
+    """Run ``evaluator`` on ``task``; never raises.
+
+    Returns
+    -------
+    Evaluation
+        ``extra`` always holds ``message`` (str), ``t_start`` and ``t_end``
+        (wall clock, s) besides what the evaluator put there.
+    """
+    t_start = time.time()
+    try:
+        ev = evaluator(task, deadline_s)
+        if ev.objective is not None and not math.isfinite(ev.objective):
+            ev = _failed(task, NON_FINITE, f"objective is {ev.objective}", ev.extra)
+    except Exception as err:  # noqa: BLE001 - the point is that nothing escapes
+        ev = _failed(task, ERROR, f"{type(err).__name__}: {err}")
+    ev.extra.setdefault("message", "")
+    ev.extra["message"] = str(ev.extra["message"])[:MESSAGE_CHARS]
+    ev.extra["t_start"], ev.extra["t_end"] = t_start, time.time()
+    return ev
+
+
+def _failed(task, status, message, extra=None):
+    extra = dict(extra or {})
+    extra["message"] = message
+    return Evaluation(task.chain_id, task.step, status, None, None, extra, task.parent)
+
+
+# -- real evaluator ---------------------------------------------------------
+class SolverEvaluator:
+    """FE + contact analysis of a design, scored against the chain's target.
+
+    Parameters
+    ----------
+    scenes : list of solver.Scene
+    targets : list of TargetPath
+    weights : ObjectiveWeights
+    """
+
+    def __init__(self, scenes, targets, weights):
+        self.scenes, self.targets, self.weights = scenes, targets, weights
+
+    def __call__(self, task, deadline_s):
+        import solver
+        from campaign.objective import score_result
+
+        scene = self.scenes[task.scene]
+        result = solver.analyze(scene, solver.Design(task.masks, task.load), deadline=deadline_s)
+        status, objective, terms = score_result(result, self.targets[task.target], self.weights)
+        extra = {
+            "path": np.asarray(result.path, dtype=float),
+            "volume_fraction": float(result.volume_fraction),
+            "message": result.reason,
+            "timings": dict(result.timings),
+        }
+        if task.detail:
+            extra["detail"] = solver_detail(result)
+        terms = terms.as_dict() if terms else None
+        return Evaluation(task.chain_id, task.step, status, objective, terms, extra, task.parent)
+
+    def warm_up(self):
+        """Compile (or load from the numba cache) every solver kernel once.
+
+        Uses ``solver.warm_up()`` when the solver offers one; otherwise analyses
+        an all-solid design and one with a contact disc in the middle of the
+        first scene, which between them reach the FE and the contact kernels.
+        """
+        import solver
+
+        if hasattr(solver, "warm_up"):
+            solver.warm_up()
+            return
+        scene = self.scenes[0]
+        x0, y0, x1, y1 = scene.mesh.bounds
+        r = 2.0 * scene.cell_radius
+        disc = np.array([[0.5 * (x0 + x1), 0.5 * (y0 + y1), r, 1.0, 0.5]])
+        for masks in (np.zeros((0, 5)), disc):
+            solver.analyze(scene, solver.Design(masks, 1.0), deadline=scene.limits.deadline)
+
+
+def solver_detail(result):
+    """Mesh, displacements and contact history of one analysis, as plain arrays."""
+    contact = result.contact
+    k = len(result.discs)
+
+    def stack(name, shape, dtype=float):
+        rows = [np.asarray(getattr(level, name), dtype=dtype).reshape(shape) for level in contact]
+        return np.stack(rows) if rows else np.zeros((0, *shape), dtype=dtype)
+
+    return {
+        "nodes": np.asarray(result.nodes, dtype=float),
+        "cells": np.asarray(result.cells, dtype=np.int64),
+        "displacements": np.asarray(result.displacements, dtype=float),
+        "discs": np.asarray(result.discs, dtype=float).reshape(-1, 3),
+        "load_factors": np.asarray(result.load_factors, dtype=float),
+        "contact_active": stack("active", (k,), bool),
+        "contact_force": stack("force", (k, 2)),
+        "contact_stick": stack("stick", (k,), np.int8),
+        "contact_max_penetration": np.array([lv.max_penetration for lv in contact], dtype=float),
+    }
+
+
+# -- synthetic evaluator ----------------------------------------------------
+class SyntheticEvaluator:
+    """A deterministic analytic objective with a tunable cost and faults.
+
+    The objective is the mean squared distance of the design's masks from a
+    target layout drawn from the target index, plus a load term, so a hill
+    climber makes steady progress on it. Cost, jitter and faults are functions
+    of the design's bytes, so a candidate behaves identically on any worker.
+
+    Parameters
+    ----------
+    cost_s : float
+        Mean evaluation time (s).
+    jitter : float
+        Relative spread of the cost, in [0, 1]: cost_s * (1 +- jitter).
+    work : {"spin", "sleep"}
+        ``spin`` burns CPU holding the GIL like real Python/numba code does;
+        ``sleep`` idles (useful to oversubscribe cores in scaling studies).
+    fault : {"none", "raise", "nan", "sleep"}
+        What a faulty candidate does: raise an exception, return NaN, or sleep
+        ``fault_sleep_s`` (cooperatively, so it ends as a timeout).
+    fault_fraction : float
+        Fraction of candidates that are faulty (chosen by design hash).
+    fault_sleep_s : float
+    """
+
+    def __init__(self, cost_s=0.0, jitter=0.5, work="spin", fault="none", fault_fraction=0.0, fault_sleep_s=3600.0):
+        self.cost_s, self.jitter, self.work = cost_s, jitter, work
+        self.fault, self.fault_fraction, self.fault_sleep_s = fault, fault_fraction, fault_sleep_s
+
+    @classmethod
+    def from_config(cls, section):
+        return cls(**section)
+
+    def __call__(self, task, deadline_s):
+        deadline = time.monotonic() + (SYNTHETIC_DEADLINE_S if deadline_s is None else deadline_s)
+        u_cost, u_fault = _uniforms(task)
+        faulty = u_fault < self.fault_fraction
+        if faulty and self.fault == "raise":
+            raise RuntimeError(f"synthetic fault in chain {task.chain_id} step {task.step}")
+        if faulty and self.fault == "sleep":
+            if _wait(self.fault_sleep_s, deadline, "sleep"):
+                return _failed(task, TIMEOUT, f"deadline of {deadline_s} s passed (synthetic sleep)")
+        if _wait(self.cost_s * (1.0 + self.jitter * (2.0 * u_cost - 1.0)), deadline, self.work):
+            return _failed(task, TIMEOUT, f"deadline of {deadline_s} s passed")
+        terms = synthetic_terms(task.masks, task.load, task.target)
+        objective = float("nan") if faulty and self.fault == "nan" else terms["total"]
+        extra = {"path": synthetic_path(task.masks, task.load), "volume_fraction": synthetic_volume(task.masks)}
+        if task.detail:
+            extra["detail"] = synthetic_detail(task.masks, task.load)
+        return Evaluation(task.chain_id, task.step, OK, objective, terms, extra, task.parent)
+
+    def warm_up(self):
+        """Nothing to compile."""
+
+
+def synthetic_terms(masks, load, target):
+    """Objective terms of the synthetic problem (see :class:`SyntheticEvaluator`)."""
+    masks = np.asarray(masks, dtype=float).reshape(-1, 5)
+    rng = np.random.default_rng(np.random.SeedSequence(entropy=20160601, spawn_key=(int(target),)))
+    goal = rng.uniform(0.0, 10.0, size=masks.shape)  # (m, 5) target layout
+    shape = float(np.mean((masks[:, :3] - goal[:, :3]) ** 2)) if len(masks) else 0.0
+    wanted_load = 500.0 * (1.0 + target)
+    load_term = ((float(load) - wanted_load) / 1000.0) ** 2
+    return {"shape": shape, "load": load_term, "total": shape + load_term}
+
+
+def synthetic_path(masks, load, points=11):
+    """A smooth made-up output path (mm), shape (points, 2)."""
+    masks = np.asarray(masks, dtype=float).reshape(-1, 5)
+    c = masks[:, :2].mean(axis=0) if len(masks) else np.zeros(2)
+    t = np.linspace(0.0, 1.0, points)[:, None]
+    return np.hstack([t * c[0] * 1e-2 * np.sign(load or 1.0), (t**2) * c[1] * 1e-2])
+
+
+def synthetic_volume(masks):
+    masks = np.asarray(masks, dtype=float).reshape(-1, 5)
+    return float(1.0 / (1.0 + np.sum(masks[:, 2] ** 2) / 100.0)) if len(masks) else 1.0
+
+
+def synthetic_detail(masks, load):
+    """A tiny made-up mesh and contact history with the shapes of the real one."""
+    path = synthetic_path(masks, load)
+    nodes = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0], [0.5, -0.5], [0.5, 1.5]])
+    displacements = path[:, None, :] * np.linspace(0.0, 1.0, len(nodes))[None, :, None]  # (n+1, 6, 2)
+    n = len(path)
+    return {
+        "nodes": nodes,
+        "cells": np.array([[0, 4, 1, 2, 5, 3]], dtype=np.int64),
+        "displacements": displacements,
+        "discs": np.zeros((1, 3)) + [2.0, 0.5, 0.3],
+        "load_factors": np.linspace(0.0, 1.0, n),
+        "contact_active": np.arange(n)[:, None] >= n // 2,
+        "contact_force": np.zeros((n, 1, 2)),
+        "contact_stick": np.ones((n, 1), dtype=np.int8),
+        "contact_max_penetration": np.zeros(n),
+    }
+
+
+def _uniforms(task):
+    """Two numbers in [0, 1) fixed by the candidate's design (and nothing else)."""
+    digest = hashlib.sha256(np.ascontiguousarray(task.masks, dtype=float).tobytes())
+    digest.update(np.float64(task.load).tobytes())
+    raw = digest.digest()
+    return int.from_bytes(raw[:8], "little") / 2**64, int.from_bytes(raw[8:16], "little") / 2**64
+
+
+def _wait(seconds, deadline, work):
+    """Spend ``seconds`` spinning or sleeping; True if the deadline cut it short."""
+    end = time.monotonic() + max(0.0, seconds)
+    while True:
+        now = time.monotonic()
+        if now >= deadline and now < end:
+            return True
+        if now >= end:
+            return False
+        if work == "spin":
+            _spin_until(min(end, deadline, now + 0.01))
+        else:
+            time.sleep(min(end, deadline, now + 0.05) - now)
+
+
+def _spin_until(t):
+    x = 0
+    while time.monotonic() < t:
+        x += 1  # pure-Python work: holds the GIL like interpreted solver code
+    return x
+
+
+# -- construction from the broadcast config ---------------------------------
+def build_evaluator(config):
+    """The evaluator a worker needs for ``config`` (built on every rank).
+
+    Scenes and targets are parsed from the texts carried by the config, so
+    workers never touch the file system for them.
+    """
+    if config.evaluator == "synthetic":
+        return SyntheticEvaluator.from_config(config.data["synthetic"])
+    import solver
+    from campaign.objective import ObjectiveWeights
+
+    from .config import load_target
+
+    chains = config.data["chains"]
+    scenes = [solver.Scene.from_mapping(config.parsed_file(p), source=p) for p in chains["scenes"]]
+    targets = [load_target(config, p) for p in chains["targets"]]
+    weights = ObjectiveWeights.from_mapping(config.data["objective"], source=config.source)
+    return SolverEvaluator(scenes, targets, weights)

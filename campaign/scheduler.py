@@ -1,0 +1,466 @@
+"""Master logic: keep every worker busy with candidates from many chains.
+
+The scheduler owns the chains (pure ask/tell objects), a transport (where
+evaluations run) and the in-memory :class:`~campaign.store.CampaignState`
+that is checkpointed to the store. Its loop:
+
+1. fill every free worker slot: detail re-evaluations first, then the chain
+   with the fewest candidates in flight proposes its next step. When chains
+   are fewer than slots, a chain gets several steps in flight at once
+   (speculation); the chain discards those mutated from a parent that was
+   replaced, so the trajectory is the one of one step at a time;
+2. poll for finished evaluations, log each one, and tell it to its chain;
+3. checkpoint on a timer, on a stop request and at the end.
+
+Budgets are per chain (each chain's stopping rule); nothing here counts
+evaluations globally, so which chain gets how many steps never depends on
+timing. A circuit breaker stops a campaign in which almost every evaluation
+fails.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections import deque
+
+import numpy as np
+
+from .evaluator import OK, Task
+from .store import fill_value, plain_scalar
+
+#: Outcomes of :meth:`Scheduler.run`.
+COMPLETE, INTERRUPTED, BROKEN = "complete", "interrupted", "circuit_breaker"
+
+
+class CircuitBreaker:
+    """Trips when at least ``max_failure_fraction`` of the last ``window`` evaluations failed.
+
+    Parameters
+    ----------
+    window : int
+    max_failure_fraction : float
+        In (0, 1].
+    """
+
+    def __init__(self, window=50, max_failure_fraction=0.95):
+        self.window, self.max_failure_fraction = window, max_failure_fraction
+        self.recent = deque(maxlen=window)
+        self.statuses = {}
+
+    def add(self, status):
+        """Record one outcome; True if the breaker trips now."""
+        self.recent.append(status != OK)
+        if status != OK:
+            self.statuses[status] = self.statuses.get(status, 0) + 1
+        return len(self.recent) == self.window and sum(self.recent) >= self.max_failure_fraction * self.window
+
+    def message(self):
+        """Why it tripped, with the commonest failure statuses."""
+        top = ", ".join(f"{k}: {v}" for k, v in sorted(self.statuses.items(), key=lambda kv: -kv[1])[:3])
+        return (
+            f"circuit breaker: {sum(self.recent)} of the last {self.window} evaluations failed ({top}); "
+            "the scene, target or solver settings are probably broken"
+        )
+
+
+class ChainDriver:
+    """One chain plus the master-side bookkeeping the store needs.
+
+    Parameters
+    ----------
+    chain : HillClimberChain
+    record : ChainRecord
+        Filled as steps are consumed (accepted designs, best design).
+    """
+
+    def __init__(self, chain, record):
+        self.chain, self.record = chain, record
+        self.queue = deque()  # proposed, not yet dispatched
+        self.live = {}  # eval_id -> Candidate, in flight and not superseded
+        self.arrived = {}  # step -> log row of its outcome, not yet consumed
+        self.step_extra = {}  # consumed step -> (terms, wall time), until the next checkpoint
+        self.recent = {}  # consumed step -> (Candidate, Evaluation), until the next checkpoint
+        self.changes = 0  # accepted mutations in this run, for the display
+        self.steps_at_start = chain.step
+        self.detail_pending = False
+        self._best_step = chain.best_step
+
+    @property
+    def chain_id(self):
+        return self.chain.chain_id
+
+    @property
+    def in_flight(self):
+        return len(self.queue) + len(self.live)
+
+    @property
+    def accept_rate(self):
+        """Accepted mutations per consumed step in this run."""
+        return self.changes / max(1, self.chain.step - self.steps_at_start)
+
+    def next_candidate(self):
+        """The next candidate to dispatch, proposing one if none is queued (None if none)."""
+        if not self.queue:
+            self.queue.extend(self.chain.propose(1))
+        return self.queue.popleft() if self.queue else None
+
+    def tell(self, ev, row, log, wall_time):
+        """Give one outcome to the chain and record what it consumed."""
+        cand = self.live.pop(ev.extra.get("eval_id"), None)
+        report = self.chain.tell([ev])
+        if cand is not None and ev.step not in report.ignored:
+            self.arrived[ev.step] = row
+            self.recent[ev.step] = (cand, ev)
+        for step in report.consumed:
+            log.columns["used"][self.arrived.pop(step)] = True
+            self.step_extra[step] = (self.recent[step][1].terms, wall_time)
+        if report.discarded:
+            gone = set(report.discarded)
+            self.queue = deque(c for c in self.queue if c.step not in gone)
+            self.live = {k: c for k, c in self.live.items() if c.step not in gone}
+            for step in gone:
+                self.arrived.pop(step, None)
+                self.recent.pop(step, None)
+        self._note_best(report.consumed)
+
+    def _note_best(self, consumed):
+        chain = self.chain
+        if chain.best_step != self._best_step and chain.best_step in consumed:
+            cand, ev = self.recent[chain.best_step]
+            self.record.best = _design_entry(cand, ev, terms=dict(chain.best_terms or {}))
+            self._best_step = chain.best_step
+        if chain.last_accept_step in consumed and self.recent[chain.last_accept_step][0].kind == "mutation":
+            self.changes += 1
+
+    def flush(self):
+        """Move this checkpoint's accepted designs into the record; refresh history and state."""
+        self.record.state = self.chain.state_dict()
+        history = self.record.state["history"]
+        accepted = np.flatnonzero(history["accepted"])
+        for step in accepted[accepted >= (self.record.accepted[-1]["step"] + 1 if self.record.accepted else 0)]:
+            if int(step) in self.recent:
+                self.record.accepted.append(_design_entry(*self.recent[int(step)]))
+        extend_history(self.record.history, history, self.step_extra)
+        self.record.done = bool(self.chain.done)
+        self.record.stop_reason = self.chain.stop_reason or ""
+        self.recent = {s: v for s, v in self.recent.items() if s >= self.chain.step}  # arrived early
+        self.step_extra = {}
+
+    def needs_detail(self):
+        best = self.record.best
+        return (
+            self.chain.done and best is not None and not self.detail_pending
+            and (self.record.detail is None or self.record.detail.get("step") != best["step"])
+        )
+
+
+def _design_entry(cand, ev, terms=None):
+    entry = {
+        "step": int(cand.step),
+        "objective": float(ev.objective),
+        "masks": np.array(cand.design.masks),
+        "load": float(cand.design.load),
+        "path": np.asarray(ev.extra.get("path", np.zeros((0, 2))), dtype=float).reshape(-1, 2),
+    }
+    if terms is not None:
+        entry["terms"] = {k: float(v) for k, v in terms.items()}
+    return entry
+
+
+def extend_history(columns, history, step_extra):
+    """Append the steps consumed since the last checkpoint to the store's history columns.
+
+    Besides the chain's own columns: ``terms.<name>`` (the candidate's
+    objective terms), ``current.<name>`` and ``best.<name>`` (those of the
+    current and best design after the step), ``n_<status>`` (cumulative
+    counts) and ``wall_time`` (campaign seconds when consumed). Earlier steps
+    are kept as they are (their terms are no longer in memory).
+    """
+    start = len(columns.get("step", ()))
+    last = {k: v[-1] for k, v in columns.items()} if start else {}
+    current = {k[len("current."):]: v for k, v in last.items() if k.startswith("current.")}
+    best = {k[len("best."):]: v for k, v in last.items() if k.startswith("best.")}
+    counts = {k: v for k, v in last.items() if k.startswith("n_")}
+    prev_best = last.get("best_objective", math.inf)
+    for i in range(start, len(history["step"])):
+        terms, wall = step_extra.get(i, (None, math.nan))
+        terms = {k: float(v) for k, v in (terms or {}).items()}
+        status = str(history["status"][i])
+        counts[f"n_{status}"] = counts.get(f"n_{status}", 0) + 1
+        if history["accepted"][i]:
+            current = terms
+        elif not math.isfinite(history["current_objective"][i]):
+            current = {}  # a restart: the new epoch has no scored current design yet
+        if history["best_objective"][i] < prev_best:
+            best, prev_best = terms, history["best_objective"][i]
+        row = {c: plain_scalar(history[c][i]) for c in history}
+        row["wall_time"] = float(wall)
+        row.update({f"terms.{k}": v for k, v in terms.items()})
+        row.update({f"current.{k}": v for k, v in current.items()})
+        row.update({f"best.{k}": v for k, v in best.items()})
+        row.update(counts)
+        _append_row(columns, row, i)
+
+
+def _append_row(columns, row, i):
+    """Add one row; a new column is back-filled, a missing cell filled (see fill_value)."""
+    for key in row:
+        if key not in columns:
+            columns[key] = [fill_value(key)] * i
+    for key, col in columns.items():
+        col.append(row.get(key, fill_value(key)))
+
+
+class Scheduler:
+    """Dynamic dispatch of chain candidates to a transport's workers.
+
+    Parameters
+    ----------
+    drivers : list of ChainDriver
+    transport : object
+        See :mod:`campaign.transport`.
+    state : CampaignState
+        Its evaluation log and chain records are updated in place.
+    store : object
+        ``write(state)``; see :mod:`campaign.store`.
+    speculation : "auto" or int
+        Most candidates of one chain in flight at once. ``auto``: the number
+        of worker slots divided by the number of unfinished chains, rounded up.
+    breaker : CircuitBreaker, optional
+    checkpoint_interval_s : float
+        Seconds between checkpoints (stretched to 20 store writes' time when
+        writes get slow, so a big store does not eat the run).
+    progress : object, optional
+        ``update(view)`` is called about 4 times a second; ``close()`` at the end.
+    elapsed_before : float
+        Campaign seconds spent in earlier runs (for the history's wall time).
+    """
+
+    def __init__(self, drivers, transport, state, store, speculation="auto", breaker=None,
+                 checkpoint_interval_s=30.0, progress=None, elapsed_before=0.0):
+        self.drivers = {d.chain_id: d for d in drivers}
+        self.transport, self.state, self.store = transport, state, store
+        self.speculation, self.breaker, self.progress = speculation, breaker, progress
+        self.checkpoint_interval_s = checkpoint_interval_s
+        self.load = dict.fromkeys(transport.workers, 0)
+        self.inflight = {}  # eval_id -> (driver, task, worker, t_submit wall, t_submit monotonic)
+        self.next_eval_id = int(max(state.evaluations.columns["eval_id"], default=-1)) + 1
+        self.t0 = time.monotonic()
+        self.cpu0 = time.process_time()
+        self.elapsed_before = elapsed_before
+        self.finished_this_run = 0
+        self.steps_at_start = sum(d.chain.step for d in drivers)
+        self.message = ""
+
+    # -- the loop ---------------------------------------------------------
+    def run(self, stop_requested=lambda: None):
+        """Run until every chain is done, a stop is requested, or the breaker trips.
+
+        Parameters
+        ----------
+        stop_requested : callable
+            Returns a reason (str) to stop, or None; polled every loop.
+
+        Returns
+        -------
+        str
+            :data:`COMPLETE`, :data:`INTERRUPTED` or :data:`BROKEN`; the store
+            holds a checkpoint of the final state in every case.
+        """
+        next_checkpoint = time.monotonic() + self.checkpoint_interval_s
+        next_view = 0.0
+        outcome = None
+        while outcome is None:
+            reason = stop_requested()
+            if reason:
+                self.message, outcome = reason, INTERRUPTED
+                break
+            self._fill()
+            if self._finished():
+                outcome = COMPLETE
+                break
+            for worker, ev in self.transport.poll(0.05):
+                if self._handle(worker, ev):
+                    outcome = BROKEN
+            now = time.monotonic()
+            if now >= next_checkpoint:
+                self.checkpoint("running")
+                next_checkpoint = now + max(self.checkpoint_interval_s, 20.0 * getattr(self.store, "last_write_s", 0.0))
+            if self.progress is not None and now >= next_view:
+                self.progress.update(self.view())
+                next_view = now + 0.25
+        self.checkpoint(outcome)  # the store status: complete, interrupted or circuit_breaker
+        if self.progress is not None:
+            self.progress.update(self.view())
+        return outcome
+
+    def _finished(self):
+        return not self.inflight_live() and all(d.chain.done and not d.needs_detail() and not d.detail_pending
+                                                for d in self.drivers.values())
+
+    def inflight_live(self):
+        """Tasks in flight whose result is still wanted."""
+        return [e for e, (d, task, *_) in self.inflight.items() if task.detail or e in d.live]
+
+    # -- dispatch ---------------------------------------------------------
+    def _fill(self):
+        for worker in self.transport.workers:
+            while self.load[worker] < self.transport.capacity:
+                picked = self._next_task()
+                if picked is None:
+                    return
+                self._send(worker, *picked)
+
+    def _next_task(self):
+        for d in self.drivers.values():
+            if d.needs_detail():
+                d.detail_pending = True
+                best = d.record.best
+                return d, self._task(d, best["step"], best["masks"], best["load"], None, detail=True)
+        active = [d for d in self.drivers.values() if not d.chain.done]
+        limit = self._speculation_limit(len(active))
+        for d in sorted(active, key=lambda d: (d.in_flight, d.chain.step, d.chain_id)):
+            if d.in_flight >= limit:
+                break
+            cand = d.next_candidate()
+            if cand is not None:
+                return d, self._task(d, cand.step, cand.design.masks, cand.design.load, cand.parent, cand=cand)
+        return None
+
+    def _speculation_limit(self, n_active):
+        if self.speculation != "auto":
+            return int(self.speculation)
+        slots = len(self.transport.workers) * self.transport.capacity
+        return max(1, math.ceil(slots / max(1, n_active)))
+
+    def _task(self, d, step, masks, load, parent, cand=None, detail=False):
+        rec = d.record
+        task = Task(self.next_eval_id, d.chain_id, int(step), np.asarray(masks), float(load),
+                    rec.scene, rec.target, detail=detail, parent=parent)
+        if cand is not None:
+            d.live[task.eval_id] = cand
+        self.next_eval_id += 1
+        return task
+
+    def _send(self, worker, d, task):
+        self.inflight[task.eval_id] = (d, task, worker, time.time(), time.monotonic())
+        self.load[worker] += 1
+        self.transport.send(worker, task)
+
+    # -- results ----------------------------------------------------------
+    def _handle(self, worker, ev):
+        """Log one result and tell its chain; True if the circuit breaker trips."""
+        eval_id = ev.extra.get("eval_id")
+        d, task, _, t_submit, _ = self.inflight.pop(eval_id)
+        self.load[worker] -= 1
+        self.finished_this_run += 1
+        row = self._log(ev, task, worker, t_submit)
+        if task.detail:
+            d.detail_pending = False
+            detail = dict(ev.extra.get("detail") or {})
+            detail["step"] = task.step
+            detail["status"] = ev.status
+            d.record.detail = detail
+            return False
+        d.tell(ev, row, self.state.evaluations, self.elapsed())
+        if d.chain.done:
+            d.queue.clear()
+        return self.breaker is not None and self.breaker.add(ev.status) and self._trip()
+
+    def _trip(self):
+        self.message = self.breaker.message()
+        return True
+
+    def _log(self, ev, task, worker, t_submit):
+        log = self.state.evaluations
+        log.append(
+            eval_id=task.eval_id, chain=task.chain_id, step=task.step, status=ev.status,
+            objective=math.nan if ev.objective is None else float(ev.objective), used=False,
+            detail=task.detail, worker=int(worker), t_submit=t_submit,
+            t_start=float(ev.extra.get("t_start", math.nan)), t_end=float(ev.extra.get("t_end", math.nan)),
+            message=str(ev.extra.get("message", "")),
+        )
+        return len(log) - 1
+
+    # -- checkpoint and view ----------------------------------------------
+    def elapsed(self):
+        """Campaign seconds so far, earlier runs included."""
+        return self.elapsed_before + time.monotonic() - self.t0
+
+    def checkpoint(self, status):
+        """Bring the records up to date and write the store."""
+        for d in self.drivers.values():
+            d.flush()
+        meta = self.state.meta
+        meta["status"] = status
+        meta["elapsed_s"] = self.elapsed()
+        meta["updated"] = time.time()
+        meta["n_evaluations"] = len(self.state.evaluations)
+        meta["message"] = self.message
+        meta["reproducible"] = meta.get("reproducible", True) and not self._timeouts_used()
+        if meta.get("runs"):  # this run's cost on the master (for docs/scaling.md)
+            meta["runs"][-1].update(
+                wall_s=time.monotonic() - self.t0, master_cpu_s=time.process_time() - self.cpu0,
+                evaluations=self.finished_this_run, checkpoint_write_s=getattr(self.store, "last_write_s", 0.0),
+            )
+        self.store.write(self.state)
+
+    def _timeouts_used(self):
+        cols = self.state.evaluations.columns
+        return any(u and s == "timeout" for u, s in zip(cols["used"], cols["status"]))
+
+    def view(self):
+        """A plain snapshot for the progress display."""
+        now = time.monotonic()
+        chains = []
+        for d in self.drivers.values():
+            c = d.chain
+            chains.append({
+                "chain_id": d.chain_id, "step": c.step, "budget": d.record.budget,
+                "best": c.best_objective, "current": c.current_objective,
+                "accept_rate": d.accept_rate, "counts": dict(c.counts), "done": c.done,
+                "in_flight": d.in_flight,
+            })
+        workers = {w: None for w in self.transport.workers}
+        for d, task, w, _, t_mono in self.inflight.values():
+            age = now - t_mono
+            workers[w] = max(age, workers[w] or 0.0)
+        elapsed_run = now - self.t0
+        remaining = sum(max(0, ch["budget"] - ch["step"]) for ch in chains if not ch["done"])
+        consumed_run = sum(ch["step"] for ch in chains) - self.steps_at_start
+        rate = self.finished_this_run / elapsed_run if elapsed_run > 0 else 0.0
+        step_rate = consumed_run / elapsed_run if elapsed_run > 0 else 0.0
+        return {
+            "chains": chains, "workers": workers, "throughput": rate, "elapsed": self.elapsed(),
+            "eta": remaining / step_rate if step_rate > 0 else math.inf, "evaluations": self.finished_this_run,
+            "message": self.message,
+        }
+
+
+def build_drivers(config, state, settings=None):
+    """One :class:`ChainDriver` per chain of ``config``, resumed from ``state`` where it has a chain state.
+
+    Parameters
+    ----------
+    config : CampaignConfig
+    state : CampaignState
+        Its chain records are reused (and their budgets updated to ``config``).
+    settings : ChainSettings, optional
+        Built from ``config`` when not given.
+    """
+    from .chain import HillClimberChain
+    from .config import chain_settings
+
+    s = chain_settings(config) if settings is None else settings
+    drivers = []
+    for spec, rec in zip(config.chain_specs(), state.chains):
+        space = s.spaces[spec.scene]
+        if rec.state is None:
+            chain = HillClimberChain(spec.chain_id, config.seed, space, s.mutation, s.initial[spec.scene],
+                                     s.stopping, s.restart)
+        else:
+            chain = HillClimberChain.from_state_dict(rec.state, space, s.mutation, s.stopping, s.restart)
+        rec.budget = int(s.stopping.step_limit)
+        drivers.append(ChainDriver(chain, rec))
+    return drivers

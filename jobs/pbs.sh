@@ -1,0 +1,31 @@
+#!/bin/bash
+# PBS / Torque template for a ccm-campaign run across nodes.
+#
+#   qsub jobs/pbs.sh                          # submit; resubmit to continue after a time-out
+#
+# Rank 0 is the master, the other ranks evaluate. On SIGTERM (qdel, or the
+# wall-time limit on most sites) the master checkpoints and exits with code 3;
+# resubmitting continues the campaign (--resume).
+
+# ---- user edits here ---------------------------------------------------------
+#PBS -N ccm-campaign
+#PBS -A <myproject>
+#PBS -q <queue>
+#PBS -l select=2:ncpus=32:mpiprocs=32
+#PBS -l walltime=12:00:00
+#PBS -j oe
+CONFIG=configs/paper2016-example1.yaml
+VENV=$HOME/ccm-campaign/venv
+WORKDIR=$HOME/ccm-campaign
+# ------------------------------------------------------------------------------
+
+set -u
+cd "$WORKDIR"
+source "$VENV/bin/activate"
+export NUMBA_NUM_THREADS=1 OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 MKL_NUM_THREADS=1
+NP=$(wc -l < "$PBS_NODEFILE")
+
+mpirun -n "$NP" -f "$PBS_NODEFILE" ccm-campaign "$CONFIG" --resume --mpi   # MPICH; Open MPI: --hostfile
+code=$?
+[ $code -eq 3 ] && echo "interrupted and checkpointed: resubmit to continue"
+exit $code

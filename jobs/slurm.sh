@@ -1,0 +1,42 @@
+#!/bin/bash
+# SLURM template for a ccm-campaign run across nodes.
+#
+#   sbatch jobs/slurm.sh                      # submit
+#   sbatch jobs/slurm.sh                      # resubmit after a time-out: --resume continues
+#
+# Rank 0 is the master (it reads the config and writes the store); every other
+# rank evaluates. SLURM sends SIGTERM shortly before the wall-time kill: the
+# master then checkpoints and exits with code 3 ("interrupted, resumable"), and
+# resubmitting this same script continues the campaign from the store.
+
+# ---- user edits here ---------------------------------------------------------
+#SBATCH --job-name=ccm-campaign
+#SBATCH --account=<myproject>
+#SBATCH --partition=<partition>
+#SBATCH --nodes=2
+#SBATCH --ntasks-per-node=32          # one rank per core
+#SBATCH --cpus-per-task=1
+#SBATCH --time=12:00:00
+#SBATCH --signal=TERM@120             # SIGTERM 2 minutes before the limit
+#SBATCH --output=ccm-campaign-%j.log
+CONFIG=configs/paper2016-example1.yaml
+VENV=$HOME/ccm-campaign/venv          # where `pip install -e .` was run
+WORKDIR=$HOME/ccm-campaign            # the checkout; the store lands in results/
+# ------------------------------------------------------------------------------
+
+set -u
+cd "$WORKDIR"
+source "$VENV/bin/activate"
+# One compute thread per rank (ccm-campaign also sets these itself).
+export NUMBA_NUM_THREADS=1 OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 MKL_NUM_THREADS=1
+
+# srun starts the ranks; use `mpirun -n "$SLURM_NTASKS"` instead if your site's MPI wants it.
+srun ccm-campaign "$CONFIG" --resume --mpi   # --mpi: do not rely on launcher detection
+code=$?
+case $code in
+  0) echo "campaign complete: ccm-campaign report <store>" ;;
+  3) echo "interrupted and checkpointed: resubmit this script to continue" ;;
+  4) echo "circuit breaker: almost every evaluation failed; check the scene and targets" ;;
+  *) echo "ccm-campaign failed with exit code $code" ;;
+esac
+exit $code

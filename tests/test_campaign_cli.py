@@ -1,0 +1,201 @@
+"""`ccm-campaign run / report / validate` end to end, serial and with a local process pool.
+
+Subprocess tests (kill -9, SIGTERM, imports) run the console script under a
+timeout; everything else calls ``main(argv)`` in-process.
+"""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import yaml
+
+from campaign import cli_report, cli_run
+from campaign.store import HDF5Store
+from helpers import config_path
+
+TIMEOUT = 120
+
+
+def write_config(tmp_path, name="c", steps=40, cost=0.002, replicas=2, **sections):
+    data = {
+        "version": 1,
+        "name": name,
+        "seed": 5,
+        "evaluator": "synthetic",
+        "chains": {
+            "scenes": [config_path("scenes", "small.yaml")],
+            "targets": [config_path("targets", "kink1_mid_45.yaml"), config_path("targets", "kink2_jog.yaml")],
+            "replicas": replicas,
+        },
+        "stopping": {"steps": steps},
+        "synthetic": {"cost_s": cost, "jitter": 0.5},
+        "store": {"checkpoint_interval_s": 0.2},
+        "progress": {"mode": "quiet"},
+        "output": str(tmp_path / f"{name}.h5"),
+    }
+    data.update(sections)
+    path = tmp_path / f"{name}.yaml"
+    path.write_text(yaml.safe_dump(data))
+    return str(path), data["output"]
+
+
+def digest_of(store, capsys):
+    capsys.readouterr()
+    assert cli_report.main([store, "--digest"]) == 0
+    value = capsys.readouterr().out.strip()
+    assert len(value) == 64
+    return value
+
+
+def ccm(*args, **kw):
+    return subprocess.run(["ccm-campaign", *args], capture_output=True, text=True, timeout=TIMEOUT, **kw)
+
+
+def test_serial_and_process_pool_give_the_same_store(tmp_path, capsys):
+    cfg, out = write_config(tmp_path)
+    assert cli_run.main([cfg, "--serial"]) == 0
+    assert "Inspect it with:  ccm-campaign report" in capsys.readouterr().out
+    pool = str(tmp_path / "pool.h5")
+    assert cli_run.main([cfg, "--processes", "2", "--output", pool]) == 0
+    assert digest_of(out, capsys) == digest_of(pool, capsys)
+    assert HDF5Store(pool).read().meta["runs"][-1]["transport"] == "processes"
+
+
+def test_existing_store_is_never_overwritten_without_asking(tmp_path, capsys):
+    cfg, out = write_config(tmp_path, steps=5)
+    assert cli_run.main([cfg]) == 0
+    before = os.stat(out).st_mtime_ns
+    assert cli_run.main([cfg]) == 2
+    err = capsys.readouterr().err
+    assert "already exists: add --resume" in err and err.count("\n") == 1
+    assert os.stat(out).st_mtime_ns == before
+    assert cli_run.main([cfg, "--resume"]) == 0
+    assert "already complete" in capsys.readouterr().out and os.stat(out).st_mtime_ns == before
+    assert cli_run.main([cfg, "--resume", "--overwrite"]) == 2
+    assert cli_run.main([cfg, "--overwrite"]) == 0
+    assert os.stat(out).st_mtime_ns != before
+
+
+def test_resume_with_larger_budget_continues_and_matches_a_direct_run(tmp_path, capsys):
+    cfg, out = write_config(tmp_path, steps=30)
+    assert cli_run.main([cfg, "--steps", "12"]) == 0
+    assert cli_run.main([cfg, "--resume"]) == 0  # the configured budget, 30
+    direct = str(tmp_path / "direct.h5")
+    assert cli_run.main([cfg, "--output", direct]) == 0
+    assert digest_of(out, capsys) == digest_of(direct, capsys)
+    assert [c.steps for c in HDF5Store(out).read().chains] == [30] * 4
+
+
+def test_resume_refuses_a_physics_change_naming_the_fields(tmp_path, capsys):
+    cfg, out = write_config(tmp_path, steps=5)
+    assert cli_run.main([cfg]) == 0
+    changed, _ = write_config(tmp_path, steps=9, seed=6, mutation={"probability": 0.3})
+    capsys.readouterr()
+    assert cli_run.main([changed, "--resume"]) == 2
+    err = capsys.readouterr().err
+    assert "mutation.probability, seed: changed since the store was started" in err
+
+
+def test_report_summary_and_json(tmp_path, capsys):
+    cfg, out = write_config(tmp_path, steps=6, synthetic={"fault": "raise", "fault_fraction": 0.3})
+    assert cli_run.main([cfg]) == 0
+    capsys.readouterr()
+    assert cli_report.main([out]) == 0
+    text = capsys.readouterr().out
+    assert "c: complete" in text and "error" in text
+    assert cli_report.main([out, "--json"]) == 0
+    import json
+
+    s = json.loads(capsys.readouterr().out)
+    assert [c["steps"] for c in s["chains"]] == [6] * 4 and s["status_counts"]["error"] > 0
+    assert cli_report.main([str(tmp_path / "none.h5")]) == 2
+
+
+def wait_for(predicate, timeout=30.0):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if predicate():
+            return True
+        time.sleep(0.05)
+    return False
+
+
+def checkpointed_steps(store):
+    try:
+        return sum(c.steps for c in HDF5Store(store).read().chains)
+    except Exception:  # noqa: BLE001 - not written yet
+        return 0
+
+
+def test_kill_9_then_resume_gives_the_uninterrupted_digest(tmp_path, capsys):
+    cfg, out = write_config(tmp_path, steps=40, cost=0.02, replicas=1)
+    reference = str(tmp_path / "ref.h5")
+    assert cli_run.main([cfg, "--output", reference]) == 0
+    proc = subprocess.Popen(["ccm-campaign", cfg, "--serial"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    try:
+        assert wait_for(lambda: checkpointed_steps(out) >= 8)
+        proc.kill()  # SIGKILL: no handler runs
+        proc.wait(TIMEOUT)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    partial = checkpointed_steps(out)
+    assert 8 <= partial < 80 and HDF5Store(out).read().status == "running"
+    assert os.path.exists(out + ".lock")  # left behind; the next run takes it over
+    first = ccm(cfg, "--resume")
+    assert first.returncode == 0, first.stderr
+    assert digest_of(out, capsys) == digest_of(reference, capsys)
+    again = ccm(cfg, "--resume")
+    assert again.returncode == 0 and "nothing to do" in again.stdout
+
+
+def test_sigterm_checkpoints_and_exits_resumable(tmp_path, capsys):
+    cfg, out = write_config(tmp_path, steps=60, cost=0.02, replicas=1)
+    proc = subprocess.Popen(["ccm-campaign", cfg], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    assert wait_for(lambda: checkpointed_steps(out) >= 5)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=TIMEOUT)
+    assert proc.returncode == cli_run.EXIT_INTERRUPTED == 3
+    assert "stopped by SIGTERM; checkpoint written" in err and "--resume" in err
+    assert HDF5Store(out).read().status == "interrupted"
+    capsys.readouterr()
+    cli_report.main([out])
+    assert "not finished" in capsys.readouterr().out
+    assert cli_run.main([cfg, "--resume"]) == 0
+    assert HDF5Store(out).read().status == "complete"
+
+
+def test_serial_and_single_rank_runs_never_import_mpi(tmp_path):
+    cfg, out = write_config(tmp_path, steps=3)
+    probe = (
+        "import sys\n"
+        "from campaign.cli import main\n"
+        f"rc = main([{cfg!r}, '--overwrite'] + sys.argv[1:])\n"
+        "assert rc == 0, rc\n"
+        "print('mpi4py.MPI' in sys.modules)\n"
+    )
+    for extra, env in ((["--serial"], {}), ([], {"PMI_SIZE": "1", "PMI_RANK": "0"})):
+        run = subprocess.run([sys.executable, "-c", probe, *extra], capture_output=True, text=True,
+                             timeout=TIMEOUT, env={**os.environ, **env})
+        assert run.returncode == 0, run.stderr
+        assert run.stdout.strip().splitlines()[-1] == "False"
+
+
+def test_bad_config_is_one_line_and_exit_2_from_the_console_script(tmp_path):
+    cfg, _ = write_config(tmp_path, parallel={"speculate": 2})
+    for args in ((cfg,), ("validate", cfg)):
+        run = ccm(*args)
+        assert run.returncode == 2
+        assert run.stderr.count("\n") == 1 and "parallel.speculate: unknown key" in run.stderr
+        assert "Traceback" not in run.stderr
+
+
+def test_circuit_breaker_exit_code(tmp_path):
+    cfg, out = write_config(tmp_path, steps=500, synthetic={"fault": "raise", "fault_fraction": 1.0})
+    run = ccm(cfg)
+    assert run.returncode == 4
+    assert "circuit breaker: 50 of the last 50 evaluations failed" in run.stderr
+    assert HDF5Store(out).read().status == "circuit_breaker"

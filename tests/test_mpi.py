@@ -1,0 +1,123 @@
+"""The MPI master/worker path (mpirun from the venv's mpich); every mpirun runs under a timeout."""
+
+import os
+import shutil
+import signal
+import subprocess
+import time
+
+import pytest
+
+from campaign import cli_report, cli_run
+from campaign.store import HDF5Store
+from helpers import ROOT
+from test_campaign_cli import checkpointed_steps, digest_of, wait_for, write_config
+
+pytestmark = pytest.mark.mpi
+
+MPIRUN = shutil.which("mpirun")
+TIMEOUT = 120
+
+if MPIRUN is None:  # pragma: no cover
+    pytest.skip("mpirun not found (pip install mpich)", allow_module_level=True)
+
+
+def mpirun(n, *args, **kw):
+    return subprocess.run([MPIRUN, "-n", str(n), "ccm-campaign", *args], capture_output=True, text=True,
+                          timeout=TIMEOUT, **kw)
+
+
+def popen(n, *args):
+    return subprocess.Popen([MPIRUN, "-n", str(n), "ccm-campaign", *args], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+
+
+def master_pid(store):
+    """The master's pid, from the run lock it holds."""
+    import json
+
+    with open(store + ".lock") as fh:
+        return json.load(fh)["pid"]
+
+
+def test_serial_n2_and_n3_give_the_same_digest(tmp_path, capsys):
+    # three chains: with -n 3 (2 workers) and -n 2 (master + 1 worker) no chain
+    # waits, and with few chains per worker some steps are speculative
+    cfg, out = write_config(tmp_path, steps=50, cost=0.003, replicas=1,
+                            chains={"scenes": [os.path.join(ROOT, "configs", "scenes", "small.yaml")],
+                                    "targets": [os.path.join(ROOT, "configs", "targets", t) for t in
+                                                ("kink1_mid_45.yaml", "kink2_jog.yaml", "kink2_hook.yaml")],
+                                    "replicas": 1})
+    assert cli_run.main([cfg, "--serial"]) == 0
+    digests = {"serial": digest_of(out, capsys)}
+    for n in (2, 3):
+        store = str(tmp_path / f"n{n}.h5")
+        run = mpirun(n, cfg, "--output", store)
+        assert run.returncode == 0, run.stderr
+        digests[f"-n {n}"] = digest_of(store, capsys)
+        last = HDF5Store(store).read().meta["runs"][-1]
+        assert last["transport"] == "mpi" and last["mpi_size"] == n
+        assert last["master_evaluates"] is (n == 2)
+    assert len(set(digests.values())) == 1, digests
+
+
+def test_kill_9_of_the_master_then_resume(tmp_path, capsys):
+    cfg, out = write_config(tmp_path, steps=40, cost=0.02, replicas=1)
+    reference = str(tmp_path / "ref.h5")
+    assert cli_run.main([cfg, "--output", reference]) == 0
+    proc = popen(2, cfg)
+    try:
+        assert wait_for(lambda: checkpointed_steps(out) >= 8)
+        os.kill(master_pid(out), signal.SIGKILL)
+        proc.communicate(timeout=TIMEOUT)  # mpirun tears the job down: no orphaned worker keeps it alive
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode != 0
+    assert HDF5Store(out).read().status == "running"
+    run = mpirun(3, cfg, "--resume")  # another rank count, for good measure
+    assert run.returncode == 0, run.stderr
+    assert digest_of(out, capsys) == digest_of(reference, capsys)
+
+
+def test_sigterm_to_mpirun_exits_resumable(tmp_path):
+    cfg, out = write_config(tmp_path, steps=60, cost=0.02, replicas=1)
+    proc = popen(3, cfg)
+    assert wait_for(lambda: checkpointed_steps(out) >= 5)
+    proc.send_signal(signal.SIGTERM)  # what SLURM sends before the wall-time kill
+    _, err = proc.communicate(timeout=TIMEOUT)
+    assert proc.returncode == 3, err
+    assert HDF5Store(out).read().status == "interrupted"
+    assert f"Resume with:  mpirun -n 3 ccm-campaign {cfg} --resume" in err
+
+
+def test_master_failure_aborts_instead_of_hanging(tmp_path):
+    """The store's directory turns into a file mid-run: the next checkpoint fails on the master."""
+    outdir = tmp_path / "out"
+    cfg, out = write_config(tmp_path, steps=200, cost=0.02, replicas=1, output=str(outdir / "s.h5"))
+    proc = popen(2, cfg)
+    assert wait_for(lambda: checkpointed_steps(out) >= 3)
+    shutil.rmtree(outdir)
+    outdir.write_text("not a directory")
+    t0 = time.monotonic()
+    _, err = proc.communicate(timeout=TIMEOUT)
+    assert proc.returncode not in (0, 3) and time.monotonic() - t0 < 30
+    assert "Traceback" in err
+
+
+def test_bad_config_under_mpi_exits_2_on_every_rank(tmp_path):
+    cfg, _ = write_config(tmp_path, seed=-1)
+    run = mpirun(3, cfg)
+    assert run.returncode == 2 and run.stderr.count("seed: must be >= 0") == 1
+
+
+def test_main_job_command_at_reduced_budget(tmp_path):
+    """The README's main job, `mpirun -n 2 ccm-campaign configs/sweep.yaml`, with 2 steps per chain."""
+    store = str(tmp_path / "sweep.h5")
+    run = mpirun(2, os.path.join(ROOT, "configs", "sweep.yaml"), "--steps", "2", "--output", store,
+                 "--progress", "log")
+    assert run.returncode == 0, run.stderr
+    assert f"ccm-campaign report {store}" in run.stdout
+    state = HDF5Store(store).read()
+    assert [c.steps for c in state.chains] == [2] * 6
+    assert cli_report.main([store]) == 0

@@ -1,0 +1,236 @@
+"""Master logic without MPI: dispatch, speculation, budgets, faults, circuit breaker, resume.
+
+A fake transport returns finished evaluations in a shuffled order, so these
+tests exercise the out-of-order paths that real workers produce, in-process.
+"""
+
+import random
+
+import numpy as np
+import pytest
+import yaml
+
+from campaign.config import resolve
+from campaign.digest import digest
+from campaign.evaluator import SyntheticEvaluator, Task, evaluate
+from campaign.scheduler import BROKEN, COMPLETE, INTERRUPTED, CircuitBreaker, Scheduler, build_drivers
+from campaign.store import MemoryStore, new_state
+from campaign.transport import SerialTransport, run_task
+from helpers import config_path
+
+
+def campaign(tmp_path, **changes):
+    """A small synthetic campaign config (4 chains by default), with section overrides."""
+    data = {
+        "version": 1,
+        "name": "unit",
+        "seed": 11,
+        "evaluator": "synthetic",
+        "chains": {
+            "scenes": [config_path("scenes", "small.yaml")],
+            "targets": [config_path("targets", "kink1_mid_45.yaml"), config_path("targets", "kink2_hook.yaml")],
+            "replicas": 2,
+        },
+        "stopping": {"steps": 30},
+        "store": {"checkpoint_interval_s": 1000.0},
+    }
+    for key, value in changes.items():
+        data[key] = {**data[key], **value} if isinstance(data.get(key), dict) else value
+    path = tmp_path / "unit.yaml"
+    text = yaml.safe_dump(data)
+    path.write_text(text)
+    return resolve(data, str(path), text)
+
+
+class ShuffledTransport:
+    """``n`` workers; finished tasks come back in a random order, a random number at a time."""
+
+    kind = "shuffled"
+
+    def __init__(self, evaluator, n, seed=0, capacity=1, deadline_s=None):
+        self.evaluator, self.capacity, self.deadline_s = evaluator, capacity, deadline_s
+        self.workers = list(range(n))
+        self.held = []
+        self.rng = random.Random(seed)
+        self.sent = 0
+
+    def send(self, worker, task):
+        self.held.append((worker, task))
+        self.sent += 1
+
+    def poll(self, timeout):
+        if not self.held:
+            return []
+        self.rng.shuffle(self.held)
+        k = self.rng.randint(1, len(self.held))
+        out, self.held = self.held[:k], self.held[k:]
+        return [(w, run_task(self.evaluator, t, self.deadline_s, w)) for w, t in out]
+
+    def close(self, grace_s=0.0):
+        return True
+
+    def describe(self):
+        return {"transport": self.kind, "workers": len(self.workers)}
+
+
+def run_campaign(config, transport, store=None, state=None, stop=None, breaker=None):
+    state = new_state(config) if state is None else state
+    store = MemoryStore() if store is None else store
+    sched = Scheduler(build_drivers(config, state), transport, state, store,
+                      config.data["parallel"]["speculation"], breaker)
+    outcome = sched.run(stop or (lambda: None))
+    return outcome, store, sched
+
+
+def test_any_worker_count_and_arrival_order_gives_the_serial_trajectory(tmp_path):
+    config = campaign(tmp_path, chains={"replicas": 1, "targets": [config_path("targets", "kink1_mid_45.yaml")]},
+                      stopping={"steps": 60})
+    ev = SyntheticEvaluator()
+    _, serial, _ = run_campaign(config, SerialTransport(ev, None))
+    reference = digest(serial.read())
+    sent = {}
+    for n, seed in ((2, 1), (3, 2), (7, 3)):
+        transport = ShuffledTransport(ev, n, seed)
+        outcome, store, _ = run_campaign(config, transport)
+        assert outcome == COMPLETE
+        assert digest(store.read()) == reference, f"{n} workers"
+        sent[n] = transport.sent
+    # one chain and 7 workers: speculation evaluated more candidates than steps
+    assert sent[7] > 61 + 1
+
+
+def test_each_chain_runs_exactly_its_own_budget(tmp_path):
+    config = campaign(tmp_path, stopping={"steps": 17})
+    outcome, store, sched = run_campaign(config, ShuffledTransport(SyntheticEvaluator(), 3, seed=5))
+    state = store.read()
+    assert outcome == COMPLETE
+    assert [rec.steps for rec in state.chains] == [17] * 4
+    assert all(rec.done and rec.budget == 17 for rec in state.chains)
+    used = np.asarray(state.evaluations.columns["used"])
+    assert used.sum() == 4 * 17  # each consumed step logged once, as used
+    # the best of every chain was re-evaluated once for its mesh and contact history
+    assert sum(state.evaluations.columns["detail"]) == 4
+    assert all(rec.detail["step"] == rec.best["step"] for rec in state.chains)
+
+
+def test_speculation_limit_follows_free_slots(tmp_path):
+    config = campaign(tmp_path)
+    state = new_state(config)
+    sched = Scheduler(build_drivers(config, state), ShuffledTransport(SyntheticEvaluator(), 6), state, MemoryStore())
+    assert sched._speculation_limit(4) == 2  # 6 slots over 4 chains
+    assert sched._speculation_limit(12) == 1  # never below one
+    sched.speculation = 3
+    assert sched._speculation_limit(1) == 3
+
+
+@pytest.mark.parametrize(
+    "fault, status",
+    [("raise", "error"), ("nan", "non_finite"), ("sleep", "timeout")],
+)
+def test_faulty_evaluations_are_recorded_and_the_campaign_goes_on(tmp_path, fault, status):
+    config = campaign(tmp_path, synthetic={"fault": fault, "fault_fraction": 0.15, "fault_sleep_s": 5.0},
+                      evaluation={"deadline_s": 0.05})
+    ev = SyntheticEvaluator.from_config(config.data["synthetic"])
+    outcome, store, _ = run_campaign(config, SerialTransport(ev, 0.05))
+    state = store.read()
+    cols = state.evaluations.columns
+    failed = [i for i, s in enumerate(cols["status"]) if s == status]
+    assert outcome == COMPLETE and failed
+    assert all(rec.steps == 30 for rec in state.chains)
+    assert all(cols["message"][i] for i in failed if status != "non_finite")
+    counts = {status for rec in state.chains for status in rec.history["status"]}
+    assert status in counts and "converged" in counts
+    if status == "timeout":
+        assert state.meta["reproducible"] is False  # a wall-clock limit shaped the trajectory
+        assert max(t1 - t0 for t0, t1 in zip(cols["t_start"], cols["t_end"])) < 1.0  # stopped cooperatively
+
+
+def test_evaluate_never_raises():
+    def broken(task, deadline_s):
+        raise ZeroDivisionError("boom " * 100)
+
+    task = Task(0, 1, 2, np.zeros((1, 5)), 1.0, 0, 0, parent=2)
+    ev = evaluate(broken, task, None)
+    assert ev.status == "error" and ev.objective is None and ev.parent == 2
+    assert ev.extra["message"].startswith("ZeroDivisionError: boom") and len(ev.extra["message"]) <= 200
+
+
+def test_circuit_breaker_stops_an_all_failing_campaign(tmp_path):
+    config = campaign(tmp_path, synthetic={"fault": "raise", "fault_fraction": 1.0}, stopping={"steps": 1000})
+    ev = SyntheticEvaluator.from_config(config.data["synthetic"])
+    outcome, store, sched = run_campaign(config, SerialTransport(ev, None), breaker=CircuitBreaker(20, 0.95))
+    assert outcome == BROKEN
+    assert "20 of the last 20 evaluations failed" in sched.message and "error: 20" in sched.message
+    state = store.read()
+    assert state.status == BROKEN and len(state.evaluations) == 20
+
+
+def test_circuit_breaker_tolerates_ordinary_failure_rates():
+    breaker = CircuitBreaker(10, 0.9)
+    statuses = (["converged"] + ["error"] * 4) * 10  # 8 of any 10 fail
+    assert not any(breaker.add(s) for s in statuses)
+    assert any(breaker.add("infeasible") for _ in range(10))
+
+
+def test_interrupt_then_resume_gives_the_uninterrupted_digest(tmp_path):
+    config = campaign(tmp_path, stopping={"steps": 40})
+    ev = SyntheticEvaluator()
+    _, whole, _ = run_campaign(config, ShuffledTransport(ev, 3, seed=9))
+
+    polls = {"n": 0}
+
+    def stop_after_a_while():
+        polls["n"] += 1
+        return "test stop" if polls["n"] > 25 else None
+
+    store = MemoryStore()
+    outcome, _, _ = run_campaign(config, ShuffledTransport(ev, 3, seed=4), store=store, stop=stop_after_a_while)
+    assert outcome == INTERRUPTED
+    partial = store.read()
+    assert partial.status == INTERRUPTED and 0 < sum(len(r.history) for r in partial.chains) < 160
+    outcome, _, _ = run_campaign(config, ShuffledTransport(ev, 2, seed=8), store=store, state=partial)
+    assert outcome == COMPLETE
+    assert digest(store.read()) == digest(whole.read())
+
+
+def test_history_holds_current_and_best_terms_and_counts(tmp_path):
+    config = campaign(tmp_path, synthetic={"fault": "raise", "fault_fraction": 0.2})
+    ev = SyntheticEvaluator.from_config(config.data["synthetic"])
+    _, store, _ = run_campaign(config, SerialTransport(ev, None))
+    rec = store.read().chains[0]
+    h = rec.history
+    assert h["best.total"][-1] == pytest.approx(h["best_objective"][-1])
+    assert h["current.total"][-1] == pytest.approx(h["current_objective"][-1])
+    assert sum(h[k][-1] for k in h if k.startswith("n_")) == rec.steps
+    assert all(len(col) == rec.steps for col in h.values())  # rectangular
+    first_best = int(np.nanargmin(h["objective"]))  # the chain keeps the first of equal bests
+    assert rec.best["step"] == h["step"][first_best] and rec.best["objective"] == h["objective"][first_best]
+    # every accepted design is stored with its path, and the last one is the current design
+    assert [a["step"] for a in rec.accepted] == [s for s, a in zip(h["step"], h["accepted"]) if a]
+    np.testing.assert_array_equal(rec.accepted[-1]["masks"], rec.state["current_masks"])
+    assert all(len(a["path"]) > 1 for a in rec.accepted)
+
+
+def test_progress_views_show_chains_workers_and_eta(tmp_path):
+    import io
+
+    from campaign.progress import LiveProgress, LogProgress, make_progress, summary_line
+
+    config = campaign(tmp_path, stopping={"steps": 5}, synthetic={"fault": "raise", "fault_fraction": 0.3})
+    ev = SyntheticEvaluator.from_config(config.data["synthetic"])
+    _, _, sched = run_campaign(config, ShuffledTransport(ev, 2))
+    view = sched.view()
+    line = summary_line(view)
+    assert "steps 20/20 (100.0%)" in line and "chains done 4/4" in line and "failures: error" in line
+    log = io.StringIO()
+    progress = make_progress("auto", 0.01, stream=log)  # not a terminal: log lines
+    assert isinstance(progress, LogProgress)
+    progress.update(view)
+    progress.close()
+    assert log.getvalue().count("steps 20/20") == 2
+    live = LiveProgress(deadline_s=1.0, stream=io.StringIO())
+    view["workers"] = {0: None, 1: 0.2, 2: 0.7, 3: 1.5}
+    live.update(view)
+    live.close()
+    text = live.console.file.getvalue()
+    assert "chains" in text and "workers" in text and "idle" in text and "1.5 s" in text
