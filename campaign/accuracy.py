@@ -146,7 +146,7 @@ def study_designs(scene, space, seed=2016, parents=(4, 4, 4), mutants_per_parent
     for kind, count, accept in zip(("mutation", "sparse", "discs"), parents, (moving, moving, touching)):
         if count == 0:
             continue
-        found = feasible_samples(scene, space, count, seed, (kind,), accept, max_draws)
+        found = feasible_samples(scene, space, count, seed, (kind,), accept, max_draws, deadline=5.0)
         if progress:
             progress(f"{len(found)} {kind} parents")
         for sample, _ in found:
@@ -445,16 +445,18 @@ def run_study(scene, space, targets, seed=2016, quick=False, mesh_levels=(1, 2, 
     contact = [i for i, o in enumerate(reference.outcomes) if o["touched"]]
     rows = [summarise(reference, reference, targets, pairs, contact)]
     settings = sweep_settings(scene, quick)
-    seen = {}
+    done = []  # (scene, Run): a setting that yields an equal scene reuses the measurement
     for k, setting in enumerate(settings):
-        key = repr(sorted(_flat(setting.changes).items()))
-        if key in seen:  # the same scene under another label: reuse the measurement
-            run = Run(setting, seen[key].outcomes)
+        local = setting.scene(scene)
+        previous = next((run for other, run in done if other == local), None)
+        if previous is None:
+            run = run_setting(scene, setting, designs)
+            done.append((local, run))
         else:
-            run = seen[key] = run_setting(scene, setting, designs)
+            run = Run(setting, previous.outcomes)
         rows.append(summarise(run, reference, targets, pairs, contact))
         say(f"[{k + 1}/{len(settings)}] {setting.group} {setting.label}: median {rows[-1]['median_s']:.3f} s, "
-            f"p90 path error {_fmt(rows[-1]['path_error_p90'])}")
+            f"p90 path error {_fmt(rows[-1]['path_error_p90'])}" + ("" if previous is None else " (same scene)"))
     mesh_rows = []
     if mesh_levels:
         mesh_runs = [run_setting(scene, s, designs) for s in mesh_settings(scene, mesh_levels)]

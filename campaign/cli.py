@@ -18,6 +18,7 @@ SUBCOMMANDS = {
     "report": "cli_report",
     "accuracy": "cli_accuracy",
     "stress": "cli_stress",
+    "export": "cli_export",
 }
 
 USAGE = (

@@ -1,4 +1,13 @@
-"""``ccm-campaign evaluate SCENE.yaml [--design FILE]``: analyse one design."""
+"""``ccm-campaign evaluate SCENE.yaml [--design FILE]``: analyse one design.
+
+``--fidelity quadrature=25,load_steps=40`` overrides the scene's fidelity
+settings (validated like the scene file). ``--compare-store STORE [--chain ID]``
+re-analyses a chain's best design (or ``--design``, in ``SCENE`` or the
+scene the campaign used) and reports how far the output path moves from the
+stored one and how the objective changes: at the campaign's fidelity the
+path is reproduced to round-off; at a higher fidelity the difference is the
+user's own accuracy check of a result.
+"""
 
 from __future__ import annotations
 
@@ -13,13 +22,18 @@ from solver import Design, InputError, Scene, analyze
 
 def build_parser():
     parser = argparse.ArgumentParser(prog="ccm-campaign evaluate", description=__doc__)
-    parser.add_argument("scene", help="scene YAML file")
+    parser.add_argument("scene", nargs="?", help="scene YAML file (default with --compare-store: the campaign's)")
     parser.add_argument("--design", help="design YAML file (masks and load); default: no masks, --load")
     parser.add_argument("--load", type=float, default=100.0, help="input load (N) when no design file is given")
     parser.add_argument("--json", action="store_true", help="print machine-readable JSON")
     parser.add_argument("--png", help="draw the undeformed and deformed continuum and the path")
     parser.add_argument("--vtu", help="write the mesh with every converged displacement for ParaView")
     parser.add_argument("--deadline", type=float, help="wall-clock budget (s)")
+    parser.add_argument("--fidelity", metavar="KEY=VALUE,...",
+                        help="override fidelity settings, e.g. quadrature=25,load_steps=40")
+    parser.add_argument("--compare-store", metavar="STORE",
+                        help="compare with the stored best path of a chain of this campaign store")
+    parser.add_argument("--chain", type=int, metavar="ID", help="chain for --compare-store (default: the best)")
     return parser
 
 
@@ -29,9 +43,24 @@ def main(argv=None):
         args = parser.parse_args(argv)
     except SystemExit as stop:
         return int(stop.code or 0)
+    if args.scene is None and args.compare_store is None:
+        print("ccm-campaign evaluate: a scene file is needed (or --compare-store STORE)", file=sys.stderr)
+        return 2
+    if args.chain is not None and args.compare_store is None:
+        print("ccm-campaign evaluate: --chain needs --compare-store STORE", file=sys.stderr)
+        return 2
+    reference = None
     try:
-        scene = Scene.from_yaml(args.scene)
-        design = Design.from_yaml(args.design) if args.design else Design(np.zeros((0, 5)), args.load)
+        if args.compare_store is not None:
+            reference = stored_reference(args.compare_store, args.chain)
+        overrides = parse_fidelity(args.fidelity)
+        scene = _scene(args.scene, reference, overrides)
+        if args.design:
+            design = Design.from_yaml(args.design)
+        elif reference is not None:
+            design = reference["design"]
+        else:
+            design = Design(np.zeros((0, 5)), args.load)
     except InputError as err:
         print(f"ccm-campaign evaluate: {err}", file=sys.stderr)
         return 2
@@ -39,10 +68,18 @@ def main(argv=None):
         print("ccm-campaign evaluate: --deadline: must be a positive number of seconds", file=sys.stderr)
         return 2
     result = analyze(scene, design, deadline=args.deadline)
+    comparison = compare(result, scene, reference) if reference is not None else None
     if args.json:
-        print(json.dumps(result_summary(result), indent=1))
+        out = result_summary(result)
+        if comparison is not None:
+            from .report import jsonable
+
+            out["comparison"] = jsonable(comparison)
+        print(json.dumps(out, indent=1))
     else:
         _print_text(result)
+        if comparison is not None:
+            _print_comparison(comparison)
     if args.png:
         from .figures import save_analysis_png
 
@@ -84,3 +121,128 @@ def _print_text(result):
         print("path (mm)        load   x          y")
         for f, (x, y) in zip(result.load_factors, result.path):
             print(f"                 {f:.3f}  {x:10.5f} {y:10.5f}")
+
+
+# -- re-check against a campaign store -------------------------------------------
+def parse_fidelity(text):
+    """``"quadrature=25,load_steps=40"`` -> ``{"quadrature": 25, "load_steps": 40}`` (YAML scalars).
+
+    Keys and ranges are checked when the scene is built (``fidelity.KEY`` named).
+    """
+    import yaml
+
+    if not text:
+        return {}
+    out = {}
+    for item in text.split(","):
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip() or not value.strip():
+            raise InputError("--fidelity", f"expected KEY=VALUE[,KEY=VALUE...], got {item!r}")
+        try:
+            out[key.strip()] = yaml.safe_load(value.strip())
+        except yaml.YAMLError:
+            raise InputError("--fidelity", f"{key.strip()}: not a number or boolean: {value.strip()!r}") from None
+    return out
+
+
+def _scene(path, reference, overrides):
+    """The scene from ``path`` (else the campaign's), with fidelity overrides, validated."""
+    from solver.yamlio import load_yaml_file, parse_yaml_text
+
+    if path is not None:
+        data, source = load_yaml_file(path), path
+    else:
+        source, text = reference["scene_source"], reference["scene_text"]
+        data = parse_yaml_text(text, source)
+    if overrides:
+        if not isinstance(data, dict):
+            raise InputError("scene", "must be a mapping", source)
+        fidelity = data.get("fidelity") or {}
+        if not isinstance(fidelity, dict):
+            raise InputError("fidelity", "must be a mapping", source)
+        data = {**data, "fidelity": {**fidelity, **overrides}}
+        source = f"{source} with --fidelity {','.join(f'{k}={v}' for k, v in overrides.items())}"
+    return Scene.from_mapping(data, source=source)
+
+
+def stored_reference(store_path, chain_id=None):
+    """What ``--compare-store`` compares with: a chain's best design, path, scene and target.
+
+    Raises
+    ------
+    InputError
+        The store cannot be read, or has no such chain or no best design.
+    """
+    from .report import ChainContext, campaign_summary, find_chain
+    from .store import HDF5Store, StoreError
+
+    store = HDF5Store(store_path)
+    if not store.exists():
+        raise InputError("--compare-store", "no such store", store_path)
+    try:
+        state = store.read()
+    except StoreError as err:
+        raise InputError("--compare-store", str(err), store_path) from None
+    if chain_id is None:
+        chain_id = campaign_summary(state)["best_chain"]
+        if chain_id is None:
+            raise InputError("--compare-store", "no chain has a best design yet", store_path)
+    try:
+        rec = find_chain(state, chain_id)
+    except KeyError as err:
+        raise InputError("--chain", err.args[0], store_path) from None
+    if rec.best is None:
+        raise InputError("--chain", f"chain {chain_id} has no best design yet", store_path)
+    context = ChainContext(state)
+    return {
+        "store": store_path, "chain": chain_id, "rec": rec, "context": context,
+        "design": Design(np.asarray(rec.best["masks"], dtype=float), float(rec.best["load"])),
+        "scene_source": context.state.inputs["scenes"][rec.scene][0],
+        "scene_text": context.scene_text(rec.scene),
+        "campaign_scene": context.scene(rec.scene),
+        "evaluator": state.meta.get("evaluator", ""),
+    }
+
+
+def compare(result, scene, reference):
+    """How far ``result``'s path is from the stored one, and the objective now and then."""
+    from .objective import score_result
+    from .report import path_deviation, stored_load_factors
+
+    rec, context = reference["rec"], reference["context"]
+    base = reference["campaign_scene"].fidelity
+    factors = stored_load_factors(rec, base.load_steps)
+    deviation = path_deviation(rec.best["path"], factors, result.path, result.load_factors)
+    status, objective, terms = score_result(result, context.target(rec.target), context.weights())
+    changed = {k: (getattr(base, k), getattr(scene.fidelity, k)) for k in base.__dataclass_fields__
+               if getattr(base, k) != getattr(scene.fidelity, k)}
+    stored = float(rec.best["objective"])
+    return {
+        "store": reference["store"], "chain": reference["chain"], "step": int(rec.best["step"]),
+        "evaluator": reference["evaluator"],
+        "fidelity_changes": {k: list(v) for k, v in changed.items()},
+        "deviation": deviation,
+        "stored_objective": stored, "status": status,
+        "objective": objective, "terms": terms.as_dict() if terms else None,
+        "objective_change": (objective - stored) if objective is not None else None,
+    }
+
+
+def _print_comparison(c):
+    d = c["deviation"]
+    print(f"compared with chain {c['chain']} (step {c['step']}) of {c['store']}:")
+    if c["evaluator"] == "synthetic":
+        print("  (the store was made by the synthetic evaluator: its paths are not the solver's)")
+    changes = ", ".join(f"{k} {a} -> {b}" for k, (a, b) in c["fidelity_changes"].items())
+    print(f"  fidelity       {changes or 'as in the campaign'}")
+    if d["levels"]:
+        print(f"  path moves     max {d['max']:.3e} mm, rms {d['rms']:.3e} mm, at the end {d['end']:.3e} mm "
+              f"({100 * d['relative_max']:.3g} % of the stored path length {d['reference_length']:.4g} mm; "
+              f"{d['levels']} levels compared by {d['by'].replace('_', ' ')}"
+              + (f", up to load {d['load_reached']:.3g}" if d["load_reached"] < 1 else "") + ")")
+    if c["objective"] is not None:
+        rel = c["objective_change"] / c["stored_objective"] if c["stored_objective"] else float("nan")
+        print(f"  objective      stored {c['stored_objective']:.8g}, now {c['objective']:.8g} "
+              f"({c['objective_change']:+.3e}, {100 * rel:+.3g} %)")
+    else:
+        print(f"  objective      stored {c['stored_objective']:.8g}, now not scored ({c['status']})")

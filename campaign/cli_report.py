@@ -1,10 +1,16 @@
 """``ccm-campaign report STORE``: what a campaign store holds.
 
-``--digest`` prints the hash of everything deterministic (equal for serial,
-MPI, pool and interrupted-then-resumed runs of the same campaign); ``--json``
-the summary as JSON; otherwise a campaign summary and one row per chain.
-Reading never disturbs a running campaign: the store file is only ever
-replaced whole, never written in place.
+Without options: a campaign summary (config, ranks, evaluations, wall time,
+throughput, status counts, whether it is finished or interrupted) and one row
+per chain. ``--chain ID`` details one chain; ``--json`` prints the same as
+JSON; ``--digest`` the hash of everything deterministic (equal for serial,
+MPI, pool and interrupted-then-resumed runs of the same campaign);
+``--figures DIR`` writes PNG figures and a self-contained ``report.html``;
+``--follow`` refreshes while a campaign writes the store.
+
+Reading never disturbs a running campaign: the writer only ever replaces the
+store whole (atomic rename) and never opens it, and every read opens the
+published file read-only, without HDF5 file locks, and closes it again.
 """
 
 from __future__ import annotations
@@ -12,139 +18,423 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import sys
+import time
 
 from .evaluator import OK
+from .report import FINAL_STATUSES, TERMS, campaign_summary, chain_details, jsonable
+
+#: Seconds between refreshes of ``--follow``.
+FOLLOW_INTERVAL_S = 2.0
 
 
 def build_parser():
     p = argparse.ArgumentParser(prog="ccm-campaign report", description="Summarise a campaign store.")
     p.add_argument("store", help="campaign store (.h5)")
+    p.add_argument("--chain", type=int, metavar="ID", help="details of one chain")
     out = p.add_mutually_exclusive_group()
     out.add_argument("--digest", action="store_true", help="print the deterministic digest only")
-    out.add_argument("--json", action="store_true", help="print the summary as JSON")
+    out.add_argument("--json", action="store_true", help="print the summary (or the chain) as JSON")
+    p.add_argument("--figures", metavar="DIR", help="write PNG figures and report.html into DIR")
+    p.add_argument("--term", help=f"objective term to plot against step: {', '.join(TERMS)} (default: the largest)")
+    p.add_argument("--follow", action="store_true", help="refresh while a campaign writes the store")
+    p.add_argument("--interval", type=float, default=FOLLOW_INTERVAL_S, metavar="S",
+                   help=f"seconds between --follow refreshes (default {FOLLOW_INTERVAL_S:g})")
+    p.add_argument("--snapshot", metavar="FILE",
+                   help="also save the terminal report as a picture: .png, .svg, .html or .txt")
     return p
 
 
 def main(argv=None):
-    """Entry point; returns the exit code (2 if the store cannot be read)."""
+    """Entry point; returns the exit code (2 if the store cannot be read or the options clash)."""
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as stop:
+        return int(stop.code or 0)
+    problem = _option_problem(args)
+    if problem:
+        print(f"ccm-campaign report: {problem}", file=sys.stderr)
+        return 2
+    if args.follow:
+        return follow(args)
+    state = _read(args.store)
+    if state is None:
+        return 2
+    return show(state, args)
+
+
+def _option_problem(args):
+    if args.follow and (args.digest or args.figures or args.snapshot):
+        return "--follow shows the summary (or --json lines); it cannot be combined with --digest, --figures or --snapshot"
+    if args.snapshot and (args.json or args.digest):
+        return "--snapshot saves the terminal report; it cannot be combined with --json or --digest"
+    if not (args.interval > 0 and math.isfinite(args.interval)):
+        return "--interval: must be a positive number of seconds"
+    if args.snapshot and os.path.splitext(args.snapshot)[1].lower() not in (".png", ".svg", ".html", ".txt"):
+        return "--snapshot: the file must end in .png, .svg, .html or .txt"
+    return ""
+
+
+def _read(path):
+    """The store's state, or None after a one-line message."""
     from .store import HDF5Store, StoreError
 
-    args = build_parser().parse_args(argv)
-    store = HDF5Store(args.store)
+    store = HDF5Store(path)
     if not store.exists():
-        print(f"ccm-campaign: {args.store}: no such store", file=sys.stderr)
-        return 2
+        print(f"ccm-campaign: {path}: no such store", file=sys.stderr)
+        return None
     try:
-        state = store.read()
+        return store.read()
     except StoreError as err:
         print(f"ccm-campaign: {err}", file=sys.stderr)
-        return 2
+        return None
+
+
+def show(state, args):
+    """Print what ``args`` ask for about ``state``; write figures; return the exit code."""
     if args.digest:
         from .digest import digest
 
         print(digest(state))
-    elif args.json:
-        print(json.dumps(summary(state), indent=2, default=_json_default))
+        return 0
+    try:
+        data = chain_details(state, args.chain, args.store) if args.chain is not None else None
+    except KeyError as err:
+        print(f"ccm-campaign report: --chain: {err.args[0]}", file=sys.stderr)
+        return 2
+    if args.term is not None:
+        from .report import term_names
+
+        if args.term not in term_names(state):
+            print(f"ccm-campaign report: --term: {args.term!r} is not a term of this store "
+                  f"({', '.join(term_names(state))})", file=sys.stderr)
+            return 2
+    s = summary(state, args.store)
+    if args.json:
+        print(json.dumps(jsonable(data if data is not None else s), indent=2))
     else:
-        print_summary(summary(state))
+        renderable = (chain_renderable(s, data, args.store) if data is not None
+                      else summary_renderable(s, args.store))
+        console = _console()
+        console.print(renderable)
+        if args.snapshot:
+            save_snapshot(renderable, args.snapshot)
+            print(f"terminal report saved to {args.snapshot}")
+    if args.figures:
+        files = write_report_files(state, s, args.figures, args.chain, args.term, args.store)
+        print(f"{len(files) - 1} figures and {files[-1]} written", file=sys.stderr if args.json else sys.stdout)
     return 0
 
 
-def summary(state):
-    """Campaign and per-chain figures as plain data."""
-    meta, cols = state.meta, state.evaluations.columns
-    statuses = {}
-    for s in cols["status"]:
-        statuses[s] = statuses.get(s, 0) + 1
-    scenes = [p for p, _ in state.inputs["scenes"]]
-    targets = [p for p, _ in state.inputs["targets"]]
-    elapsed = float(meta.get("elapsed_s", 0.0))
-    return {
-        "name": meta.get("name", ""),
-        "status": meta.get("status", ""),
-        "message": meta.get("message", ""),
-        "evaluator": meta.get("evaluator", ""),
-        "runs": len(meta.get("runs", [])),
-        "last_run": (meta.get("runs") or [{}])[-1],
-        "evaluations": len(state.evaluations),
-        "wall_time_s": elapsed,
-        "evaluations_per_s": len(state.evaluations) / elapsed if elapsed > 0 else 0.0,
-        "status_counts": statuses,
-        "reproducible": meta.get("reproducible", True),
-        "physics_sha256": meta.get("physics_sha256", ""),
-        "chains": [_chain_summary(rec, scenes, targets) for rec in state.chains],
-    }
+def summary(state, store_path=None):
+    """Campaign and per-chain figures as plain data (see :func:`campaign.report.campaign_summary`)."""
+    return campaign_summary(state, store_path)
 
 
-def _chain_summary(rec, scenes, targets):
-    counts = {}
-    for status in rec.history.get("status", ()):
-        counts[status] = counts.get(status, 0) + 1
-    best = rec.best or {}
-    return {
-        "id": rec.chain_id,
-        "scene": _stem(scenes[rec.scene]),
-        "target": _stem(targets[rec.target]),
-        "replica": rec.replica,
-        "steps": rec.steps,
-        "budget": rec.budget,
-        "done": rec.done,
-        "stop_reason": rec.stop_reason,
-        "initial_objective": rec.history["objective"][0] if rec.steps else math.nan,
-        "best_objective": best.get("objective", math.nan),
-        "best_step": best.get("step", -1),
-        "terms": best.get("terms", {}),
-        "load": best.get("load", math.nan),
-        "status_counts": counts,
-    }
+def write_report_files(state, s, directory, chain_id=None, term=None, store_path=""):
+    """Figures and ``report.html`` into ``directory``; returns the paths written (html last)."""
+    from .report_figures import write_figures
+    from .report_html import write_html
+
+    chains = None if chain_id is None else [chain_id]
+    figures = write_figures(state, directory, chains, term)
+    details = [chain_details(state, c["id"], store_path) for c in s["chains"] if chains is None or c["id"] in chains]
+    html = write_html(os.path.join(directory, "report.html"), s, details, figures, store_path)
+    return [f.path for f in figures] + [html]
 
 
-def _stem(path):
-    import os
+# -- --follow ---------------------------------------------------------------------
+def follow(args, sleep=time.sleep, clock=time.monotonic):
+    """Re-read the store whenever the writer publishes a new snapshot, until the campaign stops.
 
-    return os.path.splitext(os.path.basename(path))[0]
+    Each refresh stats the path and, if a new file was renamed into place,
+    opens it read-only, reads it whole and closes it: the writer never waits
+    for this reader and this reader never sees a half-written file. Stops when
+    the store reaches a final status, when its writer is gone, or on Ctrl-C.
+    """
+    from .store import HDF5Store, StoreError
+
+    console = _console()
+    live = _live(console) if console.is_terminal and not args.json else None
+    seen, waiting_said = None, False
+    try:
+        while True:
+            signature = _signature(args.store)
+            if signature is None and not waiting_said:
+                print(f"waiting for {args.store} to be written ...", file=sys.stderr)
+                waiting_said = True
+            if signature is not None and signature != seen:
+                try:
+                    state = HDF5Store(args.store).read()
+                except StoreError:
+                    state = None  # not a published store (yet); look again next time
+                if state is not None:
+                    seen = signature
+                    s = summary(state, args.store)
+                    # A "running" store whose writer is gone may just have been replaced by the
+                    # writer's final snapshot after we opened it: look again before concluding.
+                    if s["status"] == "running" and s["state"] == "interrupted" and _signature(args.store) != seen:
+                        continue
+                    _refresh(console, live, state, s, args)
+                    if s["status"] in FINAL_STATUSES or s["state"] == "interrupted":
+                        return 0
+            sleep(args.interval)
+    except KeyboardInterrupt:
+        return 0
+    finally:
+        if live is not None:
+            live.stop()
 
 
-def _json_default(obj):
-    import numpy as np
+def _signature(path):
+    """(inode, size, mtime) of the published file: changes with every atomic replace."""
+    try:
+        st = os.stat(path)
+    except OSError:
+        return None
+    return st.st_ino, st.st_size, st.st_mtime_ns
 
-    if isinstance(obj, np.generic):
-        return obj.item()
-    raise TypeError(type(obj).__name__)
+
+def _live(console):
+    from rich.live import Live
+
+    live = Live(console=console, auto_refresh=False, redirect_stdout=False)
+    live.start()
+    return live
+
+
+def _refresh(console, live, state, s, args):
+    if args.json:
+        data = chain_details(state, args.chain, args.store) if args.chain is not None else s
+        print(json.dumps(jsonable(data)), flush=True)
+        return
+    if args.chain is not None:
+        renderable = chain_renderable(s, chain_details(state, args.chain, args.store), args.store)
+    else:
+        renderable = summary_renderable(s, args.store)
+    if live is not None:
+        live.update(renderable, refresh=True)
+    else:
+        console.rule(time.strftime("%H:%M:%S"))
+        console.print(renderable)
+
+
+# -- rendering --------------------------------------------------------------------
+def _console(stream=None):
+    from rich.console import Console
+
+    stream = stream or sys.stdout
+    # rich wraps to 80 columns off a terminal; logs and pipes deserve full rows
+    return Console(file=stream, width=None if getattr(stream, "isatty", lambda: False)() else 150)
 
 
 def print_summary(s, stream=None):
     """The summary as tables (rich; plain text when not on a terminal)."""
-    from rich.console import Console
+    _console(stream).print(summary_renderable(s))
+
+
+def state_line(s, store_path=None):
+    """One line: name, state (interrupted stands out), and what to do about it."""
+    colour = {"complete": "green", "running": "cyan", "interrupted": "bold red"}.get(s["state"], "bold yellow")
+    line = f"[bold]{s['name']}[/bold]: [{colour}]{s['state'].upper() if s['state'] != 'complete' else 'complete'}[/]"
+    line += f" · {s['chains_done']}/{s['n_chains']} chains done · {s['steps']}/{s['budget']} steps"
+    if s["message"]:
+        line += f" · {_escape(s['message'])}"
+    if s["state_note"]:
+        line += f"\n  {_escape(s['state_note'])}"
+    if s["state"] == "interrupted":
+        config = s.get("config_source") or "CONFIG.yaml"
+        line += (f"\n  continue it with: [bold]ccm-campaign {_escape(config)} --output "
+                 f"{_escape(store_path or 'STORE')} --resume[/bold]")
+    return line
+
+
+def summary_renderable(s, store_path=None):
+    """The campaign summary and the chain table as one rich renderable."""
+    from rich.console import Group
+
+    run = s["last_run"] or {}
+    counts = ", ".join(f"{k} {v}" for k, v in s["status_counts"].items())
+    scenes = sorted({c["scene"] for c in s["chains"]})
+    scene = f"scene {_escape(scenes[0])} · " if len(scenes) == 1 else ""
+    head = [
+        state_line(s, store_path),
+        f"  {scene}config {_escape(s['config_source'] or '?')} · evaluator {s['evaluator']} · seed {s['campaign_seed']} · "
+        f"physics {s['physics_sha256'][:12]}",
+        f"  {s['runs']} run(s); last: {run.get('transport', '?')}, {s['ranks']} rank(s), "
+        f"{run.get('workers', '?')} worker(s) on {run.get('host', '?')}"
+        + ("" if s["reproducible"] else " · [yellow]not reproducible (a consumed evaluation timed out)[/]"),
+        f"  {s['evaluations']} evaluations ({s['evaluations_consumed']} consumed, {s['evaluations_discarded']} "
+        f"discarded speculative, {s['evaluations_detail']} detail) in {_duration(s['wall_time_s'])} = "
+        f"{s['evaluations_per_s']:.2f} evaluations/s",
+        f"  statuses: {counts or '-'}",
+    ]
+    parts = [*head, chain_table(s), TABLE_KEY]
+    rejected = rejection_table(s)
+    return Group(*parts, *([rejected] if rejected is not None else []))
+
+
+def chain_table(s):
+    """One row per chain: identity, progress, best objective and terms, design, rejections."""
     from rich.table import Table
 
-    stream = stream or sys.stdout
-    # rich wraps to 80 columns off a terminal; logs and pipes deserve full rows
-    console = Console(file=stream, width=None if getattr(stream, "isatty", lambda: False)() else 140)
-    state = s["status"] if s["status"] != "running" else "running (or interrupted without a final checkpoint)"
-    console.print(f"[bold]{s['name']}[/bold]: {state}" + (f" — {s['message']}" if s["message"] else ""))
-    counts = ", ".join(f"{k} {v}" for k, v in sorted(s["status_counts"].items()))
-    run = s["last_run"]
-    console.print(
-        f"{s['evaluations']} evaluations in {s['wall_time_s']:.1f} s ({s['evaluations_per_s']:.2f}/s), "
-        f"{s['runs']} run(s), last on {run.get('transport', '?')} with {run.get('workers', '?')} worker(s); "
-        f"evaluator {s['evaluator']}; statuses: {counts or '-'}"
-    )
-    if s["status"] in ("interrupted", "aborted", "running"):
-        console.print("This campaign is not finished: continue it with [bold]--resume[/bold].")
-    table = Table(pad_edge=False)
-    for name in ("chain", "scene", "target", "rep", "steps", "best", "at step", "load (N)", "failures"):
-        table.add_column(name, justify="left" if name in ("scene", "target", "failures") else "right")
+    several_scenes = len({c["scene"] for c in s["chains"]}) > 1
+    table = Table(header_style="bold")
+    columns = (("chain", "right"), *((("scene", "left"),) if several_scenes else ()), ("target", "left"),
+               ("seed/rep", "right"), ("steps", "right"), ("best", "right"), *((t, "right") for t in _short_terms()),
+               ("V", "right"), ("load N", "right"), ("discs", "right"), ("best at", "right"), ("rejected", "right"))
+    for name, justify in columns:
+        table.add_column(name, justify=justify)
     for c in s["chains"]:
-        fails = ", ".join(f"{k} {v}" for k, v in sorted(c["status_counts"].items()) if k != OK)
+        steps = f"{c['steps']}/{c['budget']}" + (" ✓" if c["done"] else "")
+        discs = "-" if c["n_discs"] < 0 else f"{c['n_active_discs']}/{c['n_discs']}"
+        rejected = f"{c['failures']}" + (f" ({100 * c['failures'] / c['steps']:.0f} %)" if c["steps"] else "")
         table.add_row(
-            str(c["id"]) + (" ✓" if c["done"] else ""), c["scene"], c["target"], str(c["replica"]),
-            f"{c['steps']}/{c['budget']}", _num(c["best_objective"]), str(c["best_step"]),
-            _num(c["load"]), fails or "-",
+            str(c["id"]), *((c["scene"],) if several_scenes else ()), c["target"], f"{c['seed']}/{c['replica']}",
+            steps if c["done"] else f"[yellow]{steps}[/]", _num(c["best_objective"]),
+            *(_num(c["terms"].get(t), 3) for t in TERMS), _num(c["volume_fraction"], 3),
+            _num(c["load"], 4), discs, _where(c), rejected,
+            style="bold" if c["id"] == s["best_chain"] else None,
         )
-    console.print(table)
+    return table
 
 
-def _num(x):
-    return f"{x:.6g}" if isinstance(x, (int, float)) and math.isfinite(x) else "-"
+def rejection_table(s):
+    """Rejected steps per chain and status (None when nothing was rejected)."""
+    from rich.table import Table
+
+    statuses = sorted({k for c in s["chains"] for k in c["status_counts"] if k != OK})
+    if not statuses:
+        return None
+    from rich.console import Group
+
+    table = Table(header_style="bold")
+    table.add_column("chain", justify="right")
+    for name in statuses:
+        table.add_column(name, justify="right")
+    for c in s["chains"]:
+        table.add_row(str(c["id"]), *(str(c["status_counts"].get(k, 0) or "-") for k in statuses))
+    return Group("rejected steps by status:", table)
+
+
+TABLE_KEY = ("[dim]best: objective of the best design; its terms: a, b shape descriptors, L length, "
+             "θ orientation, vol volume; V volume fraction; discs: in contact at full load / all; "
+             "best at: step (epoch after restarts); bold: the best chain[/dim]")
+
+
+def _short_terms():
+    return {"shape_a": "a", "shape_b": "b", "length": "L", "orientation": "θ", "volume": "vol"}.values()
+
+
+def _where(c):
+    if c["best_step"] < 0:
+        return "-"
+    return f"{c['best_step']}" + (f" (ep {c['best_epoch']})" if c["best_epoch"] > 0 else "")
+
+
+def chain_renderable(s, d, store_path=None):
+    """Details of one chain: identity, progress, best objective by term, design, contact, failures."""
+    from rich.console import Group
+    from rich.table import Table
+
+    info = Table.grid(padding=(0, 2))
+    info.add_column(style="bold")
+    info.add_column()
+    steps = f"{d['steps']}/{d['budget']}" + (f" done: {d['stop_reason']}" if d["done"] else " (not finished)")
+    rows = [
+        ("chain", f"{d['id']}: scene {d['scene']}, target {d['target']}, replica {d['replica']}, "
+                  f"seed {d['seed']} (stream keyed by seed, chain, step)"),
+        ("steps", steps),
+        ("accepted", f"{d['accepted']} ({_num(100 * d['acceptance_rate'], 3)} % of steps), restarts {d['restarts']}"),
+        ("objective", f"initial {_num(d['initial_objective'])} → best {_num(d['best_objective'])} "
+                      f"at step {d['best_step']} (epoch {d['best_epoch']}, {_duration(d['best_wall_time_s'])} "
+                      f"into the campaign)"),
+        ("design", f"{d['n_masks']} masks, {d['n_contact_masks']} holding a disc; volume fraction "
+                   f"{_num(d['volume_fraction'], 4)}; input load {_num(d['load'], 6)} N"),
+        ("path", _path_text(d)),
+        ("contact", _contact_text(d)),
+        ("detail", {"current": "the best design was re-analysed at the end of the chain (mesh, contact)",
+                    "stale": "the stored re-analysis is of an earlier best design",
+                    "missing": "not re-analysed yet (the chain has not finished)"}[d["detail"]]),
+    ]
+    for key, value in rows:
+        info.add_row(key, value)
+    terms = Table()
+    for name in ("term", "value", "share"):
+        terms.add_column(name, justify="left" if name == "term" else "right")
+    for t in TERMS:
+        if t in d["terms"]:
+            terms.add_row(t, _num(d["terms"][t]), f"{100 * d['terms_share'].get(t, math.nan):.1f} %")
+    terms.add_row("total", _num(d["best_objective"]), "100 %", style="bold")
+    parts = [state_line(s, store_path), info, "best objective by term:", terms]
+    if d["failure_messages"]:
+        fails = Table()
+        for name in ("status", "steps", "most common message"):
+            fails.add_column(name, justify="right" if name == "steps" else "left", overflow="fold")
+        for status, f in d["failure_messages"].items():
+            fails.add_row(status, str(f["count"]), _escape(f["message"]) or "-")
+        parts += ["rejected steps:", fails]
+    return Group(*parts)
+
+
+def _path_text(d):
+    p = d["path"]
+    if not p["points"]:
+        return "-"
+    dx, dy = p["end_displacement"]
+    return (f"{p['points']} levels, length {_num(p['length'], 4)} mm (target {_num(d['target_length'], 4)} mm), "
+            f"output port moves ({dx:+.4g}, {dy:+.4g}) mm")
+
+
+def _contact_text(d):
+    if d["detail"] != "current":
+        return "-"
+    if not d["contact_events"]:
+        return f"{d['n_discs']} disc(s), none touches"
+    onsets = ", ".join(f"disc {e['disc']} at load {e['load_factor']:.3g}" for e in d["contact_events"])
+    return (f"{d['n_active_discs']} of {d['n_discs']} disc(s) in contact at full load; onsets: {onsets}; "
+            f"largest penetration {_num(d['max_penetration'], 3)} mm")
+
+
+def save_snapshot(renderable, path, width=150):
+    """Save what the terminal shows as .png (drawn here), .svg, .html or .txt (rich's exporters)."""
+    ext = os.path.splitext(path)[1].lower()
+    if ext == ".png":
+        from .report_figures import save_terminal_png
+
+        return save_terminal_png(renderable, path, width)
+    import io
+
+    from rich.console import Console
+
+    console = Console(record=True, width=width, file=io.StringIO(), force_terminal=True)
+    console.print(renderable)
+    if ext == ".svg":
+        console.save_svg(path, title="ccm-campaign report")
+    elif ext == ".html":
+        console.save_html(path)
+    else:
+        console.save_text(path)
+    return path
+
+
+def _num(x, digits=6):
+    return f"{x:.{digits}g}" if isinstance(x, (int, float)) and math.isfinite(x) else "-"
+
+
+def _duration(seconds):
+    if not isinstance(seconds, (int, float)) or not math.isfinite(seconds):
+        return "-"
+    if seconds < 120:
+        return f"{seconds:.1f} s"
+    minutes, sec = divmod(int(round(seconds)), 60)
+    hours, minutes = divmod(minutes, 60)
+    return f"{hours} h {minutes:02d} min" if hours else f"{minutes} min {sec:02d} s"
+
+
+def _escape(text):
+    from rich.markup import escape
+
+    return escape(str(text))

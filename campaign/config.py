@@ -15,6 +15,8 @@ import copy
 import hashlib
 import json
 import os
+
+import numpy as np
 from dataclasses import dataclass, field, replace
 
 from solver.errors import InputError
@@ -456,7 +458,7 @@ def chain_settings(config):
         scene = solver.Scene.from_mapping(config.parsed_file(path), source=path)
         space = space_for_scene(scene, d["design_space"], path, src)
         spaces.append(space)
-        initial.append(_initial_design(config, space))
+        initial.append(_initial_design(config, space, anchor_points(scene)))
     return ChainSettings(
         spaces, initial, [load_target(config, p) for p in d["chains"]["targets"]],
         MutationSettings.from_mapping(d["mutation"], src),
@@ -488,12 +490,21 @@ def load_target(config, path):
     return TargetPath.from_mapping(config.parsed_file(path), source=path, name=stem)
 
 
-def _initial_design(config, space):
+def anchor_points(scene):
+    """Positions (mm) the initial design keeps in material: both ports and every supported node."""
+    from solver.scene import support_mask
+
+    nodes = scene.mesh.nodes
+    fixed = support_mask(scene).any(axis=1)
+    return np.vstack([nodes[[scene.input_node, scene.output_node]], nodes[fixed]])
+
+
+def _initial_design(config, space, keep_clear=None):
     from solver.design import Design
 
     spec = config.data["initial"]
     if "file" not in spec:
-        return space.initial_design_from_mapping(spec, config.source)
+        return space.initial_design_from_mapping(spec, config.source, keep_clear=keep_clear)
     path = spec["file"]
     design = Design.from_mapping(config.parsed_file(path), source=path)
     space.check(design, path)

@@ -165,7 +165,7 @@ class DesignSpace:
 
     # -- initial designs -------------------------------------------------------------
 
-    def initial_radius(self, volume_target=0.30, min_ligament=2.0):
+    def initial_radius(self, volume_target=0.30, min_ligament=1.2):
         """Radius (mm) of the uniform initial grid.
 
         The smaller of
@@ -186,7 +186,8 @@ class DesignSpace:
         r_lig = 0.5 * (min(self.pitch) - min_ligament)
         return float(np.clip(min(r_fill, r_lig), *self.radius))
 
-    def initial_design(self, radius=None, volume_target=0.30, min_ligament=2.0, s=0, f=0.25, load=None):
+    def initial_design(self, radius=None, volume_target=0.30, min_ligament=1.2, s=0, f=0.25, load=None,
+                       keep_clear=None, clearance=2.5):
         """Uniform nx x ny grid of equal masks at the centres of the grid's cells.
 
         Mask (i, j) sits at (x_min + (i + 1/2) px, y_min + (j + 1/2) py) and has index
@@ -212,6 +213,13 @@ class DesignSpace:
         load : float, optional
             Input load (N); by default a quarter of the upper load bound (500 N
             for [-2000, 2000]).
+        keep_clear : ndarray, shape (k, 2), optional
+            Points the start must keep in material (the scene's ports and supported
+            nodes): a mask is shrunk so that its circle stays ``clearance`` away from
+            every such point, down to the smallest radius, so that a grid whose holes
+            happen to fall on a port does not start cut off.
+        clearance : float
+            Material kept around each ``keep_clear`` point (mm).
 
         Returns
         -------
@@ -223,12 +231,17 @@ class DesignSpace:
         r = self.initial_radius(volume_target, min_ligament) if radius is None else float(radius)
         gx, gy = np.meshgrid(self.box[0] + (np.arange(nx) + 0.5) * px, self.box[2] + (np.arange(ny) + 0.5) * py)
         m = nx * ny
-        masks = np.column_stack([gx.ravel(), gy.ravel(), np.full(m, r), np.full(m, float(s)), np.full(m, float(f))])
+        radii = np.full(m, r)
+        if keep_clear is not None and len(keep_clear):
+            centres = np.column_stack([gx.ravel(), gy.ravel()])
+            gap = np.min(np.linalg.norm(centres[:, None, :] - np.asarray(keep_clear)[None], axis=2), axis=1)
+            radii = np.minimum(radii, np.maximum(self.radius[0], gap - clearance))
+        masks = np.column_stack([gx.ravel(), gy.ravel(), radii, np.full(m, float(s)), np.full(m, float(f))])
         if load is None:
             load = 0.25 * self.load[1] if self.load[1] > 0 else 0.5 * (self.load[0] + self.load[1])
         return self.clip(Design(masks, load))
 
-    def initial_design_from_mapping(self, data, source=None, base_dir=None, field="initial"):
+    def initial_design_from_mapping(self, data, source=None, base_dir=None, field="initial", keep_clear=None):
         """Initial design from config: ``{file: design.yaml}`` or keyword arguments of
         :meth:`initial_design` (``radius``, ``volume_target``, ``min_ligament``, ``s``,
         ``f``, ``load``). A design file must lie inside the design space.
@@ -249,7 +262,7 @@ class DesignSpace:
             design = Design.from_yaml(path)
             self.check(design, path)
             return design
-        allowed = {"radius", "volume_target", "min_ligament", "s", "f", "load"}
+        allowed = {"radius", "volume_target", "min_ligament", "s", "f", "load", "clearance"}
         unknown = sorted(set(map(str, data)) - allowed)
         if unknown:
             allowed_text = ", ".join(["file"] + sorted(allowed))
@@ -271,7 +284,7 @@ class DesignSpace:
             raise InputError(f"{field}.f", f"must be in [{self.factor[0]}, {self.factor[1]}]", source)
         if "load" in kw and not self.load[0] <= kw["load"] <= self.load[1]:
             raise InputError(f"{field}.load", f"must be in [{self.load[0]}, {self.load[1]}] N", source)
-        return self.initial_design(**kw)
+        return self.initial_design(keep_clear=keep_clear, **kw)
 
     def perturbed_design(self, base, rng, jitter=0.25, radius_scale=(0.5, 1.0), load_scale=(0.5, 1.5)):
         """A random re-draw around ``base`` (used for deterministic restarts).

@@ -285,3 +285,31 @@ def friction_contact(
                     )
                     k44[i, j] += wq * value * sigma / length * m
         _scatter_block(f4, k44, edge_dofs[e], edge_slots[e], force, data)
+
+
+@njit(cache=True)
+def centres_inside(x, edges, discs, disc_ids, inside):
+    """Crossing-number test of disc centres against the closed boundary loops.
+
+    Parameters
+    ----------
+    x : ndarray, shape (p, 2)
+        Current node positions (mm).
+    edges : ndarray of int, shape (ne, 2)
+    discs : ndarray, shape (k, 3)
+        Current discs (mm).
+    disc_ids : ndarray of int, shape (j,)
+        Discs to test.
+    inside : ndarray of bool, shape (j,)
+        Out: the centre lies inside the material.
+    """
+    for i in range(disc_ids.size):
+        cx, cy = discs[disc_ids[i], 0], discs[disc_ids[i], 1]
+        count = 0
+        for e in range(edges.shape[0]):
+            ax, ay = x[edges[e, 0], 0], x[edges[e, 0], 1]
+            bx, by = x[edges[e, 1], 0], x[edges[e, 1], 1]
+            if (ay > cy) != (by > cy):
+                if cx < ax + (cy - ay) * (bx - ax) / (by - ay):
+                    count += 1
+        inside[i] = count % 2 == 1

@@ -40,10 +40,19 @@ def analyze(scene, design, deadline=None):
     try:
         result = _analyze(scene, design, time.monotonic() + budget, timings)
     except Exception as err:  # a bug must not stop a campaign; the reason says what broke
-        result = Result(Status.INTERNAL_ERROR, f"{type(err).__name__}: {err}")
+        result = Result(Status.INTERNAL_ERROR, f"{type(err).__name__}: {err} ({_where(err)})")
     timings["total"] = time.perf_counter() - start
     result.timings = timings
     return result
+
+
+def _where(err):
+    """``file:line in function`` of the innermost frame of an exception."""
+    import os
+    import traceback
+
+    frame = traceback.extract_tb(err.__traceback__)[-1]
+    return f"at {os.path.basename(frame.filename)}:{frame.lineno} in {frame.name}"
 
 
 def _analyze(scene, design, deadline, timings):

@@ -338,6 +338,7 @@ class ContactTerm:
     pair_disc: np.ndarray = None  #: (m,)
     pair_eps: np.ndarray = None  #: (m,) penalty (N/mm^3)
     w: np.ndarray = None  #: (m,) reference edge length times thickness (mm^2)
+    _contacted: np.ndarray = None  #: discs with at least one pair
     setup_time: float = 0.0
     edge_dofs: np.ndarray = None
     edge_slots: np.ndarray = None
@@ -353,6 +354,7 @@ class ContactTerm:
         self.pair_disc = np.asarray(pair_disc, dtype=np.int64)
         self.pair_eps = np.full(len(pair_edge), float(self.penalty))
         self.w = np.linalg.norm(ends[:, 1] - ends[:, 0], axis=1) * self.thickness
+        self._contacted = np.unique(self.pair_disc)
 
     def bind(self, layout, timings=None):
         """Attach the dof layout (slot map of the edge blocks) and a timings dict."""
@@ -375,8 +377,10 @@ class ContactTerm:
 
         Returns
         -------
-        ContactState
+        state : ContactState
             ``state`` carried over to the new pairs (the added pairs start open).
+        where : ndarray of int, shape (m_old,)
+            New index of every old pair.
         """
         ne = len(self.edges)
         old_keys = self.pair_disc * ne + self.pair_edge
@@ -388,7 +392,7 @@ class ContactTerm:
         where = np.searchsorted(self.pair_disc * ne + self.pair_edge, old_keys)
         for name in ContactState.HISTORY:
             getattr(new, name)[where] = getattr(state, name)
-        return new
+        return new, where
 
     def discs_at(self, load_factor):
         """Disc array (k, 3) at ``load_factor`` (moved if a motion is prescribed)."""
@@ -465,6 +469,13 @@ class ContactTerm:
             self.pair_eps, self.w, state.lam_n, mode, force, data, gap, pressure, normal, dist, xi,
             regime, active,
         )
+        # A disc centre inside the material is a state past a tunnelling: inadmissible,
+        # so that Newton's line search shortens the step (as for an inverted element).
+        inside = np.zeros(len(self._contacted), dtype=bool)
+        inside_kernel = kernels.centres_inside if use_numba else centres_inside_numpy
+        inside_kernel(x, self.edges, discs, self._contacted, inside)
+        if inside.any():
+            energy = np.inf
         tau, trial, theta, grad_t = np.zeros(m), np.zeros(m), np.zeros(m), np.zeros((m, 4))
         slip = np.zeros(m, dtype=bool)
         run_friction = self.mu > 0.0 and bool(np.any(active & (state.anchor == regime)))
@@ -484,15 +495,16 @@ class ContactTerm:
             theta, grad_t, run_friction,
         )
 
-    def _pair_vectors(self, ev, lam_n, lam_t):
-        """Nodal force of multipliers on each pair's four edge dofs, shape (m, 4) (N)."""
-        shape = np.column_stack([1.0 - ev.xi, 1.0 - ev.xi, ev.xi, ev.xi])
-        nq = shape * np.tile(ev.normal, (1, 2))  # dg/dz
-        return self.w[:, None] * (-lam_n[:, None] * nq + lam_t[:, None] * ev.grad_t)
+    def _pair_vectors(self, ev, lam_n, lam_t, pairs):
+        """Nodal force of multipliers on the four edge dofs of ``pairs``, shape (j, 4) (N)."""
+        xi = ev.xi[pairs]
+        shape = np.column_stack([1.0 - xi, 1.0 - xi, xi, xi])
+        nq = shape * np.tile(ev.normal[pairs], (1, 2))  # dg/dz
+        return self.w[pairs, None] * (-lam_n[pairs, None] * nq + lam_t[pairs, None] * ev.grad_t[pairs])
 
-    def _nodal(self, vectors, ndof):
-        """Sum per-pair (m, 4) vectors onto the dofs, shape (ndof,)."""
-        dofs = self.edge_dofs[self.pair_edge]
+    def _nodal(self, vectors, pairs, ndof):
+        """Sum per-pair (j, 4) vectors of ``pairs`` onto the dofs, shape (ndof,)."""
+        dofs = self.edge_dofs[self.pair_edge[pairs]]
         return np.bincount(dofs.ravel(), weights=vectors.ravel(), minlength=ndof)
 
     # -- augmentation and checks ----------------------------------------------------------------
@@ -524,7 +536,7 @@ class ContactTerm:
             flips += np.count_nonzero(both & (state.fmode == FROZEN_OFF) & (np.abs(ev.trial) < limit - band_t))
         return int(flips)
 
-    def augment(self, u, state, force_tol):
+    def augment(self, u, state, force_tol, start=None):
         """Uzawa update of the multipliers at the converged ``u``; convergence check.
 
         The evaluation uses the flags Newton converged with, so the recorded contact
@@ -537,17 +549,22 @@ class ContactTerm:
             Updated in place (multipliers, anchors); ``state.last`` keeps the evaluation.
         force_tol : float
             Absolute floor of the multiplier-force change (N).
+        start : (ndarray, float), optional
+            Displacement and load factor at the start of the increment: a pair that
+            starts touching is anchored where it touched on the way from there.
         """
         ev = self.evaluate(u, state)
         state.last = ev
         lam_n = np.where(ev.active, np.maximum(ev.pressure, 0.0), 0.0)
         lam_t, stick_slip = state.lam_t, 0.0
         if self.mu > 0.0:
-            lam_t, stick_slip = self._friction_update(ev, state)
-        old = self._pair_vectors(ev, state.lam_n, state.lam_t)
-        new = self._pair_vectors(ev, lam_n, lam_t)
-        change = np.linalg.norm(self._nodal(new - old, u.size))
-        scale = np.linalg.norm(self._nodal(new, u.size))
+            lam_t, stick_slip = self._friction_update(ev, state, u, start)
+        # Only pairs that carry a multiplier, before or after, contribute.
+        pairs = np.flatnonzero((lam_n > 0.0) | (state.lam_n > 0.0) | (lam_t != 0.0) | (state.lam_t != 0.0))
+        old = self._pair_vectors(ev, state.lam_n, state.lam_t, pairs)
+        new = self._pair_vectors(ev, lam_n, lam_t, pairs)
+        change = np.linalg.norm(self._nodal(new - old, pairs, u.size))
+        scale = np.linalg.norm(self._nodal(new, pairs, u.size))
         penetration = float(max(0.0, -ev.gap.min(initial=np.inf)))
         state.lam_n, state.lam_t = lam_n, lam_t
         converged = (
@@ -557,12 +574,17 @@ class ContactTerm:
         )
         return Augmentation(bool(converged), penetration, stick_slip, float(change / max(scale, change, 1e-300)))
 
-    def _friction_update(self, ev, state):
-        """Return-mapping update of anchors and tangential multipliers (in ``state``).
+    def _friction_update(self, ev, state, u, start=None):
+        """Augmentation of the tangential multipliers (in ``state``); anchors stay put.
 
-        Stick keeps the anchor and takes lam_t <- trial; slip takes lam_t <- mu p sign
-        and moves the anchor to the current contact point; a pair that starts touching
-        (or changed regime) is anchored where it is with lam_t = 0.
+        Stick takes lam_t <- trial, slip lam_t <- mu p sign(trial). Anchors are the
+        history of the last converged level, so the trial always measures the slip of
+        the whole increment (:meth:`commit` moves the anchors of slipping pairs once
+        the increment is accepted). A pair that starts touching takes over the traction
+        and the anchor of the pair the contact point came from (the same pair in its
+        other regime, or the previous or next edge for the same disc), mapped so that
+        the slip measure is continuous across the vertex; otherwise it is anchored
+        where it first touched on the way from ``start``, with lam_t = 0.
 
         Returns
         -------
@@ -572,16 +594,70 @@ class ContactTerm:
         """
         touching = ev.active & (ev.pressure > 0.0)
         kept = touching & (state.anchor == ev.regime)
-        lam_t = np.where(kept, ev.tau, 0.0)
-        moved = touching & ~(kept & ~ev.slip)  # slipping, or anchored afresh
         stick = kept & ~ev.slip
         eps_t = self.eps_t_factor * self.pair_eps
         stick_slip = float((np.abs(ev.trial - state.lam_t) / eps_t)[stick].max(initial=0.0))
+        lam_t = np.where(kept, ev.tau, 0.0)
         theta_now = np.arctan2(ev.normal[:, 1], ev.normal[:, 0])
-        state.xi0 = np.where(moved, ev.xi, state.xi0)
-        state.theta0 = np.where(moved, theta_now, state.theta0)
+        xi0, theta0 = state.xi0.copy(), state.theta0.copy()
+        new = np.flatnonzero(touching & ~kept)
+        # Contact began during the increment: anchor where the pair first touched (its
+        # gap interpolated along the increment), so that only the relative motion since
+        # then decides between stick and slip.
+        xi0[new], theta0[new] = ev.xi[new], theta_now[new]
+        if start is not None and len(new):
+            xi_touch, theta_touch, regime_touch = self._touch_points(new, start, u, state.load_factor, ev.gap[new])
+            same = regime_touch == ev.regime[new]
+            xi0[new[same]], theta0[new[same]] = xi_touch[same], theta_touch[same]
+        if len(new):
+            self._take_over(new, ev, state, u, kept, lam_t, xi0, theta0)
+        state.xi0, state.theta0 = xi0, theta0
         state.anchor = np.where(touching, ev.regime, UNANCHORED).astype(np.int8)
         return lam_t, stick_slip
+
+    def commit(self, state):
+        """The increment is accepted: slipping pairs take their current point as anchor."""
+        ev = state.last
+        if self.mu == 0.0 or ev is None or not ev.friction:
+            return
+        slipped = ev.slip & (state.anchor == ev.regime)
+        state.xi0 = np.where(slipped, ev.xi, state.xi0)
+        state.theta0 = np.where(slipped, np.arctan2(ev.normal[:, 1], ev.normal[:, 0]), state.theta0)
+
+    def _take_over(self, new, ev, state, u, kept, lam_t, xi0, theta0):
+        """Carry traction and anchor over to pairs the contact point moved onto (in place)."""
+        ne = len(self.edges)
+        x = self.reference + u.reshape(-1, 2)
+        length = np.linalg.norm(x[self.edges[:, 1]] - x[self.edges[:, 0]], axis=1)
+        keys = self.pair_disc * ne + self.pair_edge
+        donor_ok = (state.anchor != UNANCHORED) & ~kept  # anchored last time, lost it now
+        previous = np.full(ne, -1, dtype=np.int64)
+        previous[next_edges(self.edges)] = np.arange(ne)
+        for q in new:
+            e, disc, radius = self.pair_edge[q], self.pair_disc[q], self.discs[self.pair_disc[q], 2]
+            sigma = -1.0  # t . e^ for a disc outside the edge (t = -e^)
+            options = []
+            if donor_ok[q]:  # same pair, the other regime
+                if state.anchor[q] == INTERIOR and ev.regime[q] == VERTEX:
+                    options.append((q, 0.0, state.theta0[q] - sigma * length[e] * state.xi0[q] / radius))
+                elif state.anchor[q] == VERTEX and ev.regime[q] == INTERIOR:
+                    options.append((q, 0.0, state.theta0[q]))
+            for edge, forward in ((previous[e], True), (next_edges(self.edges)[e], False)):
+                j = np.searchsorted(keys, disc * ne + edge)
+                if edge < 0 or j >= len(keys) or keys[j] != disc * ne + edge or not donor_ok[j]:
+                    continue
+                if forward and state.anchor[j] == INTERIOR:  # from the end of the previous edge
+                    shift = (state.xi0[j] - 1.0) * length[edge]  # anchor before this edge's start
+                    if ev.regime[q] == VERTEX:
+                        options.append((j, 0.0, state.theta0[j] - sigma * shift / radius))
+                    else:
+                        options.append((j, shift / length[e], state.theta0[j]))
+                elif not forward and ev.regime[q] == INTERIOR:  # back from the next edge
+                    beyond = state.xi0[j] * length[edge] if state.anchor[j] == INTERIOR else 0.0
+                    options.append((j, 1.0 + beyond / length[e], state.theta0[j]))
+            if options:
+                j, xi0[q], theta0[q] = options[0]
+                lam_t[q] = state.lam_t[j]
 
     # -- history and increment checks -------------------------------------------------------------
     def level_record(self, state):
@@ -590,19 +666,47 @@ class ContactTerm:
         ev = state.last
         if ev is None or self.npairs == 0:
             return empty_level(k)
-        disc = self.pair_disc
-        active = np.bincount(disc[ev.active], minlength=k) > 0
-        vectors = self._pair_vectors(ev, ev.pressure, ev.tau)  # force on the material: -vectors
+        on = np.flatnonzero(ev.active)
+        disc = self.pair_disc[on]
+        active = np.bincount(disc, minlength=k) > 0
+        vectors = self._pair_vectors(ev, ev.pressure, ev.tau, on)  # on the discs (the material: minus)
         force = np.column_stack([
             np.bincount(disc, weights=vectors[:, 0] + vectors[:, 2], minlength=k),
             np.bincount(disc, weights=vectors[:, 1] + vectors[:, 3], minlength=k),
         ])
         stick = np.where(active, 2, 0).astype(np.int8)
         if self.mu > 0.0:
-            slipping = np.bincount(disc[ev.active & ev.slip], minlength=k) > 0
+            slipping = np.bincount(self.pair_disc[ev.active & ev.slip], minlength=k) > 0
             stick[active & ~slipping] = 1
         penetration = float(max(0.0, -ev.gap.min(initial=np.inf)))
         return ContactLevel(active, force, penetration, stick)
+
+    def _touch_points(self, pairs, start, u1, lf1, gap1):
+        """Closest points of ``pairs`` when their gap closed during the increment.
+
+        The configuration moves linearly from ``start`` = (u0, lf0) to (u1, lf1); the
+        touching time is where the pair's gap, interpolated linearly between its start
+        value and ``gap1``, reaches zero.
+
+        Returns
+        -------
+        xi, theta : ndarray, shape (j,)
+            Edge parameter (-) and angle on the disc (rad).
+        regime : ndarray of int8, shape (j,)
+        """
+        u0, lf0 = start
+        e, d = self.edges[self.pair_edge[pairs]], self.pair_disc[pairs]
+        x0, x1 = self.reference + u0.reshape(-1, 2), self.reference + u1.reshape(-1, 2)
+        c0, c1 = self.discs_at(lf0)[d], self.discs_at(lf1)[d]
+        gap0 = segment_gaps(x0[e[:, 0]], x0[e[:, 1]], c0[:, :2], c0[:, 2])
+        t = np.where(gap0 > 0.0, gap0 / np.maximum(gap0 - np.minimum(gap1, 0.0), 1e-300), 0.0)
+        t = np.clip(t, 0.0, 1.0)[:, None]
+        a = x0[e[:, 0]] + t * (x1[e[:, 0]] - x0[e[:, 0]])
+        b = x0[e[:, 1]] + t * (x1[e[:, 1]] - x0[e[:, 1]])
+        c = c0[:, :2] + t * (c1[:, :2] - c0[:, :2])
+        xi, regime = _closest_numpy(a, b, c)
+        r = a + xi[:, None] * (b - a) - c
+        return xi, np.arctan2(r[:, 1], r[:, 0]), regime
 
     def disc_gaps(self, u, load_factor):
         """Smallest exact gap of each disc to the edges of its pairs (mm), shape (k,)."""
@@ -615,43 +719,75 @@ class ContactTerm:
             np.minimum.at(gaps, d, segment_gaps(x[e[:, 0]], x[e[:, 1]], discs[d, :2], discs[d, 2]))
         return gaps
 
-    def tunnelled(self, u0, u1, lf0, lf1):
-        """Discs whose centre entered the material during an increment, and when they touched.
+    def swept(self, u0, u1, lf0, lf1, touching):
+        """Discs that the boundary met during an increment although the end state hides it.
 
         The boundary is taken to move linearly from ``u0`` to ``u1`` (and the discs
-        from their place at ``lf0`` to that at ``lf1``). A disc smaller than the motion
-        of one increment could otherwise pass through the boundary unseen: at the end
-        of the increment every gap would be positive again.
+        from their place at ``lf0`` to that at ``lf1``). Two things are caught that the
+        end state alone does not show:
+
+        * a disc that entered the material or passed through a member (its centre
+          crossed an edge), as a disc smaller than one increment's motion can;
+        * a disc that was penetrated by more than the tolerance during the increment
+          but is open again at its end (a graze between two levels).
+
+        Discs ``touching`` at the end are left to the onset logic, unless their centre
+        ends inside the material: the linear sweep of a rotating edge can cross the
+        centre of a small disc that in fact stayed in contact on the outside.
 
         Returns
         -------
         ndarray, shape (k,)
-            Per disc, the fraction of the increment at which the line of the crossed
-            edge first came within R of the centre; inf when no centre crossed an edge.
+            Per disc, the fraction of the increment at which the sweep first touched
+            it; inf for discs the sweep did not catch.
         """
         fractions = np.full(len(self.discs), np.inf)
         if self.npairs == 0:
             return fractions
-        e = self.edges[self.pair_edge]
-        d = self.pair_disc
         x0, x1 = self.reference + u0.reshape(-1, 2), self.reference + u1.reshape(-1, 2)
-        c0, c1 = self.discs_at(lf0)[d, :2], self.discs_at(lf1)[d, :2]
+        discs0, discs1 = self.discs_at(lf0), self.discs_at(lf1)
+        # Every point of the swept edge stays within its motion of its end position, so
+        # only pairs whose end gap is smaller than that motion can have been met.
+        node_motion = np.linalg.norm(x1 - x0, axis=1)
+        motion = np.maximum(node_motion[self.edges[self.pair_edge, 0]], node_motion[self.edges[self.pair_edge, 1]])
+        motion += np.linalg.norm(discs1[self.pair_disc, :2] - discs0[self.pair_disc, :2], axis=1)
+        end = self.edges[self.pair_edge]
+        end_gap = segment_gaps(x1[end[:, 0]], x1[end[:, 1]], discs1[self.pair_disc, :2], discs1[self.pair_disc, 2])
+        near = np.flatnonzero(end_gap <= motion)
+        if len(near) == 0:
+            return fractions
+        e, d = self.edges[self.pair_edge[near]], self.pair_disc[near]
+        radius = self.discs[d, 2]
+        c0, c1 = discs0[d, :2], discs1[d, :2]
         q0, q1 = x0[e[:, 1]] - x0[e[:, 0]], x1[e[:, 1]] - x1[e[:, 0]]  # edge vectors
         p0, p1 = c0 - x0[e[:, 0]], c1 - x1[e[:, 0]]  # centre relative to the edge start
         dq, dp = q1 - q0, p1 - p0
-        # cross(q(t), p(t)) > 0 with the centre on the material (left) side of the edge.
+        # cross(q(t), p(t)) < 0 with the centre outside the edge (the material is on its left).
         a2, a1, a0 = _cross(dq, dp), _cross(q0, dp) + _cross(dq, p0), _cross(q0, p0)
-        t_cross = _first_root(a2, a1, a0)
-        t_eval = np.where(np.isfinite(t_cross), t_cross, 0.0)[:, None]
-        q_t, p_t = q0 + t_eval * dq, p0 + t_eval * dp
-        s = np.einsum("ij,ij->i", p_t, q_t) / np.maximum(np.einsum("ij,ij->i", q_t, q_t), 1e-300)
-        crossed = np.isfinite(t_cross) & (a0 < 0.0) & (s >= 0.0) & (s <= 1.0)
-        if not crossed.any():
+        length = np.linalg.norm(q0, axis=1)
+        crossed = _within_segment(_first_root(a2, a1, a0), q0, dq, p0, dp) & (a0 < 0.0)
+        # Line distance below R - delta somewhere on the segment, or a vertex inside R - delta.
+        deep = self.delta
+        line_hit = np.zeros(len(d), dtype=bool)
+        for t in _critical_times(a2, a1):
+            a_t = a2 * t * t + a1 * t + a0  # = -(distance of the centre to the line) x length
+            close = (a_t + (radius - deep) * length > 0.0) & (a_t < 0.0)
+            line_hit |= close & _within_segment(t, q0, dq, p0, dp) & (a0 < 0.0)
+        r0, dr = -p0, -dp  # vertex a relative to the centre
+        t_v = np.clip(-np.einsum("ij,ij->i", r0, dr) / np.maximum(np.einsum("ij,ij->i", dr, dr), 1e-300), 0.0, 1.0)
+        vertex_hit = np.linalg.norm(r0 + t_v[:, None] * dr, axis=1) < radius - deep
+        caught = crossed | line_hit | vertex_hit
+        if not caught.any():
             return fractions
-        # Touching: centre at distance R outside the edge line, cross = -R |q0|.
-        t_touch = _first_root(a2, a1, a0 + self.discs[d, 2] * np.linalg.norm(q0, axis=1))
-        t_touch = np.where(np.isfinite(t_touch) & (t_touch <= t_cross), t_touch, 0.0)
-        np.minimum.at(fractions, d[crossed], t_touch[crossed])
+        suspects = np.unique(d[caught])
+        swallowed = inside_material(x1, self.edges, self.discs_at(lf1)[suspects, :2])
+        caught &= ~np.isin(d, suspects[touching[suspects] & ~swallowed])
+        # When the sweep first came within R: of the edge line, or of the vertex.
+        t_line = _first_root(a2, a1, a0 + radius * length)
+        t_line = np.where(_within_segment(t_line, q0, dq, p0, dp), t_line, np.inf)
+        t_vertex = _first_root(*_distance_squared_coefficients(r0, dr, radius))
+        t_touch = np.minimum(np.minimum(t_line, t_vertex), 1.0)
+        np.minimum.at(fractions, d[caught], t_touch[caught])
         return fractions
 
     def outside_bound(self, u):
@@ -687,6 +823,28 @@ def edge_slot_map(layout, edge_dofs):
 
 def _cross(a, b):
     return a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
+
+
+def _within_segment(t, q0, dq, p0, dp):
+    """The centre projects inside the edge at (finite) times t of the linear sweep."""
+    ok = np.isfinite(t)
+    tt = np.where(ok, t, 0.0)[:, None]
+    q, p = q0 + tt * dq, p0 + tt * dp
+    s = np.einsum("ij,ij->i", p, q) / np.maximum(np.einsum("ij,ij->i", q, q), 1e-300)
+    return ok & (s >= 0.0) & (s <= 1.0)
+
+
+def _critical_times(a2, a1):
+    """Where a2 t^2 + a1 t + a0 takes its extremes on [0, 1]: the ends and the apex."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        apex = np.where(np.abs(a2) > 0.0, np.clip(-a1 / (2.0 * a2), 0.0, 1.0), 0.0)
+    return [np.zeros_like(a1), np.ones_like(a1), apex]
+
+
+def _distance_squared_coefficients(r0, dr, radius):
+    """|r0 + t dr|^2 - R^2 as coefficients (a2, a1, a0)."""
+    return (np.einsum("ij,ij->i", dr, dr), 2.0 * np.einsum("ij,ij->i", r0, dr),
+            np.einsum("ij,ij->i", r0, r0) - radius * radius)
 
 
 def _first_root(a2, a1, a0):
@@ -871,6 +1029,11 @@ def friction_contact_numpy(
     slip[:] = slipping
     grad[:] = np.where(on[:, None], G, 0.0)
     _scatter_numpy(f4, k44, edge_dofs[pair_edge], edge_slots[pair_edge], force, data)
+
+
+def centres_inside_numpy(x, edges, discs, disc_ids, inside):
+    """NumPy twin of :func:`solver._contact_kernels.centres_inside` (same output)."""
+    inside[:] = inside_material(x, edges, discs[disc_ids, :2]) if len(disc_ids) else []
 
 
 def _scatter_numpy(f4, k44, dofs, slots, force, data):

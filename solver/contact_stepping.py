@@ -23,14 +23,16 @@ follows bitwise the same path as one without contact. On top of it, per incremen
    interpolated, safeguarded so that every retry shrinks the bracket between the last
    open level and the first touched load by at least 20 %. The kink of the path is
    then resolved to ``onset_tol / n``.
-4. **Tunnelling.** A disc smaller than one increment's motion can pass through the
-   boundary and leave every gap positive. Each converged increment is swept (boundary
-   and discs moving linearly from start to end); a disc centre that crossed an edge
-   counts as a touch, located at the swept touching time; within an onset-sized
-   step it is a cut-back.
+4. **Tunnelling and grazes.** A disc smaller than one increment's motion can pass
+   through the boundary, and a contact can open and close between two levels; both
+   leave every gap positive at the end. Each converged increment is swept (boundary
+   and discs moving linearly from start to end): a disc centre that crossed an edge,
+   or a penetration beyond the tolerance during the sweep, counts as a touch located
+   at the swept touching time; within an onset-sized step it is a cut-back.
 
 State (multipliers, anchors, frozen flags) is snapshot before each increment and
-restored on every retry. Multipliers are warm-started from the previous level.
+restored on every retry. Normal multipliers are warm-started from the previous levels
+(extrapolated along the secant of the last two where a pair was active at both).
 """
 
 from __future__ import annotations
@@ -47,11 +49,13 @@ from .linsolve import SingularSystem, solve
 from .newton import IncrementFailed, evaluate, newton
 from .result import Status
 
+#: Smallest increment, as a fraction of a nominal one: cut-backs that would go below it
+#: stop the analysis (accepted steps that keep halving would otherwise never end).
+MIN_INCREMENT = 1e-6
 #: Unfrozen re-solves allowed per increment before the active set counts as chattering.
 MAX_RECHECKS = 1
-#: Onset search: a retry lands between these fractions of the remaining bracket.
-ONSET_SAFEGUARD = 0.2
-DEBUG = False
+#: Onset search: a retry goes at most this fraction of the way to the first touched load.
+ONSET_SAFEGUARD = 0.8
 
 
 def step_loads_with_contact(system, scene, deadline):
@@ -90,13 +94,14 @@ def step_loads_with_contact(system, scene, deadline):
     state = term.initial_state()
     factors, displacements = [0.0], [u.copy()]
     history = [empty_level(len(term.discs))]
+    multipliers = [state.lam_n.copy(), state.lam_n.copy()]  # at the last two levels
     counter = [0]
 
     def stop(status, why):
         return factors, displacements, status, f"stopped at load fraction {level:.4g}: {why}", counter[0], history
 
     step, cuts, increments = 1.0 / n, 0, 0
-    level, onset_hi = 0.0, None  # onset_hi: smallest load at which a new contact was seen
+    level, onset_hi, onset_discs = 0.0, None, None  # onset_hi: least load with a new contact
     while level < 1.0 - 1e-12:
         increments += 1
         if increments > scene.limits.max_increments:
@@ -106,38 +111,38 @@ def step_loads_with_contact(system, scene, deadline):
             target = min(target, onset_hi)
         guess = _extrapolated(factors, displacements, target)
         saved = state.copy()
+        state.lam_n = _extrapolated_multipliers(factors, multipliers, target)
         try:
-            u_new = _solve_increment(system, term, u, guess, target, state, tol, scene, deadline, counter)
+            u_new = _solve_increment(system, term, u, level, guess, target, state, tol, scene, deadline, counter)
         except IncrementFailed as failure:
             state = saved
-            if DEBUG:
-                print("fail", level, target, failure.status, failure.reason)
             if failure.status is Status.TIMEOUT:
                 return stop(Status.TIMEOUT, failure.reason)
             cuts += 1
-            if cuts > scene.limits.max_cutbacks:
-                return stop(failure.status, failure.reason)
             step = (target - level) / 2.0
+            if cuts > scene.limits.max_cutbacks or step < MIN_INCREMENT / n:
+                return stop(failure.status, failure.reason)
             continue
         t1 = time.perf_counter()
         if term.outside_bound(u_new):
             # The broad phase assumed less motion than happened: take every pair, redo.
-            state = term.widen(saved)
+            state, where = term.widen(saved)
+            multipliers = [_moved(lam, where, term.npairs) for lam in multipliers]
             _charge(system, time.perf_counter() - t1)
             continue
         record = term.level_record(state)
         touched = record.active & ~history[-1].active
-        swept = term.tunnelled(u, u_new, level, target)
+        swept = term.swept(u, u_new, level, target, record.active)
         tunnelled = np.isfinite(swept)
         long_step = target - level > onset_step * (1.0 + 1e-9)
         if tunnelled.any() and not long_step:
-            # A disc went through the boundary within an onset-sized step: cut back.
+            # The sweep met a disc within an onset-sized step that the end state hides.
             state = saved
             _charge(system, time.perf_counter() - t1)
             cuts += 1
-            if cuts > scene.limits.max_cutbacks:
-                return stop(Status.CONTACT_NOT_CONVERGED, "a disc passed through the boundary")
             step = (target - level) / 2.0
+            if cuts > scene.limits.max_cutbacks or step < MIN_INCREMENT / n:
+                return stop(Status.CONTACT_NOT_CONVERGED, "a disc passed through the boundary")
             continue
         if (touched.any() or tunnelled.any()) and long_step:
             # Contact starts inside this increment: redo it up to (about) the touch.
@@ -146,28 +151,40 @@ def step_loads_with_contact(system, scene, deadline):
                 fraction = _onset_fraction(system, term, u, level, target, saved, touched)
             if tunnelled.any():
                 fraction = min(fraction, float(swept.min()))
-            # Safeguard: every retry shrinks the bracket [level, onset_hi] by >= 20 %.
-            fraction = min(max(fraction, ONSET_SAFEGUARD), 1.0 - ONSET_SAFEGUARD)
-            onset_hi = target
+            # Safeguard: a retry that touches again shrinks [level, onset_hi] by >= 20 %;
+            # one that does not advances the level by at least an onset step.
+            fraction = min(fraction, ONSET_SAFEGUARD)
+            onset_hi, onset_discs = target, touched | tunnelled
             state = saved
             step = max(fraction * (target - level), onset_step)
             _charge(system, time.perf_counter() - t1)
             continue
         _charge(system, time.perf_counter() - t1)
+        located = touched.any() and onset_hi is not None
         if touched.any() or (onset_hi is not None and target >= onset_hi):
             onset_hi = None  # the onset is located (or passed without a new contact)
+        term.commit(state)
         level = target
         u = u_new
         factors.append(level)
         displacements.append(u.copy())
         history.append(record)
+        multipliers = [multipliers[-1], state.lam_n.copy()]
         cuts = 0
-        step = min(2.0 * step, 1.0 / n)
+        if located:  # the short step was for the kink only: resume nominal steps
+            step = 1.0 / n
+        elif onset_hi is not None:  # still open below a known touch: aim at it again
+            t2 = time.perf_counter()
+            fraction = _onset_fraction(system, term, u, level, onset_hi, state.copy(), onset_discs)
+            step = max(min(fraction, ONSET_SAFEGUARD) * (onset_hi - level), onset_step)
+            _charge(system, time.perf_counter() - t2)
+        else:
+            step = min(2.0 * step, 1.0 / n)
     return factors, displacements, Status.CONVERGED, "", counter[0], history
 
 
-def _solve_increment(system, term, u, guess, target, state, tol, scene, deadline, counter):
-    """Augmentation loop of one increment from ``u`` (Newton starts at ``guess``).
+def _solve_increment(system, term, u, level, guess, target, state, tol, scene, deadline, counter):
+    """Augmentation loop of one increment from ``u`` at ``level`` (Newton starts at ``guess``).
 
     Returns the converged displacement.
 
@@ -196,7 +213,7 @@ def _solve_increment(system, term, u, guess, target, state, tol, scene, deadline
                 )
             start = u_new
             continue
-        report = term.augment(u_new, state, tol)
+        report = term.augment(u_new, state, tol, start=(u, level))
         _charge(system, time.perf_counter() - t0)
         if report.converged:
             return u_new
@@ -240,6 +257,28 @@ def _onset_fraction(system, term, u0, level, target, saved, touched):
         return 0.5
     open_gap = np.maximum(g0[closing], 0.0)
     return float(np.min(open_gap / (open_gap - g1[closing])))
+
+
+def _extrapolated_multipliers(factors, multipliers, target):
+    """Warm start: normal multipliers extrapolated from the last two levels.
+
+    Where a pair was active at both levels its pressure is extended along the secant
+    (so a contact force growing with the load needs no extra augmentation), else the
+    last level's value is kept; never negative.
+    """
+    previous, last = multipliers
+    if len(factors) < 2:
+        return last.copy()
+    slope = (target - factors[-1]) / (factors[-1] - factors[-2])
+    both = (previous > 0.0) & (last > 0.0)
+    return np.where(both, np.maximum(last + slope * (last - previous), 0.0), last)
+
+
+def _moved(values, where, size):
+    """Per-pair values carried over to a widened pair set."""
+    out = np.zeros(size)
+    out[where] = values
+    return out
 
 
 def _charge(system, seconds):

@@ -53,14 +53,24 @@ def test_clip(space):
     assert c.load == 2000
 
 
+def test_initial_design_keeps_anchor_points_clear(space):
+    port = np.array([[21.65, -0.25]])
+    d = space.initial_design(keep_clear=port, clearance=2.5)
+    gap = np.linalg.norm(d.masks[:, :2] - port, axis=1) - d.masks[:, 2]
+    shrunk = d.masks[:, 2] < space.initial_design().masks[:, 2]
+    assert shrunk.any()
+    # every mask either keeps 2.5 mm of material around the port or is at r_min
+    assert np.all((gap >= 2.5 - 1e-12) | (d.masks[:, 2] == space.radius[0]))
+
+
 def test_initial_design_rule(space):
     d = space.initial_design()
     assert d.masks.shape == (80, 5)
     assert_inside(space, d)
     px, py = space.pitch
     r = d.masks[0, 2]
-    # paper region: the 2 mm ligament rule governs (r_fill would be 2.14 mm)
-    assert r == pytest.approx((min(px, py) - 2.0) / 2)
+    # paper region: the 1.2 mm ligament rule governs (r_fill would be 2.14 mm)
+    assert r == pytest.approx((min(px, py) - 1.2) / 2)
     r_fill = math.sqrt(0.7 * 43.3 * 38.0 / (80 * math.pi))
     assert r_fill == pytest.approx(2.14, abs=0.01) and r < r_fill
     # uniform grid, x fastest, centred in the grid cells

@@ -1,0 +1,707 @@
+"""What a campaign store holds, as plain data: the numbers behind ``ccm-campaign report``.
+
+Everything here reads a :class:`~campaign.store.CampaignState` (one published
+snapshot of the store) and returns plain Python values (dicts, lists, floats,
+numpy arrays for geometry); nothing prints, draws or re-runs an analysis.
+Rendering is in :mod:`campaign.cli_report` (terminal), :mod:`campaign.report_figures`
+(matplotlib) and :mod:`campaign.report_html`.
+
+A few numbers the store does not hold directly are derived without any FE
+work: the volume fraction of a best design is the summed area of its smoothed
+cells (``/chains/N/detail``, or the continuum rebuilt from its masks when the
+detail is missing) over the region area, exactly as the solver computes it;
+the synthetic evaluator's volume is its own formula.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import socket
+from collections import Counter
+from dataclasses import dataclass
+
+import numpy as np
+
+from .evaluator import OK
+
+#: Store statuses after which no writer will touch the store again (until a --resume).
+FINAL_STATUSES = ("complete", "interrupted", "circuit_breaker", "aborted")
+
+#: The objective's terms, in the order of :class:`campaign.objective.ObjectiveTerms`.
+TERMS = ("shape_a", "shape_b", "length", "orientation", "volume")
+
+#: Smallest turning (rad) at a target vertex that counts as a kink.
+KINK_MIN_TURN = math.radians(1.0)
+
+
+# -- campaign ---------------------------------------------------------------
+def writer_info(store_path):
+    """The run lock of ``store_path`` and whether its process is alive.
+
+    Returns
+    -------
+    dict or None
+        ``{"host", "pid", "started", "alive"}``; ``alive`` is True or False for
+        a writer on this host and None (unknown) for one on another host.
+        None when there is no (readable) lock, i.e. no writer.
+    """
+    try:
+        with open(os.fspath(store_path) + ".lock") as fh:
+            info = json.load(fh)
+    except (OSError, ValueError):
+        return None
+    if not isinstance(info, dict):
+        return None
+    pid = info.get("pid")
+    if info.get("host") != socket.gethostname() or not isinstance(pid, int):
+        return {**info, "alive": None}
+    try:
+        os.kill(pid, 0)
+        alive = True
+    except ProcessLookupError:
+        alive = False
+    except PermissionError:
+        alive = True
+    return {**info, "alive": alive}
+
+
+def run_state(status, writer):
+    """What a reader should call the campaign: its store status and the writer's liveness.
+
+    Parameters
+    ----------
+    status : str
+        The store's ``status`` attribute.
+    writer : dict or None
+        :func:`writer_info` of the store.
+
+    Returns
+    -------
+    state : str
+        ``complete``, ``running``, ``interrupted``, ``circuit_breaker``,
+        ``aborted`` or ``new``. A store left ``running`` by a writer that is
+        gone (``kill -9``, node failure) is ``interrupted``.
+    note : str
+        One sentence for a human, empty when there is nothing to add.
+    """
+    if status == "running":
+        if writer is not None and writer.get("alive") is not False:
+            where = f"pid {writer.get('pid')} on {writer.get('host')}"
+            if writer.get("alive") is None:
+                return "running", f"a run ({where}) holds the lock; it cannot be checked from this host"
+            return "running", f"being written by {where}; this is its last checkpoint"
+        return "interrupted", ("not finished: the writer stopped without a final checkpoint (killed?); "
+                               "the store holds its last periodic checkpoint")
+    notes = {
+        "interrupted": "not finished: stopped before every chain reached its budget",
+        "circuit_breaker": "stopped by the circuit breaker: almost every evaluation failed",
+        "aborted": "stopped by an internal error",
+        "new": "no checkpoint with results yet",
+    }
+    return status, notes.get(status, "")
+
+
+def campaign_summary(state, store_path=None):
+    """The campaign and every chain as plain, JSON-ready data.
+
+    Parameters
+    ----------
+    state : CampaignState
+    store_path : str, optional
+        Used to look at the run lock (is a writer still alive?).
+
+    Returns
+    -------
+    dict
+        Campaign keys (``name``, ``status``, ``state``, ``interrupted``,
+        ``finished``, ``evaluations``, ``wall_time_s``, ``evaluations_per_s``,
+        ``status_counts``, ...) and ``chains``: one :func:`chain_summary` each.
+    """
+    meta = state.meta
+    writer = writer_info(store_path) if store_path else None
+    label, note = run_state(meta.get("status", ""), writer)
+    cols = state.evaluations.columns
+    elapsed = float(meta.get("elapsed_s", 0.0))
+    n_eval = len(state.evaluations)
+    runs = meta.get("runs") or []
+    last = runs[-1] if runs else {}
+    context = ChainContext(state)
+    chains = [chain_summary(rec, context) for rec in state.chains]
+    used = np.asarray(cols["used"], dtype=bool)
+    detail = np.asarray(cols["detail"], dtype=bool)
+    return {
+        "name": meta.get("name", ""),
+        "status": meta.get("status", ""),
+        "state": label,
+        "state_note": note,
+        "interrupted": label == "interrupted",
+        "finished": label == "complete",
+        "message": meta.get("message", ""),
+        "config_source": meta.get("config_source", ""),
+        "config_sha256": meta.get("config_sha256", ""),
+        "physics_sha256": meta.get("physics_sha256", ""),
+        "evaluator": meta.get("evaluator", ""),
+        "campaign_seed": meta.get("campaign_seed"),
+        "created": meta.get("created"),
+        "updated": meta.get("updated"),
+        "reproducible": bool(meta.get("reproducible", True)),
+        "runs": len(runs),
+        "last_run": last,
+        "ranks": _ranks(last),
+        "writer": writer,
+        "evaluations": n_eval,
+        "evaluations_consumed": int(np.count_nonzero(used)),
+        "evaluations_discarded": int(np.count_nonzero(~used & ~detail)),
+        "evaluations_detail": int(np.count_nonzero(detail)),
+        "wall_time_s": elapsed,
+        "evaluations_per_s": n_eval / elapsed if elapsed > 0 else 0.0,
+        "status_counts": dict(sorted(Counter(str(s) for s in cols["status"]).items())),
+        "n_chains": len(chains),
+        "chains_done": sum(1 for c in chains if c["done"]),
+        "steps": sum(c["steps"] for c in chains),
+        "budget": sum(c["budget"] for c in chains),
+        "best_chain": _best_chain(chains),
+        "chains": chains,
+    }
+
+
+def _ranks(run):
+    """Processes of a run: MPI size, or the pool's workers plus the master."""
+    if run.get("mpi_size"):
+        return int(run["mpi_size"])
+    if run.get("transport") == "processes":
+        return int(run.get("workers", 0)) + 1
+    return 1 if run else 0
+
+
+def _best_chain(chains):
+    scored = [c for c in chains if _finite(c["best_objective"])]
+    return min(scored, key=lambda c: (c["best_objective"], c["id"]))["id"] if scored else None
+
+
+# -- chains -----------------------------------------------------------------
+class ChainContext:
+    """Per-campaign things a chain summary needs, parsed once: scenes, targets, weights.
+
+    Parsing a scene imports the solver (about half a second), so it is done
+    lazily and only for stores of the real evaluator or for figures.
+    """
+
+    def __init__(self, state):
+        self.state = state
+        self.scene_paths = [p for p, _ in state.inputs["scenes"]]
+        self.target_paths = [p for p, _ in state.inputs["targets"]]
+        self.evaluator = state.meta.get("evaluator", "")
+        self._scenes, self._targets = {}, {}
+
+    def scene(self, index):
+        """The :class:`solver.Scene` of scene ``index``, from the text kept in the store."""
+        if index not in self._scenes:
+            from solver import Scene
+            from solver.yamlio import parse_yaml_text
+
+            path, text = self.state.inputs["scenes"][index]
+            self._scenes[index] = Scene.from_mapping(parse_yaml_text(text, path), source=path)
+        return self._scenes[index]
+
+    def scene_text(self, index):
+        return self.state.inputs["scenes"][index][1]
+
+    def target(self, index):
+        """The :class:`~campaign.targets.TargetPath` of target ``index``."""
+        if index not in self._targets:
+            from solver.yamlio import parse_yaml_text
+
+            from .targets import TargetPath
+
+            path, text = self.state.inputs["targets"][index]
+            self._targets[index] = TargetPath.from_mapping(parse_yaml_text(text, path), source=path,
+                                                           name=stem(path))
+        return self._targets[index]
+
+    def weights(self):
+        """The campaign's :class:`~campaign.objective.ObjectiveWeights`."""
+        from .objective import ObjectiveWeights
+
+        config = json.loads(self.state.meta.get("config_json") or "{}")
+        return ObjectiveWeights.from_mapping(config.get("objective"))
+
+
+def chain_summary(rec, context):
+    """One chain's row: identity, progress, best design and its terms, failures.
+
+    Returns
+    -------
+    dict
+        ``id``, ``scene``, ``target``, ``replica``, ``seed`` (the campaign seed;
+        the chain's stream is keyed by (seed, id, step)), ``steps``, ``budget``,
+        ``done``, ``stop_reason``, ``initial_objective``, ``best_objective``,
+        ``best_step``, ``best_epoch``, ``best_wall_time_s``, ``terms``,
+        ``volume_fraction``, ``load``, ``n_masks``, ``n_contact_masks``,
+        ``n_discs``, ``n_active_discs`` (at full load), ``accepted``,
+        ``acceptance_rate``, ``restarts``, ``status_counts``, ``failures``,
+        ``detail`` (``current``, ``stale`` or ``missing``).
+    """
+    h = rec.history
+    best = rec.best or {}
+    steps = rec.steps
+    counts = dict(sorted(Counter(str(s) for s in h.get("status", ())).items()))
+    best_step = int(best.get("step", -1))
+    row = _history_row(h, best_step)
+    detail_state = detail_status(rec)
+    discs, active = _disc_counts(rec, detail_state)
+    masks = np.asarray(best.get("masks", np.zeros((0, 5))), dtype=float).reshape(-1, 5)
+    accepted = sum(bool(a) for a in h.get("accepted", ()))
+    epochs = h.get("epoch", ())
+    return {
+        "id": rec.chain_id,
+        "scene": stem(context.scene_paths[rec.scene]),
+        "target": stem(context.target_paths[rec.target]),
+        "scene_index": rec.scene,
+        "target_index": rec.target,
+        "replica": rec.replica,
+        "seed": context.state.meta.get("campaign_seed"),
+        "steps": steps,
+        "budget": rec.budget,
+        "done": rec.done,
+        "stop_reason": rec.stop_reason,
+        "initial_objective": float(h["objective"][0]) if steps else math.nan,
+        "best_objective": float(best.get("objective", math.nan)),
+        "best_step": best_step,
+        "best_epoch": int(h["epoch"][row]) if row is not None else -1,
+        "best_wall_time_s": float(h["wall_time"][row]) if row is not None and "wall_time" in h else math.nan,
+        "terms": {k: float(v) for k, v in (best.get("terms") or {}).items()},
+        "volume_fraction": volume_fraction(rec, context) if rec.best else math.nan,
+        "load": float(best.get("load", math.nan)),
+        "n_masks": len(masks),
+        "n_contact_masks": int(np.count_nonzero(masks[:, 3] >= 0.5)),
+        "n_discs": discs,
+        "n_active_discs": active,
+        "accepted": accepted,
+        "acceptance_rate": accepted / steps if steps else math.nan,
+        "restarts": int(max(epochs)) if len(epochs) else 0,
+        "status_counts": counts,
+        "failures": sum(v for k, v in counts.items() if k != OK),
+        "detail": detail_state,
+    }
+
+
+def _history_row(h, step):
+    """Index of ``step`` in a chain history, or None."""
+    for i, s in enumerate(h.get("step", ())):
+        if int(s) == step:
+            return i
+    return None
+
+
+def detail_status(rec):
+    """``current`` if the stored detail is that of the best design, ``stale`` or ``missing``.
+
+    The detail (mesh, displacements, contact) is computed once a chain is
+    done, so an unfinished chain normally has none.
+    """
+    if rec.detail is None or rec.best is None:
+        return "missing"
+    return "current" if int(rec.detail.get("step", -2)) == int(rec.best["step"]) else "stale"
+
+
+def _disc_counts(rec, detail_state):
+    """(discs, discs active at full load) of the best design; (-1, -1) without a detail."""
+    if detail_state != "current":
+        return -1, -1
+    active = np.asarray(rec.detail["contact_active"], dtype=bool)
+    n = len(np.asarray(rec.detail["discs"]).reshape(-1, 3))
+    return n, int(np.count_nonzero(active[-1])) if len(active) else 0
+
+
+def volume_fraction(rec, context):
+    """Volume fraction of a chain's best design (-), as the evaluator saw it.
+
+    Real evaluator: summed smoothed cell area over the region area, from the
+    stored detail mesh, or from the continuum rebuilt from the masks when the
+    detail is missing (the same numbers; no FE work). Synthetic evaluator:
+    its own volume formula. NaN if the design has no continuum.
+    """
+    masks = np.asarray(rec.best["masks"], dtype=float).reshape(-1, 5)
+    if context.evaluator == "synthetic":
+        from .evaluator import synthetic_volume
+
+        return synthetic_volume(masks)
+    nodes, cells = best_mesh(rec, context)
+    if nodes is None:
+        return math.nan
+    from solver.continuum import cell_areas
+
+    return float(cell_areas(nodes, cells).sum()) / context.scene(rec.scene).mesh.region_area
+
+
+def best_mesh(rec, context):
+    """Smoothed reference nodes (p, 2) and cells (c, 6) of a chain's best design.
+
+    From the stored detail when it is current, else rebuilt from the masks
+    with the solver's own masking and smoothing. ``(None, None)`` when the
+    design has no continuum.
+    """
+    if detail_status(rec) == "current" and context.evaluator != "synthetic":
+        return np.asarray(rec.detail["nodes"], dtype=float), np.asarray(rec.detail["cells"], dtype=np.int64)
+    from solver.continuum import build_continuum
+
+    continuum, _ = build_continuum(context.scene(rec.scene), np.asarray(rec.best["masks"], dtype=float))
+    if continuum is None:
+        return None, None
+    return continuum.nodes, continuum.cells
+
+
+def chain_details(state, chain_id, store_path=None):
+    """Everything about one chain for ``report --chain``: the summary row and more.
+
+    Returns
+    -------
+    dict
+        :func:`chain_summary` keys plus ``terms_share`` (fraction of the best
+        objective per term), ``improvement`` (initial - best), ``path``
+        (start, end displacement and length of the best path, mm),
+        ``target_length`` (mm), ``contact_events`` (per disc the first level
+        where it touches), ``max_penetration`` (mm), ``failure_messages``
+        (most common message per status) and ``accepted_steps``.
+    """
+    rec = find_chain(state, chain_id)
+    context = ChainContext(state)
+    out = chain_summary(rec, context)
+    best = rec.best or {}
+    total = out["best_objective"]
+    out["terms_share"] = {k: v / total for k, v in out["terms"].items()
+                          if k in TERMS and _finite(total) and total > 0}
+    out["improvement"] = out["initial_objective"] - total
+    out["path"] = _path_numbers(best.get("path"))
+    out["target_length"] = context.target(rec.target).length
+    out["contact_events"] = contact_events(rec.detail) if out["detail"] == "current" else []
+    pen = np.asarray(rec.detail["contact_max_penetration"], dtype=float) if out["detail"] == "current" else []
+    out["max_penetration"] = float(np.max(pen)) if len(pen) else math.nan
+    out["failure_messages"] = failure_messages(state, rec.chain_id)
+    out["accepted_steps"] = [{"step": a["step"], "objective": a["objective"], "load": a["load"]}
+                             for a in rec.accepted]
+    return out
+
+
+def find_chain(state, chain_id):
+    """The :class:`~campaign.store.ChainRecord` with id ``chain_id``; KeyError if none."""
+    for rec in state.chains:
+        if rec.chain_id == chain_id:
+            return rec
+    ids = [r.chain_id for r in state.chains]
+    raise KeyError(f"no chain {chain_id} (chains {ids[0]}..{ids[-1]})" if ids else "the store has no chains")
+
+
+def _path_numbers(path):
+    p = np.asarray(path if path is not None else np.zeros((0, 2)), dtype=float).reshape(-1, 2)
+    if len(p) == 0:
+        return {"points": 0, "start": None, "end_displacement": None, "length": math.nan}
+    return {
+        "points": len(p),
+        "start": p[0].tolist(),
+        "end_displacement": (p[-1] - p[0]).tolist(),
+        "length": float(np.sum(np.hypot(*np.diff(p, axis=0).T))),
+    }
+
+
+def contact_events(detail):
+    """The first level at which each disc touches.
+
+    Parameters
+    ----------
+    detail : dict
+        A chain's ``detail`` group.
+
+    Returns
+    -------
+    list of dict
+        ``{"disc", "level", "load_factor"}`` in order of onset, one per disc that
+        ever touches.
+    """
+    active = np.asarray(detail["contact_active"], dtype=bool)  # (n+1, k)
+    factors = np.asarray(detail["load_factors"], dtype=float)
+    events = []
+    for k in range(active.shape[1] if active.ndim == 2 else 0):
+        levels = np.flatnonzero(active[:, k])
+        if len(levels):
+            events.append({"disc": k, "level": int(levels[0]), "load_factor": float(factors[levels[0]])})
+    return sorted(events, key=lambda e: (e["level"], e["disc"]))
+
+
+def failure_messages(state, chain_id):
+    """Per rejection status of a chain's consumed evaluations: count and the most common message."""
+    cols = state.evaluations.columns
+    by_status = {}
+    for c, used, status, message in zip(cols["chain"], cols["used"], cols["status"], cols["message"]):
+        if int(c) == chain_id and used and status != OK:
+            by_status.setdefault(str(status), Counter())[str(message)] += 1
+    return {s: {"count": sum(m.values()), "message": m.most_common(1)[0][0]} for s, m in sorted(by_status.items())}
+
+
+# -- series for figures -------------------------------------------------------
+def history_series(rec, column):
+    """A history column as a float array, +-inf turned into NaN (for plotting); all NaN if absent."""
+    if column not in rec.history:
+        return np.full(rec.steps, np.nan)
+    values = np.asarray(rec.history[column], dtype=float)
+    return np.where(np.isfinite(values), values, np.nan)
+
+
+def term_names(state):
+    """Objective terms recorded in the store (the solver's five, or the synthetic evaluator's)."""
+    names = []
+    for rec in state.chains:
+        for k in (rec.best or {}).get("terms") or {}:
+            if k != "total" and k not in names:
+                names.append(k)
+    return names or list(TERMS)
+
+
+def dominant_term(state):
+    """The term with the largest summed value over the chains' best designs."""
+    share = Counter({k: 0.0 for k in term_names(state)})
+    for rec in state.chains:
+        for k, v in ((rec.best or {}).get("terms") or {}).items():
+            if k in share and _finite(v):
+                share[k] += float(v)
+    return share.most_common(1)[0][0]
+
+
+def consumed_status_counts(state):
+    """Counts by status over every consumed step of every chain."""
+    counts = Counter()
+    for rec in state.chains:
+        counts.update(str(s) for s in rec.history.get("status", ()))
+    return dict(counts)
+
+
+@dataclass
+class BestView:
+    """The best design of a chain, ready to draw (all lengths in mm).
+
+    Attributes
+    ----------
+    chain_id : int
+    nodes : ndarray, shape (p, 2)
+        Smoothed reference positions.
+    cells : ndarray of int, shape (c, 6)
+    displacements : ndarray, shape (n+1, p, 2)
+        One per converged level (a single zero level without a detail).
+    load_factors : ndarray, shape (n+1,)
+    discs : ndarray, shape (k, 3)
+        Scene obstacles first, then the design's discs: x, y, radius.
+    n_obstacles : int
+    active : ndarray of bool, shape (n+1, k)
+    path : ndarray, shape (n+1, 2)
+        Output-port positions.
+    target : ndarray, shape (q, 2)
+        The target path placed at the undeformed output port.
+    target_kinks : ndarray of int
+        Indices of the target's kink vertices.
+    contact_events : list of dict
+        See :func:`contact_events`.
+    input_node, output_node : int
+        Local node indices of the ports (-1 when unknown).
+    input_direction : ndarray, shape (2,)
+    load : float
+    fixed : ndarray of bool, shape (p,)
+        Supported nodes.
+    source : str
+        ``detail`` (the stored re-analysis), ``rebuilt`` (mesh rebuilt from
+        the masks, no displacements) or ``none`` (no continuum).
+    """
+
+    chain_id: int
+    nodes: np.ndarray
+    cells: np.ndarray
+    displacements: np.ndarray
+    load_factors: np.ndarray
+    discs: np.ndarray
+    n_obstacles: int
+    active: np.ndarray
+    path: np.ndarray
+    target: np.ndarray
+    target_kinks: np.ndarray
+    contact_events: list
+    input_node: int
+    output_node: int
+    input_direction: np.ndarray
+    load: float
+    fixed: np.ndarray
+    source: str
+
+
+def best_view(state, chain_id, context=None):
+    """The :class:`BestView` of a chain's best design; None if it has no best design."""
+    context = context or ChainContext(state)
+    rec = find_chain(state, chain_id)
+    if rec.best is None:
+        return None
+    scene = context.scene(rec.scene)
+    best = rec.best
+    path = np.asarray(best["path"], dtype=float).reshape(-1, 2)
+    target = context.target(rec.target).points
+    origin = path[0] if len(path) else scene.mesh.nodes[scene.output_node]
+    placed = target - target[0] + origin
+    obstacles = len(scene.obstacle_array)
+    if detail_status(rec) == "current":
+        d = rec.detail
+        nodes, cells = np.asarray(d["nodes"], dtype=float), np.asarray(d["cells"], dtype=np.int64)
+        disp, factors = np.asarray(d["displacements"], dtype=float), np.asarray(d["load_factors"], dtype=float)
+        discs = np.asarray(d["discs"], dtype=float).reshape(-1, 3)
+        active = np.asarray(d["contact_active"], dtype=bool).reshape(len(factors), len(discs))
+        events, source = contact_events(d), "detail"
+    else:
+        nodes, cells = best_mesh(rec, context)
+        source = "rebuilt" if nodes is not None else "none"
+        if nodes is None:
+            nodes, cells = np.zeros((0, 2)), np.zeros((0, 6), dtype=np.int64)
+        from solver import Design
+
+        discs = np.vstack([scene.obstacle_array, Design(best["masks"], best["load"]).discs])
+        disp, factors = np.zeros((1, len(nodes), 2)), np.zeros(1)
+        active, events = np.zeros((1, len(discs)), dtype=bool), []
+    mesh = scene.mesh
+    return BestView(
+        chain_id=rec.chain_id, nodes=nodes, cells=cells, displacements=disp, load_factors=factors,
+        discs=discs, n_obstacles=min(obstacles, len(discs)), active=active, path=path, target=placed,
+        target_kinks=kink_vertices(target), contact_events=events,
+        input_node=_node_at(nodes, mesh.nodes[scene.input_node]),
+        output_node=_node_at(nodes, mesh.nodes[scene.output_node]),
+        input_direction=np.asarray(scene.input_direction, dtype=float),
+        load=float(best["load"]), fixed=_supported(nodes, scene), source=source,
+    )
+
+
+def kink_vertices(points, min_turn=KINK_MIN_TURN):
+    """Interior vertices of a polyline where it turns by more than ``min_turn`` (rad)."""
+    p = np.asarray(points, dtype=float).reshape(-1, 2)
+    if len(p) < 3:
+        return np.zeros(0, dtype=int)
+    d = np.diff(p, axis=0)
+    psi = np.arctan2(d[:, 1], d[:, 0])
+    turn = np.abs(np.mod(np.diff(psi) + math.pi, 2 * math.pi) - math.pi)
+    return np.flatnonzero(turn > min_turn) + 1
+
+
+def _node_at(nodes, point, tol=1e-9):
+    """Local index of the node at ``point`` (ports never move in smoothing); -1 if none."""
+    if len(nodes) == 0:
+        return -1
+    d = np.hypot(*(nodes - np.asarray(point)).T)
+    i = int(np.argmin(d))
+    return i if d[i] <= tol * (1.0 + float(np.abs(point).max())) else -1
+
+
+def _supported(nodes, scene):
+    fixed = np.zeros(len(nodes), dtype=bool)
+    for s in scene.supports:
+        x0, y0, x1, y1 = s.box
+        fixed |= (nodes[:, 0] >= x0) & (nodes[:, 0] <= x1) & (nodes[:, 1] >= y0) & (nodes[:, 1] <= y1)
+    return fixed
+
+
+def stage_levels(view, count=4):
+    """Levels to show as intermediate configurations.
+
+    The levels nearest to load fractions 1/count, 2/count, ..., 1, and the level
+    of every contact onset, sorted and without repeats (at most ``count + 3``).
+    """
+    factors = np.asarray(view.load_factors, dtype=float)
+    if len(factors) < 2:
+        return [0] * (len(factors) > 0)
+    picks = {int(np.argmin(np.abs(factors - k / count))) for k in range(1, count + 1)}
+    picks |= {e["level"] for e in view.contact_events[:3]}
+    picks.discard(0)
+    return sorted(picks)
+
+
+# -- helpers ----------------------------------------------------------------
+def stem(path):
+    """File name without directory and extension."""
+    return os.path.splitext(os.path.basename(path))[0]
+
+
+def _finite(x):
+    return isinstance(x, (int, float, np.floating, np.integer)) and math.isfinite(float(x))
+
+
+def jsonable(obj):
+    """``obj`` with numpy values made plain and non-finite floats made None (strict JSON)."""
+    if isinstance(obj, dict):
+        return {str(k): jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [jsonable(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return jsonable(obj.tolist())
+    if isinstance(obj, (np.bool_, bool)):
+        return bool(obj)
+    if isinstance(obj, (np.integer, int)):
+        return int(obj)
+    if isinstance(obj, (np.floating, float)):
+        return float(obj) if math.isfinite(obj) else None
+    return obj
+
+
+# -- re-check of a stored path ----------------------------------------------------
+def stored_load_factors(rec, load_steps):
+    """Load factors of a chain's stored best path, or None when they cannot be known.
+
+    From the detail when it is current; otherwise the nominal levels k/n if
+    the path has n + 1 points (no cut-back inserted a level); else None.
+    """
+    n_points = len(np.asarray(rec.best["path"]).reshape(-1, 2))
+    if detail_status(rec) == "current":
+        factors = np.asarray(rec.detail["load_factors"], dtype=float)
+        if len(factors) == n_points:
+            return factors
+    if n_points == load_steps + 1:
+        return np.arange(load_steps + 1) / load_steps
+    return None
+
+
+def path_deviation(ref_path, ref_factors, path, factors):
+    """How far a path moved from a reference path, level by level (mm).
+
+    Both paths are piecewise linear in the load factor; the new one is
+    interpolated at the reference's load factors (up to the load both reached).
+    When the reference's factors are unknown (None), both paths are compared at
+    64 points equally spaced in normalised arc length instead.
+
+    Returns
+    -------
+    dict
+        ``max``, ``rms`` and ``end`` distance (mm), ``reference_length`` (mm),
+        ``relative_max`` (max over the reference length), ``levels`` compared,
+        ``load_reached`` by both, and ``by`` (``load_factor`` or ``arc_length``).
+    """
+    ref = np.asarray(ref_path, dtype=float).reshape(-1, 2)
+    new = np.asarray(path, dtype=float).reshape(-1, 2)
+    length = float(np.sum(np.hypot(*np.diff(ref, axis=0).T))) if len(ref) > 1 else 0.0
+    if len(ref) == 0 or len(new) == 0:
+        return {"max": math.nan, "rms": math.nan, "end": math.nan, "reference_length": length,
+                "relative_max": math.nan, "levels": 0, "load_reached": 0.0, "by": "none"}
+    if ref_factors is not None:
+        f_ref = np.asarray(ref_factors, dtype=float)
+        f_new = np.asarray(factors, dtype=float)
+        reach = min(f_ref[-1], f_new[-1])
+        keep = f_ref <= reach + 1e-12
+        at = f_ref[keep]
+        a = ref[keep]
+        b = np.column_stack([np.interp(at, f_new, new[:, 0]), np.interp(at, f_new, new[:, 1])])
+        by = "load_factor"
+    else:
+        from .objective import clean_path, resample_by_arc_length
+
+        a, b = (resample_by_arc_length(clean_path(p), 64) if len(clean_path(p)) > 1 else p[:1]
+                for p in (ref, new))
+        reach, by = 1.0, "arc_length"
+    d = np.hypot(*(a - b).T) if len(a) == len(b) else np.array([math.inf])
+    return {
+        "max": float(d.max()), "rms": float(np.sqrt(np.mean(d**2))), "end": float(d[-1]),
+        "reference_length": length, "relative_max": float(d.max()) / length if length > 0 else math.nan,
+        "levels": int(len(d)), "load_reached": float(reach), "by": by,
+    }

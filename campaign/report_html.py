@@ -1,0 +1,152 @@
+"""One self-contained ``report.html``: the report's tables with its figures embedded.
+
+The PNG files are embedded as ``data:`` URIs and the style sheet is inline,
+so the page opens from the file system, can be mailed or archived alone,
+and needs no network or server.
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import math
+import time
+
+from .report import TERMS
+
+STYLE = """
+body { font-family: system-ui, -apple-system, "Segoe UI", sans-serif; margin: 2em auto; max-width: 78em;
+       color: #1a1a1a; line-height: 1.4; padding: 0 1em; }
+h1 { font-size: 1.5em; } h2 { font-size: 1.2em; margin-top: 2em; border-bottom: 1px solid #ccc; }
+table { border-collapse: collapse; margin: 0.6em 0; font-size: 0.9em; }
+th, td { border: 1px solid #ccc; padding: 0.2em 0.5em; text-align: right; vertical-align: top; }
+th { background: #f2f2f2; } td.l, th.l { text-align: left; }
+tr.best td { font-weight: bold; }
+.state-complete { color: #006d4f; } .state-interrupted, .state-aborted, .state-circuit_breaker { color: #b33c00; }
+.state-running { color: #005b8f; }
+figure { margin: 1em 0; } figure img { max-width: 100%; border: 1px solid #ddd; }
+figcaption { font-size: 0.85em; color: #444; }
+.grid { display: flex; flex-wrap: wrap; gap: 1em; } .grid figure { flex: 1 1 30em; }
+code { background: #f4f4f4; padding: 0 0.2em; }
+"""
+
+
+def write_html(path, summary, details, figures, store_path=""):
+    """Write ``report.html``.
+
+    Parameters
+    ----------
+    path : str
+    summary : dict
+        :func:`campaign.report.campaign_summary`.
+    details : list of dict
+        :func:`campaign.report.chain_details` of the chains to show.
+    figures : list of FigureFile
+        Written figures (embedded).
+    store_path : str
+
+    Returns
+    -------
+    str
+        ``path``.
+    """
+    by_chain = {}
+    for f in figures:
+        by_chain.setdefault(f.chain_id, []).append(f)
+    parts = [
+        "<!DOCTYPE html>", '<html lang="en"><head><meta charset="utf-8">',
+        f"<title>{_e(summary['name'])}: campaign report</title>", f"<style>{STYLE}</style></head><body>",
+        f"<h1>{_e(summary['name'])}: campaign report</h1>",
+        _campaign_table(summary, store_path),
+        "<h2>Chains</h2>", chains_table(summary),
+        '<div class="grid">', *(_figure(f) for f in by_chain.get(None, [])), "</div>",
+    ]
+    for d in details:
+        parts += [f'<h2 id="chain-{d["id"]}">Chain {d["id"]}: {_e(d["target"])}, replica {d["replica"]}</h2>',
+                  _chain_table(d), '<div class="grid">', *(_figure(f) for f in by_chain.get(d["id"], [])), "</div>"]
+    parts += [f"<p><small>Written {time.strftime('%Y-%m-%d %H:%M:%S')} by <code>ccm-campaign report</code> "
+              "from the store alone; nothing was re-run.</small></p>", "</body></html>"]
+    with open(path, "w", encoding="utf-8") as fh:
+        fh.write("\n".join(parts) + "\n")
+    return path
+
+
+def _campaign_table(s, store_path):
+    run = s["last_run"] or {}
+    counts = ", ".join(f"{k} {v}" for k, v in s["status_counts"].items()) or "-"
+    rows = [
+        ("store", store_path or "-"),
+        ("state", f'<span class="state-{_e(s["state"])}">{_e(s["state"])}</span>'
+                  + (f" — {_e(s['state_note'])}" if s["state_note"] else "")
+                  + (f" ({_e(s['message'])})" if s["message"] else ""), True),
+        ("configuration", f"{s['config_source']} (sha256 {s['config_sha256'][:12]})"),
+        ("evaluator, seed", f"{s['evaluator']}, {s['campaign_seed']}"),
+        ("physics hash", s["physics_sha256"]),
+        ("runs", f"{s['runs']}; last: {run.get('transport', '?')}, {s['ranks']} rank(s), "
+                 f"{run.get('workers', '?')} worker(s) on {run.get('host', '?')}"),
+        ("chains", f"{s['chains_done']} of {s['n_chains']} done, {s['steps']} of {s['budget']} steps"),
+        ("evaluations", f"{s['evaluations']} ({s['evaluations_consumed']} consumed, "
+                        f"{s['evaluations_discarded']} discarded speculative, {s['evaluations_detail']} detail)"),
+        ("wall time", f"{s['wall_time_s']:.1f} s, {s['evaluations_per_s']:.2f} evaluations/s"),
+        ("statuses", counts),
+        ("reproducible", "yes" if s["reproducible"] else "no (a consumed evaluation timed out)"),
+    ]
+    body = "".join(f'<tr><th class="l">{_e(r[0])}</th><td class="l">{r[1] if len(r) > 2 else _e(r[1])}</td></tr>'
+                   for r in rows)
+    return f"<table>{body}</table>"
+
+
+def chains_table(s):
+    """The chain table of the terminal report as HTML."""
+    head = ["chain", "scene", "target", "seed", "replica", "steps", "initial", "best", *TERMS,
+            "volume fraction", "load (N)", "discs in contact", "best at step", "failures"]
+    left = {"scene", "target", "failures"}
+    rows = ["<tr>" + "".join(f'<th class="{"l" if h in left else ""}">{_e(h)}</th>' for h in head) + "</tr>"]
+    for c in s["chains"]:
+        fails = ", ".join(f"{k} {v}" for k, v in c["status_counts"].items() if k != "converged") or "-"
+        discs = "-" if c["n_discs"] < 0 else f"{c['n_active_discs']} / {c['n_discs']}"
+        cells = [f'<a href="#chain-{c["id"]}">{c["id"]}</a>', _e(c["scene"]), _e(c["target"]), c["seed"],
+                 c["replica"], f"{c['steps']} / {c['budget']}" + (" ✓" if c["done"] else ""),
+                 _n(c["initial_objective"]), _n(c["best_objective"]), *(_n(c["terms"].get(t)) for t in TERMS),
+                 _n(c["volume_fraction"], 4), _n(c["load"]), discs, c["best_step"], _e(fails)]
+        css = ' class="best"' if c["id"] == s["best_chain"] else ""
+        rows.append(f"<tr{css}>" + "".join(
+            f'<td class="{"l" if h in left else ""}">{v}</td>' for h, v in zip(head, cells)) + "</tr>")
+    return "<table>" + "".join(rows) + "</table>"
+
+
+def _chain_table(d):
+    p = d["path"]
+    rows = [
+        ("steps", f"{d['steps']} / {d['budget']}" + (f", {d['stop_reason']}" if d["done"] else ", not finished")),
+        ("accepted", f"{d['accepted']} ({_n(100 * d['acceptance_rate'], 3)} %), restarts {d['restarts']}"),
+        ("objective", f"initial {_n(d['initial_objective'])}, best {_n(d['best_objective'])} at step "
+                      f"{d['best_step']} (epoch {d['best_epoch']})"),
+        ("terms", ", ".join(f"{t} {_n(d['terms'][t])} ({100 * d['terms_share'].get(t, math.nan):.1f} %)"
+                            for t in TERMS if t in d["terms"]) or "-"),
+        ("design", f"{d['n_masks']} masks ({d['n_contact_masks']} with a disc), volume fraction "
+                   f"{_n(d['volume_fraction'], 4)}, load {_n(d['load'])} N"),
+        ("path", "-" if not p["points"] else f"{p['points']} levels, length {_n(p['length'], 4)} mm "
+                 f"(target {_n(d['target_length'], 4)} mm)"),
+        ("contact", ", ".join(f"disc {e['disc']} from load {e['load_factor']:.3g}" for e in d["contact_events"])
+         or ("none" if d["detail"] == "current" else "not re-analysed yet")),
+        ("rejections", "; ".join(f"{k} {v['count']} ({v['message'] or '-'})"
+                                 for k, v in d["failure_messages"].items()) or "none"),
+    ]
+    return "<table>" + "".join(f'<tr><th class="l">{_e(k)}</th><td class="l">{_e(v)}</td></tr>'
+                               for k, v in rows) + "</table>"
+
+
+def _figure(f):
+    with open(f.path, "rb") as fh:
+        data = base64.b64encode(fh.read()).decode("ascii")
+    return (f'<figure><img alt="{_e(f.caption)}" src="data:image/png;base64,{data}">'
+            f"<figcaption>{_e(f.name)}: {_e(f.caption)}</figcaption></figure>")
+
+
+def _n(x, digits=6):
+    return f"{x:.{digits}g}" if isinstance(x, (int, float)) and math.isfinite(x) else "-"
+
+
+def _e(text):
+    return html.escape(str(text))

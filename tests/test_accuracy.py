@@ -1,0 +1,136 @@
+"""Accuracy-cost study: metrics, front, presets, docs block, and the command end to end."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from solver import Scene
+
+from campaign import accuracy
+from campaign.accuracy import (PRESETS, Run, Setting, choose_presets, kendall_tau, pair_agreement, pareto_front,
+                               path_error, write_doc_section)
+from campaign.cli_accuracy import main as accuracy_main
+
+from helpers import config_path
+
+
+def test_path_error_is_relative_and_interpolates_the_reference():
+    factors = np.linspace(0.0, 1.0, 5)
+    ref_factors = np.linspace(0.0, 1.0, 9)
+    ref = np.column_stack([ref_factors, ref_factors**2]) + [3.0, 4.0]  # a parabola, offset
+    same = np.column_stack([factors, factors**2]) - [1.0, 1.0]  # same shape, another start
+    err = path_error(same, factors, ref, ref_factors)
+    # Linear interpolation of the reference between its points is the only difference.
+    assert err < 0.25 * (1.0 / 8) ** 2
+    moved = same + np.outer(factors, [0.0, 0.1])
+    length = np.sum(np.linalg.norm(np.diff(ref, axis=0), axis=1))
+    assert path_error(moved, factors, ref, ref_factors) == pytest.approx(0.1 / length, rel=0.02)
+    assert path_error(10 * moved, factors, 10 * ref, ref_factors) == pytest.approx(
+        path_error(moved, factors, ref, ref_factors))
+
+
+def test_ranking_metrics():
+    ref = np.array([1.0, 2.0, 3.0, 4.0, np.inf])
+    assert kendall_tau(ref, ref) == pytest.approx(1.0)
+    assert kendall_tau(-ref[:4], ref[:4]) == pytest.approx(-1.0)
+    swapped = np.array([2.0, 1.0, 3.0, 4.0, np.inf])
+    assert 0.0 < kendall_tau(swapped, ref) < 1.0
+    pairs = [(0, 1), (2, 3), (3, 4)]
+    assert pair_agreement(ref, ref, pairs) == 1.0
+    assert pair_agreement(swapped, ref, pairs) == pytest.approx(2 / 3)
+    failed = np.array([1.0, 2.0, 3.0, np.inf, np.inf])  # a failure ranks last
+    assert pair_agreement(failed, ref, pairs) == pytest.approx(2 / 3)  # (3, 4) can no longer be told apart
+    assert math.isnan(pair_agreement(ref, ref, []))
+
+
+def _row(group, label, t, err, failures=0, tau=1.0, pairs=1.0, fidelity=None):
+    return {"group": group, "label": label, "median_s": t, "path_error_p90": err, "failures": failures,
+            "kendall_tau": tau, "pair_agreement": pairs, "changes": {"fidelity": fidelity or {}}}
+
+
+def test_front_and_presets_follow_the_rules():
+    rows = [
+        _row("reference", "reference", 1.0, 0.0),
+        _row("quadrature", "q1", 0.01, 0.2, tau=0.7, pairs=0.8),
+        _row("quadrature", "q3", 0.02, 0.03, tau=0.9, pairs=0.95),
+        _row("grid", "q6", 0.05, 0.005, tau=0.97, pairs=0.99),
+        _row("grid", "slow and bad", 0.2, 0.05),
+        _row("grid", "q12", 0.1, 0.0005),
+        _row("grid", "fails", 0.001, 0.0, failures=1),
+        _row("smoothing", "passes 0", 0.001, 0.0),
+    ]
+    front = [r["label"] for r in pareto_front(rows)]
+    assert front == ["q1", "q3", "q6", "q12"]
+    chosen = choose_presets(rows)
+    assert {k: v["label"] for k, v in chosen.items()} == {"draft": "q3", "standard": "q6", "paper": "q12"}
+    assert choose_presets(rows, {"impossible": {"path_error_p90": 0.0, "kendall_tau": 1.0,
+                                                "pair_agreement": 1.0}})["impossible"] is None
+
+
+def test_presets_are_valid_fidelity_sections():
+    base = Scene.from_yaml(config_path("scenes", "small.yaml"))
+    assert set(PRESETS) == {"draft", "standard", "paper"}
+    assert accuracy.DEFAULT_PRESET in PRESETS
+    for name in PRESETS:
+        scene = Scene.from_mapping({
+            "domain": {"cells_x": 4, "cells_y": 4},
+            "supports": [{"box": [-0.1, -0.3, 1.0, 1.0]}],
+            "input": {"point": [3.0, 0.0]}, "output": {"point": [3.0, 5.0]},
+            "fidelity": accuracy.preset(name),
+        })
+        assert scene.fidelity.quadrature == PRESETS[name]["quadrature"]
+        assert accuracy.with_preset(base, name).fidelity.load_steps == PRESETS[name]["load_steps"]
+    with pytest.raises(KeyError):
+        accuracy.preset("best")
+
+
+def test_doc_section_replaces_only_its_block(tmp_path):
+    page = tmp_path / "page.md"
+    write_doc_section(str(page), "a", "first")
+    page.write_text("# Title\n\n" + page.read_text() + "\nafter\n")
+    write_doc_section(str(page), "b", "other")
+    write_doc_section(str(page), "a", "second\n")
+    text = page.read_text()
+    assert text.startswith("# Title\n\n<!-- BEGIN generated:a -->\nsecond\n<!-- END generated:a -->")
+    assert "first" not in text and "\nafter\n" in text and "other" in text
+    assert text.count("BEGIN generated:a") == 1
+
+
+def test_summarise_counts_failures_and_is_exact_against_itself(small_scene):
+    outcome = {"status": "converged", "path": np.array([[0.0, 0.0], [0.5, 0.1], [1.0, 0.5]]),
+               "load_factors": np.array([0.0, 0.5, 1.0]), "volume_fraction": 0.4, "seconds": 0.1,
+               "newton_iterations": 3, "touched": False}
+    failed = dict(outcome, status="not_converged")
+    from campaign.targets import TargetPath
+
+    target = TargetPath.from_yaml(config_path("targets", "kink1_mid_45.yaml"))
+    reference = Run(Setting("reference", "reference"), [outcome, outcome])
+    row = accuracy.summarise(reference, reference, [target], [(0, 1)])
+    assert row["failures"] == 0 and row["path_error_max"] == 0.0 and row["objective_error_median"] == 0.0
+    bad = accuracy.summarise(Run(Setting("x", "y"), [outcome, failed]), reference, [target], [(0, 1)])
+    assert bad["failures"] == 1
+
+
+def test_accuracy_command_end_to_end(tmp_path, capsys):
+    docs = tmp_path / "accuracy.md"
+    code = accuracy_main([config_path("scenes", "small.yaml"), "--quick", "--mesh", "none", "--parents", "1,0,1",
+                          "--json", "--quiet", "--figures", str(tmp_path / "fig"), "--docs", str(docs)])
+    assert code == 0
+    report = json.loads(capsys.readouterr().out)
+    assert len(report["designs"]) >= 3 and report["contact_designs"]
+    assert [r["group"] for r in report["rows"]][0] == "reference"
+    reference = report["rows"][0]
+    assert reference["path_error_max"] == 0.0 and reference["kendall_tau"] == pytest.approx(1.0)
+    assert (tmp_path / "fig" / "accuracy_pareto.png").stat().st_size > 10_000
+    text = docs.read_text()
+    assert "### Presets" in text and "![accuracy_pareto](fig/accuracy_pareto.png)" in text
+
+
+@pytest.mark.parametrize("args", [["--parents", "1,2"], ["--parents", "0,0,0"], ["--mesh", "2,1"],
+                                  ["--mesh", "x"], ["--targets", "/nonexistent"]])
+def test_accuracy_refuses_bad_options(args, capsys):
+    assert accuracy_main([config_path("scenes", "small.yaml"), *args]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err and "\n" not in err
