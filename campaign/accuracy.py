@@ -29,18 +29,23 @@ from __future__ import annotations
 import math
 import os
 import time
-from dataclasses import dataclass, field
+from collections import Counter
+from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-#: Fidelity presets, chosen from the Pareto front of ``ccm-campaign accuracy`` on the
-#: paper scene (docs/accuracy.md lists the measured error and time of each).
+#: Fidelity presets (the scene's ``fidelity`` keys), chosen by :data:`PRESET_RULES` from
+#: ``ccm-campaign accuracy`` on the paper scene (23 designs, docs/accuracy.md):
+#: median CPU s per analysis / p90 path error / Kendall tau / pair agreement
+#: draft 0.061 / 6.4e-2 / 0.964 / 0.970, standard 0.102 / 9.7e-3 / 0.982 / 0.985,
+#: paper 0.330 / 4.4e-4 / 0.991 / 1.000 (the scene default today, 3 points, 20 steps:
+#: 0.234 / 6.4e-2 / 0.978 / 0.970).
 PRESETS = {
-    "draft": {"quadrature": 1, "gradient_correction": True, "load_steps": 10, "residual_tol": 1e-6,
+    "draft": {"quadrature": 3, "gradient_correction": True, "load_steps": 5, "residual_tol": 1e-6,
               "max_newton_iterations": 25},
-    "standard": {"quadrature": 3, "gradient_correction": True, "load_steps": 20, "residual_tol": 1e-9,
+    "standard": {"quadrature": 12, "gradient_correction": True, "load_steps": 5, "residual_tol": 1e-6,
                  "max_newton_iterations": 25},
-    "paper": {"quadrature": 12, "gradient_correction": True, "load_steps": 40, "residual_tol": 1e-9,
+    "paper": {"quadrature": 25, "gradient_correction": False, "load_steps": 10, "residual_tol": 1e-6,
               "max_newton_iterations": 25},
 }
 #: The preset the measurements justify as the scene default.
@@ -54,12 +59,17 @@ REFERENCE = {
     "limits": {"max_increments": 20_000},
 }
 #: Preset rules: the fastest numerical setting with no failure whose p90 path error,
-#: mean Kendall tau and pair agreement meet these bounds.
+#: median objective error, mean Kendall tau and pair agreement meet these bounds.
 PRESET_RULES = {
-    "draft": {"path_error_p90": 5e-2, "kendall_tau": 0.85, "pair_agreement": 0.90},
-    "standard": {"path_error_p90": 1e-2, "kendall_tau": 0.95, "pair_agreement": 0.98},
-    "paper": {"path_error_p90": 1e-3, "kendall_tau": 0.99, "pair_agreement": 1.0},
+    "draft": {"path_error_p90": 0.10, "objective_error_median": 1e-2, "kendall_tau": 0.90, "pair_agreement": 0.95},
+    "standard": {"path_error_p90": 0.02, "objective_error_median": 1e-3, "kendall_tau": 0.98,
+                 "pair_agreement": 0.98},
+    "paper": {"path_error_p90": 1e-3, "objective_error_median": 1e-4, "kendall_tau": 0.99, "pair_agreement": 1.0},
 }
+#: Settings within this fraction of the fastest one that meets a rule count as
+#: equally fast (time per analysis repeats to about +-15 % on a shared machine);
+#: of those the most accurate is chosen.
+TIME_RESOLUTION = 0.15
 #: Groups whose settings change the model (own reference, not on the Pareto front).
 MODEL_GROUPS = ("smoothing", "mesh")
 #: Groups that are not candidates for the front and the presets.
@@ -210,15 +220,15 @@ def mesh_settings(scene, levels=(1, 2, 3)):
 
     ``remove_unaffected_cells`` is off (with it the members are 1-2 cells wide at
     every resolution, so refining would change the topology, not resolve it) and
-    the passes grow as k, so that the smoothed band keeps about its physical width
-    (k^2 passes, which would keep the diffusion length sqrt(passes) h, leave
-    degenerate cells at k = 3 on the paper scene).
+    the number of passes stays the scene's: the smoothed band narrows with the
+    cells, so the geometry tends to the masks' own circles as k grows (passes
+    growing with k smooth more and more of the body and leave degenerate cells).
     """
     out = []
     for k in levels:
         out.append(Setting("mesh", f"{k}x cells", {
             "cells_x": scene.cells_x * k, "cells_y": scene.cells_y * k, "cell_radius": scene.cell_radius / k,
-            "smoothing": {"passes": scene.smoothing.passes * k, "remove_unaffected_cells": False}}))
+            "smoothing": {"remove_unaffected_cells": False}}))
     return out
 
 
@@ -232,13 +242,16 @@ def run_setting(scene, setting, designs, deadline=STUDY_DEADLINE):
     local = setting.scene(scene)
     outcomes = []
     for design in designs:
+        cpu = time.process_time()
         result = analyze(local, design, deadline=deadline)
+        cpu = time.process_time() - cpu
         outcomes.append({
             "status": result.status.value,
             "path": np.array(result.path),
             "load_factors": np.array(result.load_factors),
             "volume_fraction": float(result.volume_fraction),
             "seconds": float(result.timings.get("total", math.nan)),
+            "cpu_s": float(cpu),
             "newton_iterations": int(result.newton_iterations),
             "touched": any(bool(np.any(lvl.active)) for lvl in result.contact),
         })
@@ -341,46 +354,58 @@ def pair_agreement(values, reference, pairs):
     return agree / total if total else math.nan
 
 
-def summarise(run, reference, targets, pairs, contact_designs=(), weights=None):
-    """One row of the study table: cost and error of ``run`` against ``reference``."""
-    ok_ref = [o["status"] == "converged" for o in reference.outcomes]
-    errors, failures = [], 0
-    for o, r, ok in zip(run.outcomes, reference.outcomes, ok_ref):
-        if not ok:
-            errors.append(math.nan)
-        elif o["status"] != "converged":
-            failures += 1
-            errors.append(math.nan)
-        else:
-            errors.append(path_error(o["path"], o["load_factors"], r["path"], r["load_factors"]))
-    errors = np.array(errors)
+def summarise(run, reference, targets, pairs, contact_designs=(), weights=None, base=None):
+    """One row of the study table: cost and error of ``run`` against ``reference``.
+
+    Times are CPU seconds of the analysing process (less disturbed than wall time
+    by other jobs on a shared machine; the solver is single-threaded), wall time is
+    kept as ``wall_median_s``. ``base``, a Run of the scene's own fidelity, adds
+    ``path_error_vs_base_p90``: the setting's own effect, apart from the others.
+    """
+    errors = _path_errors(run, reference)
+    failures = Counter(o["status"] for o, r in zip(run.outcomes, reference.outcomes)
+                       if r["status"] == "converged" and o["status"] != "converged")
     f = objectives(run, targets, weights)
     f_ref = objectives(reference, targets, weights)
     both = np.isfinite(f) & np.isfinite(f_ref)
     rel = np.abs(f[both] - f_ref[both]) / np.maximum(np.abs(f_ref[both]), 1e-12)
     taus = [kendall_tau(f[:, j], f_ref[:, j]) for j in range(f.shape[1])]
     agreements = [pair_agreement(f[:, j], f_ref[:, j], pairs) for j in range(f.shape[1])]
-    seconds = np.array([o["seconds"] for o in run.outcomes])
+    cpu = np.array([o.get("cpu_s", o["seconds"]) for o in run.outcomes])
     contact_err = errors[list(contact_designs)] if len(contact_designs) else np.array([math.nan])
+    vs_base = _path_errors(run, base) if base is not None else np.array([math.nan])
     return {
         "group": run.setting.group,
         "label": run.setting.label,
         "changes": run.setting.changes,
         "designs": len(run.outcomes),
-        "failures": failures,
-        "median_s": float(np.median(seconds)),
-        "p90_s": float(np.percentile(seconds, 90)),
+        "compared": int(np.count_nonzero(np.isfinite(errors))),
+        "failures": int(sum(failures.values())),
+        "failure_statuses": dict(failures),
+        "median_s": float(np.median(cpu)),
+        "p90_s": float(np.percentile(cpu, 90)),
+        "wall_median_s": float(np.median([o["seconds"] for o in run.outcomes])),
         "newton_iterations": float(np.median([o["newton_iterations"] for o in run.outcomes])),
         "path_error_median": _stat(np.nanmedian, errors),
         "path_error_p90": _stat(lambda e: np.nanpercentile(e, 90), errors),
         "path_error_max": _stat(np.nanmax, errors),
         "contact_path_error_max": _stat(np.nanmax, contact_err),
+        "path_error_vs_base_p90": _stat(lambda e: np.nanpercentile(e, 90), vs_base),
         "objective_error_median": float(np.median(rel)) if len(rel) else None,
         "objective_error_p90": float(np.percentile(rel, 90)) if len(rel) else None,
         "kendall_tau": _stat(np.nanmean, np.array(taus)),
         "kendall_tau_min": _stat(np.nanmin, np.array(taus)),
         "pair_agreement": _stat(np.nanmean, np.array(agreements)),
     }
+
+
+def _path_errors(run, reference):
+    """Path error of every design (NaN where either analysis did not converge)."""
+    out = []
+    for o, r in zip(run.outcomes, reference.outcomes):
+        ok = o["status"] == "converged" and r["status"] == "converged"
+        out.append(path_error(o["path"], o["load_factors"], r["path"], r["load_factors"]) if ok else math.nan)
+    return np.array(out)
 
 
 def _stat(fn, values):
@@ -405,23 +430,80 @@ def pareto_front(rows):
     return front
 
 
-def choose_presets(rows, rules=None):
-    """{name: row}: the fastest failure-free numerical row meeting each rule (or None)."""
+def preset_candidates(rows, rules=None, resolution=TIME_RESOLUTION):
+    """{name: rows meeting the rule, in order of preference} (see :func:`choose_presets`)."""
     rules = PRESET_RULES if rules is None else rules
     pool = [r for r in rows if r["group"] not in EXCLUDED_GROUPS and r["failures"] == 0]
-    chosen = {}
+    out = {}
     for name, rule in rules.items():
-        fits = [r for r in pool if all(r[k] is not None and (r[k] <= v if k.startswith("path") else r[k] >= v)
+        fits = [r for r in pool if all(r[k] is not None and (r[k] <= v if "error" in k else r[k] >= v)
                                        for k, v in rule.items())]
-        chosen[name] = min(fits, key=lambda r: r["median_s"]) if fits else None
-    return chosen
+        if not fits:
+            out[name] = []
+            continue
+        fastest = min(r["median_s"] for r in fits)
+        quick = sorted((r for r in fits if r["median_s"] <= (1.0 + resolution) * fastest),
+                       key=lambda r: (r["path_error_p90"], r["median_s"]))
+        rest = sorted((r for r in fits if r not in quick), key=lambda r: r["median_s"])
+        out[name] = quick + rest
+    return out
 
 
-def preset_fidelity(scene, row):
-    """The full fidelity section a chosen row stands for (scene defaults + its changes)."""
-    from dataclasses import asdict
+def choose_presets(rows, rules=None, resolution=TIME_RESOLUTION):
+    """{name: row}: per rule, of the failure-free numerical rows that meet it and take
+    at most (1 + resolution) times the fastest such row's median time, the one with
+    the smallest p90 path error (None when no row meets the rule)."""
+    return {name: (c[0] if c else None) for name, c in preset_candidates(rows, rules, resolution).items()}
 
-    values = asdict(scene.fidelity)
+
+def robustness_designs(scene, space, draws, seed=7):
+    """The designs among the first ``draws`` of the stress sweep's families that pass
+    the checks before any FE work (the ones a preset can fail on)."""
+    from solver import analyze
+
+    from .random_designs import samples
+
+    out = []
+    for i in range(draws):
+        sample = samples(space, 1, seed, start=i, anchor=scene.input_point)[0]
+        if analyze(scene, sample.design, deadline=1e-3).status.value != "infeasible":
+            out.append(sample)
+    return out
+
+
+def robust_presets(report, scene, samples, progress=None):
+    """Re-choose the presets so that each also converges on every one of ``samples``:
+    the candidates of :func:`preset_candidates` are tried in order of preference.
+    Records what was tried in ``report["robustness"]`` and updates ``report["presets"]``."""
+    from solver import analyze
+
+    say = progress or (lambda message: None)
+    tried = {}
+    candidates = preset_candidates(report["rows"], report.get("rules"))
+    for name, rows in candidates.items():
+        tried[name] = []
+        seen = []
+        for row in rows:
+            fidelity = preset_fidelity(report, row)
+            if fidelity in seen:  # the same settings under another label
+                continue
+            seen.append(fidelity)
+            local = scene.with_changes(fidelity=fidelity)
+            failed = [s.label for s in samples if not analyze(local, s.design).ok]
+            tried[name].append({"label": row_key(row), "failures": failed})
+            say(f"robustness {name}: {row_key(row)}: {len(failed)} of {len(samples)} fail")
+            if not failed:
+                report["presets"][name] = _preset_entry(report, row)
+                break
+        else:
+            report["presets"][name] = None
+    report["robustness"] = {"designs": len(samples), "tried": tried}
+    return report
+
+
+def preset_fidelity(report, row):
+    """The full fidelity section a chosen row stands for (the scene's + its changes)."""
+    values = dict(report["base_fidelity"])
     values.update(row["changes"].get("fidelity", {}))
     return values
 
@@ -443,9 +525,11 @@ def run_study(scene, space, targets, seed=2016, quick=False, mesh_levels=(1, 2, 
         say(f"{len(designs) - len(keep)} design(s) fail at the reference and are left out")
         designs, labels, pairs, reference = _subset(designs, labels, pairs, reference, keep)
     contact = [i for i, o in enumerate(reference.outcomes) if o["touched"]]
-    rows = [summarise(reference, reference, targets, pairs, contact)]
+    base = run_setting(scene, Setting("default", "scene default"), designs)
+    rows = [summarise(reference, reference, targets, pairs, contact, base=base)]
     settings = sweep_settings(scene, quick)
-    done = []  # (scene, Run): a setting that yields an equal scene reuses the measurement
+    done = [(scene, base)]  # (scene, Run): a setting that yields an equal scene reuses the measurement
+    default_key = None  # the first row that is the scene's own fidelity
     for k, setting in enumerate(settings):
         local = setting.scene(scene)
         previous = next((run for other, run in done if other == local), None)
@@ -454,7 +538,9 @@ def run_study(scene, space, targets, seed=2016, quick=False, mesh_levels=(1, 2, 
             done.append((local, run))
         else:
             run = Run(setting, previous.outcomes)
-        rows.append(summarise(run, reference, targets, pairs, contact))
+        rows.append(summarise(run, reference, targets, pairs, contact, base=base))
+        if local == scene and default_key is None:
+            default_key = row_key(rows[-1])
         say(f"[{k + 1}/{len(settings)}] {setting.group} {setting.label}: median {rows[-1]['median_s']:.3f} s, "
             f"p90 path error {_fmt(rows[-1]['path_error_p90'])}" + ("" if previous is None else " (same scene)"))
     mesh_rows = []
@@ -465,9 +551,7 @@ def run_study(scene, space, targets, seed=2016, quick=False, mesh_levels=(1, 2, 
             mesh_rows.append(summarise(run, finest, targets, pairs, contact))
             say(f"mesh {run.setting.label}: median {mesh_rows[-1]['median_s']:.3f} s, "
                 f"p90 path error {_fmt(mesh_rows[-1]['path_error_p90'])}")
-    front = pareto_front(rows)
-    chosen = choose_presets(rows)
-    return {
+    return finish_report({
         "scene": scene.name,
         "seed": seed,
         "designs": labels,
@@ -477,15 +561,28 @@ def run_study(scene, space, targets, seed=2016, quick=False, mesh_levels=(1, 2, 
         "reference": REFERENCE,
         "rows": rows,
         "mesh": mesh_rows,
-        "front": [row_key(r) for r in front],
-        "presets": {name: (None if row is None else {"label": row_key(row),
-                                                      "fidelity": preset_fidelity(scene, row),
-                                                      **{k: row[k] for k in _PRESET_KEYS}})
-                    for name, row in chosen.items()},
+        "base_fidelity": asdict(scene.fidelity),
+        "default": default_key,
         "seconds": time.perf_counter() - t0,
-    }
+    })
 
 
+def finish_report(report):
+    """Add (or redo, after a change of the rules) the Pareto front and the presets."""
+    rows = report["rows"]
+    report["front"] = [row_key(r) for r in pareto_front(rows)]
+    report["rules"] = PRESET_RULES
+    report["presets"] = {name: None if row is None else _preset_entry(report, row)
+                         for name, row in choose_presets(rows).items()}
+    return report
+
+
+def _preset_entry(report, row):
+    return {"label": row_key(row), "fidelity": preset_fidelity(report, row), **{k: row[k] for k in _PRESET_KEYS}}
+
+
+_RULE_NAMES = {"path_error_p90": "p90 path error", "objective_error_median": "median objective error",
+               "kendall_tau": "Kendall tau", "pair_agreement": "pair agreement"}
 _PRESET_KEYS = ("median_s", "p90_s", "path_error_median", "path_error_p90", "objective_error_median",
                 "kendall_tau", "pair_agreement")
 
@@ -523,11 +620,15 @@ _COLUMNS = (
     ("median s", lambda r: f"{r['median_s']:.3f}"),
     ("p90 s", lambda r: f"{r['p90_s']:.3f}"),
     ("Newton it", lambda r: f"{r['newton_iterations']:.0f}"),
-    ("fail", lambda r: str(r["failures"])),
+    ("fail", lambda r: str(r["failures"]) + ("" if not r.get("failure_statuses") else
+                                             " (" + ", ".join(f"{v} {k}" for k, v in r["failure_statuses"].items())
+                                             + ")")),
+    ("n", lambda r: str(r.get("compared", ""))),
     ("path err med", lambda r: _fmt(r["path_error_median"])),
     ("path err p90", lambda r: _fmt(r["path_error_p90"])),
     ("path err max", lambda r: _fmt(r["path_error_max"])),
     ("contact max", lambda r: _fmt(r["contact_path_error_max"])),
+    ("vs default p90", lambda r: _fmt(r.get("path_error_vs_base_p90"))),
     ("obj err med", lambda r: _fmt(r["objective_error_median"])),
     ("tau", lambda r: "-" if r["kendall_tau"] is None else f"{r['kendall_tau']:.3f}"),
     ("pairs", lambda r: "-" if r["pair_agreement"] is None else f"{r['pair_agreement']:.3f}"),
@@ -563,6 +664,19 @@ def preset_table(report):
     return "\n".join(lines)
 
 
+def _robustness_lines(report):
+    rob = report.get("robustness")
+    if not rob:
+        return []
+    lines = [f"and that converges on all {rob['designs']} designs of the stress sweep's first draws that reach "
+             "the FE stage (candidates tried in order):", ""]
+    for name, tried in rob["tried"].items():
+        text = "; ".join(f"{t['label']}: {len(t['failures'])} failed"
+                         + (f" ({', '.join(t['failures'][:3])})" if t["failures"] else "") for t in tried)
+        lines.append(f"* `{name}`: {text or 'no candidate'}")
+    return lines + [""]
+
+
 def markdown_report(report, figures=(), command=""):
     """Everything the study measured, as Markdown (the generated part of docs/accuracy.md)."""
     n = len(report["designs"])
@@ -578,6 +692,14 @@ def markdown_report(report, figures=(), command=""):
         "",
         "### Presets",
         "",
+        "Each preset is, of the failure-free numerical settings that meet its rule, the most accurate one "
+        f"within {TIME_RESOLUTION:.0%} of the fastest (median CPU time per analysis; times repeat to about "
+        "that on this shared machine):",
+        "",
+        *[f"* `{name}`: " + ", ".join(f"{_RULE_NAMES[k]} {'<=' if 'error' in k else '>='} {v:g}"
+                                       for k, v in rule.items()) for name, rule in report.get("rules", PRESET_RULES).items()],
+        "",
+        *_robustness_lines(report),
         preset_table(report),
         "",
         "### All settings",
@@ -589,8 +711,8 @@ def markdown_report(report, figures=(), command=""):
     ]
     if report["mesh"]:
         parts += ["", "### Mesh resolution", "",
-                  "Against the finest mesh (its own row is the reference), at the scene's fidelity. "
-                  "Smoothing passes scale with k, `remove_unaffected_cells` is off.", "",
+                  "Against the finest mesh (its own row is the reference), at the scene's fidelity, with "
+                  "`remove_unaffected_cells` off and the scene's smoothing passes.", "",
                   markdown_table(report["mesh"])]
     for path in figures:
         parts += ["", f"![{os.path.splitext(os.path.basename(path))[0]}]({path})"]
@@ -607,7 +729,7 @@ def save_figures(report, directory):
 
     os.makedirs(directory, exist_ok=True)
     rows = [r for r in report["rows"] if r["group"] not in EXCLUDED_GROUPS and r["path_error_p90"] is not None]
-    front = [r for r in rows if row_key(r) in report["front"]]
+    front = sorted((r for r in rows if row_key(r) in report["front"]), key=lambda r: r["median_s"])
     fig, ax = plt.subplots(figsize=(7.5, 5.0))
     for group in sorted({r["group"] for r in rows}):
         sel = [r for r in rows if r["group"] == group]
@@ -619,13 +741,17 @@ def save_figures(report, directory):
                    facecolors="none", edgecolors="red", label="with failures")
     ax.step([r["median_s"] for r in front], [max(r["path_error_p90"], 1e-9) for r in front], where="post",
             color="black", lw=1.0, label="Pareto front")
+    default = next((r for r in rows if row_key(r) == report.get("default")), None)
+    if default is not None:
+        ax.scatter([default["median_s"]], [max(default["path_error_p90"], 1e-9)], marker="s", s=70,
+                   facecolors="none", edgecolors="black", label="scene default")
     for name, p in report["presets"].items():
         if p is not None:
             ax.annotate(name, (p["median_s"], max(p["path_error_p90"], 1e-9)), textcoords="offset points",
                         xytext=(6, 6), fontsize=9, weight="bold")
     ax.set_xscale("log")
     ax.set_yscale("log")
-    ax.set_xlabel("median time per analysis (s)")
+    ax.set_xlabel("median CPU time per analysis (s)")
     ax.set_ylabel("p90 path error / path length")
     ax.set_title(f"{report['scene']}: accuracy against cost ({len(report['designs'])} designs)")
     ax.grid(True, which="both", alpha=0.3)

@@ -38,7 +38,13 @@ def build_parser():
                              "each gets one mutant)")
     parser.add_argument("--mesh", default="1,2,3", metavar="K,...",
                         help="mesh refinement levels, the last is the reference; 'none' to skip (default 1,2,3)")
+    parser.add_argument("--robustness", type=int, default=2000, metavar="N",
+                        help="also require each preset to converge on the designs of the first N stress draws "
+                             "that reach the FE stage (default 2000; 0 to skip)")
     parser.add_argument("--quick", action="store_true", help="three settings only (a smoke test)")
+    parser.add_argument("--from-json", metavar="FILE",
+                        help="re-render a report saved with --json (front and presets by the current rules) "
+                             "instead of measuring")
     parser.add_argument("--quiet", action="store_true", help="no progress on stderr")
     return parser
 
@@ -58,14 +64,25 @@ def main(argv=None):
 
     from . import accuracy
 
-    analyze(scene, Design(space.initial_design().masks, 1.0))  # compile the kernels outside the timings
-    start = time.perf_counter()
+    if args.from_json:
+        report = _saved_report(args.from_json, scene)
+        if report is None:
+            return 2
+    else:
+        analyze(scene, Design(space.initial_design().masks, 1.0))  # compile the kernels outside the timings
+        start = time.perf_counter()
 
-    def progress(message):
-        if not args.quiet:
-            print(f"accuracy [{time.perf_counter() - start:6.0f} s] {message}", file=sys.stderr)
+        def progress(message):
+            if not args.quiet:
+                print(f"accuracy [{time.perf_counter() - start:6.0f} s] {message}", file=sys.stderr)
 
-    report = accuracy.run_study(scene, space, targets, args.seed, args.quick, levels, progress, parents)
+        report = accuracy.run_study(scene, space, targets, args.seed, args.quick, levels, progress, parents)
+        shown = argv if argv is not None else sys.argv[1:]
+        report["command"] = ("ccm-campaign accuracy " + " ".join(_quoted(a) for a in shown)).strip()
+    if args.robustness and report["rows"]:
+        samples = accuracy.robustness_designs(scene, space, args.robustness)
+        accuracy.robust_presets(report, scene, samples, None if args.quiet else
+                                (lambda m: print(f"accuracy {m}", file=sys.stderr)))
     if len(report["designs"]) == 0:
         print(f"ccm-campaign accuracy: no feasible design of {scene.name} found", file=sys.stderr)
         return 1
@@ -76,8 +93,8 @@ def main(argv=None):
         print(accuracy.markdown_report(report))
     if args.docs:
         shown = [os.path.relpath(p, os.path.dirname(os.path.abspath(args.docs))) for p in figures]
-        command = "ccm-campaign accuracy " + " ".join(_quoted(a) for a in (argv if argv is not None else sys.argv[1:]))
-        accuracy.write_doc_section(args.docs, "accuracy", accuracy.markdown_report(report, shown, command.strip()))
+        accuracy.write_doc_section(args.docs, "accuracy",
+                                   accuracy.markdown_report(report, shown, report.get("command", "")))
     return 0
 
 
@@ -94,6 +111,8 @@ def _checked(args):
         parents = tuple(int(v) for v in args.parents.split(","))
     except ValueError:
         parents = ()
+    if not 0 <= args.robustness <= 1_000_000:
+        raise InputError("--robustness", f"must be between 0 and 1000000, got {args.robustness}")
     if len(parents) != 3 or not all(0 <= p <= 100 for p in parents) or sum(parents) < 1:
         raise InputError("--parents", f"must be three counts M,S,D in 0..100, not all zero, got {args.parents!r}")
     if args.mesh.strip().lower() == "none":
@@ -106,6 +125,22 @@ def _checked(args):
         if not levels or not all(1 <= k <= 8 for k in levels) or list(levels) != sorted(set(levels)):
             raise InputError("--mesh", f"must be increasing levels in 1..8 or 'none', got {args.mesh!r}")
     return scene, scene_space(scene), targets, parents, levels
+
+
+def _saved_report(path, scene):
+    from dataclasses import asdict
+
+    from . import accuracy
+
+    try:
+        with open(path, encoding="utf-8") as fh:
+            report = json.load(fh)
+        report.setdefault("base_fidelity", asdict(scene.fidelity))
+        return accuracy.finish_report(report)
+    except (OSError, ValueError, KeyError, TypeError) as err:
+        print(f"ccm-campaign accuracy: --from-json: {path}: not a saved report ({type(err).__name__}: {err})"
+              .replace("\n", " "), file=sys.stderr)
+        return None
 
 
 def _plain(value):

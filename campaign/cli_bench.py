@@ -100,6 +100,49 @@ def add_path_errors(rows):
         del row["paths"]
 
 
+def disc_designs(scene, designs):
+    """The same designs with a rigid disc (f = 0.3) in every mask of radius >= 2 cell radii.
+
+    Only designs whose discs clear the material at rest are kept.
+    """
+    out = []
+    for design in designs:
+        masks = design.masks.copy()
+        big = masks[:, 2] >= 2.0 * scene.cell_radius
+        masks[big, 3], masks[big, 4] = 1.0, 0.3
+        candidate = Design(masks, design.load)
+        if big.any() and analyze(scene, candidate).status.value != "infeasible":
+            out.append(candidate)
+    return out
+
+
+def time_contact(scene, designs):
+    """Median time with contact and broad-phase pruning, without pruning, and contact off."""
+    import solver.contact as contact
+
+    def median_time(sc):
+        results = [analyze(sc, d) for d in designs]
+        return float(np.median([r.timings["total"] for r in results])), results
+
+    pruned, results = median_time(scene)
+    contact.PRUNE = False
+    try:
+        unpruned, _ = median_time(scene)
+    finally:
+        contact.PRUNE = True
+    off, _ = median_time(scene.with_changes(effects={"contact": "off"}))
+    touching = sum(bool(r.contact and np.any([lvl.active.any() for lvl in r.contact])) for r in results)
+    share = [r.timings["contact"] / r.timings["total"] for r in results if r.timings["total"] > 0]
+    return {
+        "designs": len(designs),
+        "designs_with_active_contact": int(touching),
+        "median_s_contact_pruned": pruned,
+        "median_s_contact_unpruned": unpruned,
+        "median_s_contact_off": off,
+        "contact_share_of_time_median": float(np.median(share)) if share else 0.0,
+    }
+
+
 def solid_newton_iteration_ms(scene):
     solid = scene.with_changes(smoothing={"remove_unaffected_cells": False},
                                fidelity={"load_steps": 10})
@@ -135,6 +178,9 @@ def main(argv=None):
         "analysis": [time_setting(scene, designs, q, c) for q, c in SETTINGS],
     }
     add_path_errors(report["analysis"])
+    with_discs = disc_designs(scene, designs)
+    if with_discs:
+        report["contact"] = time_contact(scene, with_discs)
     ms, unknowns, iters, factors = solid_newton_iteration_ms(scene)
     report.update(solid_newton_iteration_ms=ms, solid_unknowns=unknowns, solid_newton_iterations=iters,
                   solid_factorizations=factors)
@@ -165,6 +211,12 @@ def _print_table(report):
     console.print(table)
     console.print("path err: median over the designs of the largest distance to the path of the "
                   "25-point corrected rule, over that path's length")
+    if "contact" in report:
+        c = report["contact"]
+        console.print(f"contact: {c['designs']} designs with discs ({c['designs_with_active_contact']} touching): "
+                      f"median {c['median_s_contact_pruned']:.3f} s with broad-phase pruning, "
+                      f"{c['median_s_contact_unpruned']:.3f} s without, {c['median_s_contact_off']:.3f} s with "
+                      f"contact off; contact code {100 * c['contact_share_of_time_median']:.0f} % of the time")
     console.print(f"fully solid region: {report['solid_unknowns']} unknowns, "
                   f"{report['solid_newton_iteration_ms']:.2f} ms per Newton iteration "
                   f"({report['solid_newton_iterations']} iterations, "

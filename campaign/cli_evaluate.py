@@ -64,6 +64,9 @@ def main(argv=None):
     except InputError as err:
         print(f"ccm-campaign evaluate: {err}", file=sys.stderr)
         return 2
+    if not np.isfinite(args.load):
+        print("ccm-campaign evaluate: --load: must be a finite number of N", file=sys.stderr)
+        return 2
     if args.deadline is not None and not (args.deadline > 0 and np.isfinite(args.deadline)):
         print("ccm-campaign evaluate: --deadline: must be a positive number of seconds", file=sys.stderr)
         return 2

@@ -31,6 +31,8 @@ def build_parser():
     parser.add_argument("--deadline", type=float, default=5.0, help="wall-clock budget per analysis, s (default 5)")
     parser.add_argument("--kinds", default="mutation,uniform,sparse,discs",
                         help=f"comma-separated design families, of {', '.join(KINDS)} (default: all)")
+    parser.add_argument("--preset", choices=("draft", "standard", "paper"),
+                        help="replace the scene's fidelity by a preset of campaign/accuracy.py")
     parser.add_argument("--slowest", type=int, default=8, help="slowest cases to list (default 8)")
     parser.add_argument("--json", action="store_true", help="print JSON instead of Markdown")
     parser.add_argument("--docs", metavar="FILE", help="also write the summary into FILE (e.g. docs/accuracy.md)")
@@ -70,8 +72,9 @@ def main(argv=None):
         from .accuracy import write_doc_section
 
         command = f"ccm-campaign stress {_shown(args.scene)} --count {args.count} --seed {args.seed} " \
-                  f"--deadline {args.deadline:g}"
-        write_doc_section(args.docs, "stress", f"`{command}`\n\n{text}")
+                  f"--deadline {args.deadline:g}" + (f" --preset {args.preset}" if args.preset else "")
+        key = "stress" if not args.preset else f"stress-{args.preset}"
+        write_doc_section(args.docs, key, f"`{command}`\n\n{text}")
     if args.save:
         _save_cases(args.save, summary, space, args.seed, scene)
     return 1 if summary["problems"] else 0
@@ -81,6 +84,10 @@ def _checked(args):
     from .random_designs import scene_space
 
     scene = Scene.from_yaml(args.scene)
+    if args.preset:
+        from .accuracy import with_preset
+
+        scene = with_preset(scene, args.preset)
     if not 1 <= args.count <= 1_000_000:
         raise InputError("--count", "must be between 1 and 1000000")
     if not (math.isfinite(args.deadline) and 0 < args.deadline <= 3600):

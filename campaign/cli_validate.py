@@ -9,6 +9,7 @@ design. Prints one line naming the field and the file of the first problem
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 
 
@@ -48,6 +49,10 @@ def check(path, steps=None):
     config = load_config(path)
     if steps is not None:
         config = config.with_steps(steps)
+    if os.path.isdir(config.output):
+        from solver.errors import InputError
+
+        raise InputError("output", f"{config.output} is a directory, not a store file", config.source)
     settings = chain_settings(config)  # scenes, targets, design spaces, initial designs
     build_evaluator(config)  # as the workers will
     return config, settings

@@ -15,6 +15,8 @@ from .newton import IncrementFailed, System, newton
 from .result import Result, Status
 
 PHASES = ("mesh", "shape_functions", "assembly", "linear_solve", "contact", "total")
+#: Smallest increment, as a fraction of a nominal one, before load stepping gives up.
+MIN_INCREMENT = 1e-6
 
 
 def analyze(scene, design, deadline=None):
@@ -56,6 +58,8 @@ def _where(err):
 
 
 def _analyze(scene, design, deadline, timings):
+    if not (np.all(np.isfinite(design.masks)) and math.isfinite(design.load)):
+        return Result(Status.INFEASIBLE, "the design holds a non-finite number")
     t0 = time.perf_counter()
     continuum, reason = build_continuum(scene, design.masks)
     timings["mesh"] = time.perf_counter() - t0
@@ -132,7 +136,7 @@ def _step_loads(system, scene, deadline):
     level = 0.0
     while level < 1.0 - 1e-12:
         increments += 1
-        if increments > scene.limits.max_increments:
+        if increments > n + scene.limits.max_increments:
             return factors, displacements, Status.NOT_CONVERGED, _stopped(level, "increment cap"), counter[0]
         target = min(level + step, math.floor(level * n + 1e-9) / n + 1.0 / n, 1.0)
         guess = _extrapolated(factors, displacements, target)
@@ -143,9 +147,9 @@ def _step_loads(system, scene, deadline):
             if failure.status is Status.TIMEOUT:
                 return factors, displacements, Status.TIMEOUT, _stopped(level, failure.reason), counter[0]
             cuts += 1
-            if cuts > scene.limits.max_cutbacks:
-                return factors, displacements, failure.status, _stopped(level, failure.reason), counter[0]
             step = (target - level) / 2.0
+            if cuts > scene.limits.max_cutbacks or step < MIN_INCREMENT / n:
+                return factors, displacements, failure.status, _stopped(level, failure.reason), counter[0]
             continue
         level = target
         factors.append(level)
@@ -162,9 +166,9 @@ def _extrapolated(factors, displacements, target):
     an inadmissible prediction (J <= 0) is caught by Newton, which then starts from
     the last converged state.
     """
-    if len(factors) < 2:
+    span = factors[-1] - factors[-2] if len(factors) >= 2 else 0.0
+    if span <= 0.0:
         return displacements[-1]
-    span = factors[-1] - factors[-2]
     return displacements[-1] + (target - factors[-1]) / span * (displacements[-1] - displacements[-2])
 
 

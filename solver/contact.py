@@ -340,8 +340,10 @@ class ContactTerm:
     w: np.ndarray = None  #: (m,) reference edge length times thickness (mm^2)
     _contacted: np.ndarray = None  #: discs with at least one pair
     setup_time: float = 0.0
-    edge_dofs: np.ndarray = None
-    edge_slots: np.ndarray = None
+    edge_dofs: np.ndarray = None  #: (ne, 4) set by bind
+    edge_slots: np.ndarray = None  #: (ne, 16) set by bind
+    next_edge: np.ndarray = None  #: (ne,) boundary edge starting where each ends (bind)
+    previous_edge: np.ndarray = None  #: (ne,) boundary edge ending where each starts (bind)
     timings: dict = field(default_factory=dict)
     _symmetric: bool = True
     _friction_ran: bool = False
@@ -361,6 +363,9 @@ class ContactTerm:
         a, b = self.edges[:, 0], self.edges[:, 1]
         self.edge_dofs = np.column_stack([2 * a, 2 * a + 1, 2 * b, 2 * b + 1]).astype(np.int64)
         self.edge_slots = edge_slot_map(layout, self.edge_dofs)
+        self.next_edge = next_edges(self.edges)
+        self.previous_edge = np.empty_like(self.next_edge)
+        self.previous_edge[self.next_edge] = np.arange(len(self.edges))
         if timings is not None:
             self.timings = timings
         return self
@@ -631,8 +636,6 @@ class ContactTerm:
         length = np.linalg.norm(x[self.edges[:, 1]] - x[self.edges[:, 0]], axis=1)
         keys = self.pair_disc * ne + self.pair_edge
         donor_ok = (state.anchor != UNANCHORED) & ~kept  # anchored last time, lost it now
-        previous = np.full(ne, -1, dtype=np.int64)
-        previous[next_edges(self.edges)] = np.arange(ne)
         for q in new:
             e, disc, radius = self.pair_edge[q], self.pair_disc[q], self.discs[self.pair_disc[q], 2]
             sigma = -1.0  # t . e^ for a disc outside the edge (t = -e^)
@@ -642,9 +645,9 @@ class ContactTerm:
                     options.append((q, 0.0, state.theta0[q] - sigma * length[e] * state.xi0[q] / radius))
                 elif state.anchor[q] == VERTEX and ev.regime[q] == INTERIOR:
                     options.append((q, 0.0, state.theta0[q]))
-            for edge, forward in ((previous[e], True), (next_edges(self.edges)[e], False)):
+            for edge, forward in ((self.previous_edge[e], True), (self.next_edge[e], False)):
                 j = np.searchsorted(keys, disc * ne + edge)
-                if edge < 0 or j >= len(keys) or keys[j] != disc * ne + edge or not donor_ok[j]:
+                if j >= len(keys) or keys[j] != disc * ne + edge or not donor_ok[j]:
                     continue
                 if forward and state.anchor[j] == INTERIOR:  # from the end of the previous edge
                     shift = (state.xi0[j] - 1.0) * length[edge]  # anchor before this edge's start

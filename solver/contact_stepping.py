@@ -2,8 +2,9 @@
 
 The increment logic mirrors :func:`solver.analysis._step_loads` exactly (nominal levels
 k/n are never stepped over, the same secant predictor, halving cut-backs, doubling
-regrowth capped at 1/n, the increment cap and the deadline), so that an analysis whose discs are never touched
-follows bitwise the same path as one without contact. On top of it, per increment:
+regrowth capped at 1/n, the increment cap and the deadline), so that an analysis whose
+discs are never touched follows bitwise the same path as one without contact. On top of
+it, per increment:
 
 1. **Augmentations** (nested Uzawa). Newton converges with fixed multipliers; then
    lam <- <lam - eps g>+ (and the friction return-mapping update). The increment is
@@ -20,9 +21,10 @@ follows bitwise the same path as one without contact. On top of it, per incremen
    touched at its end and the increment is longer than ``onset_tol`` of a nominal
    one, the increment is redone up to the estimated touching load: the disc's gap at
    the start and at the linear (first Newton step) predictor of the end are
-   interpolated, safeguarded so that every retry shrinks the bracket between the last
-   open level and the first touched load by at least 20 %. The kink of the path is
-   then resolved to ``onset_tol / n``.
+   interpolated. A retry goes at most 80 % of the way to the least load at which the
+   new contact was seen, so it either shrinks that bracket by 20 % or advances the
+   level by at least an onset step. The kink of the path is then resolved to
+   ``onset_tol / n``, after which nominal steps resume.
 4. **Tunnelling and grazes.** A disc smaller than one increment's motion can pass
    through the boundary, and a contact can open and close between two levels; both
    leave every gap positive at the end. Each converged increment is swept (boundary
@@ -104,7 +106,7 @@ def step_loads_with_contact(system, scene, deadline):
     level, onset_hi, onset_discs = 0.0, None, None  # onset_hi: least load with a new contact
     while level < 1.0 - 1e-12:
         increments += 1
-        if increments > scene.limits.max_increments:
+        if increments > scene.fidelity.load_steps + scene.limits.max_increments:
             return stop(Status.NOT_CONVERGED, "increment cap")
         target = min(level + step, math.floor(level * n + 1e-9) / n + 1.0 / n, 1.0)
         if onset_hi is not None:

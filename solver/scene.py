@@ -69,7 +69,7 @@ class ContactSettings:
 @dataclass(frozen=True)
 class Limits:
     max_cutbacks: int = 8  #: consecutive halvings of one increment
-    max_increments: int = 400  #: increments over the whole analysis, retries included
+    max_increments: int = 400  #: increments beyond the nominal load steps (retries, cut halves)
     deadline: float = 30.0  #: wall-clock seconds for one analysis (cooperative)
 
 
@@ -164,7 +164,7 @@ class Scene:
             obstacles=_obstacles(root),
             smoothing=_settings(root, "smoothing", Smoothing, SMOOTHING_RULES),
             effects=_effects(root.sub("effects", {"geometric_nonlinearity", "contact", "friction"})),
-            fidelity=_settings(root, "fidelity", Fidelity, FIDELITY_RULES),
+            fidelity=_fidelity(root),
             contact=_settings(root, "contact", ContactSettings, CONTACT_RULES),
             limits=_settings(root, "limits", Limits, LIMIT_RULES),
             extra={k: data[k] for k in OPAQUE_KEYS if k in data},
@@ -274,9 +274,23 @@ def _effects(r):
     )
 
 
-def _settings(root, key, cls, rules):
-    r = root.sub(key, set(rules))
-    defaults = cls()
+def _fidelity(root):
+    """The fidelity section: a named preset (optional) with any key overriding it."""
+    from .presets import PRESETS
+
+    section = root.raw("fidelity") or {}
+    name = section.get("preset") if isinstance(section, dict) else None
+    if name is None:
+        return _settings(root, "fidelity", Fidelity, FIDELITY_RULES, extra_keys={"preset"})
+    if name not in PRESETS:
+        raise root.sub("fidelity", set(FIDELITY_RULES) | {"preset"}).error(
+            "preset", f"must be one of {', '.join(PRESETS)}, got {name!r}")
+    return _settings(root, "fidelity", Fidelity, FIDELITY_RULES, Fidelity(**PRESETS[name]), {"preset"})
+
+
+def _settings(root, key, cls, rules, defaults=None, extra_keys=frozenset()):
+    r = root.sub(key, set(rules) | set(extra_keys))
+    defaults = cls() if defaults is None else defaults
     values = {}
     for name, rule in rules.items():
         default = getattr(defaults, name)

@@ -47,6 +47,7 @@ def test_ranking_metrics():
 
 def _row(group, label, t, err, failures=0, tau=1.0, pairs=1.0, fidelity=None):
     return {"group": group, "label": label, "median_s": t, "path_error_p90": err, "failures": failures,
+            "objective_error_median": err / 10.0,
             "kendall_tau": tau, "pair_agreement": pairs, "changes": {"fidelity": fidelity or {}}}
 
 
@@ -55,7 +56,7 @@ def test_front_and_presets_follow_the_rules():
         _row("reference", "reference", 1.0, 0.0),
         _row("quadrature", "q1", 0.01, 0.2, tau=0.7, pairs=0.8),
         _row("quadrature", "q3", 0.02, 0.03, tau=0.9, pairs=0.95),
-        _row("grid", "q6", 0.05, 0.005, tau=0.97, pairs=0.99),
+        _row("grid", "q6", 0.05, 0.005, tau=0.99, pairs=0.99),
         _row("grid", "slow and bad", 0.2, 0.05),
         _row("grid", "q12", 0.1, 0.0005),
         _row("grid", "fails", 0.001, 0.0, failures=1),
@@ -65,8 +66,12 @@ def test_front_and_presets_follow_the_rules():
     assert front == ["q1", "q3", "q6", "q12"]
     chosen = choose_presets(rows)
     assert {k: v["label"] for k, v in chosen.items()} == {"draft": "q3", "standard": "q6", "paper": "q12"}
-    assert choose_presets(rows, {"impossible": {"path_error_p90": 0.0, "kendall_tau": 1.0,
-                                                "pair_agreement": 1.0}})["impossible"] is None
+    # Within the timing resolution the more accurate setting wins.
+    close = rows + [_row("grid", "q6 finer", 0.055, 0.001, tau=0.99, pairs=0.99)]
+    assert choose_presets(close)["standard"]["label"] == "q6 finer"
+    assert choose_presets(close, resolution=0.05)["standard"]["label"] == "q6"
+    assert choose_presets(rows, {"impossible": {"path_error_p90": 0.0, "objective_error_median": 0.0,
+                                                "kendall_tau": 1.0, "pair_agreement": 1.0}})["impossible"] is None
 
 
 def test_presets_are_valid_fidelity_sections():
@@ -116,10 +121,12 @@ def test_summarise_counts_failures_and_is_exact_against_itself(small_scene):
 def test_accuracy_command_end_to_end(tmp_path, capsys):
     docs = tmp_path / "accuracy.md"
     code = accuracy_main([config_path("scenes", "small.yaml"), "--quick", "--mesh", "none", "--parents", "1,0,1",
-                          "--json", "--quiet", "--figures", str(tmp_path / "fig"), "--docs", str(docs)])
+                          "--json", "--quiet", "--figures", str(tmp_path / "fig"), "--docs", str(docs),
+                          "--robustness", "30"])
     assert code == 0
     report = json.loads(capsys.readouterr().out)
     assert len(report["designs"]) >= 3 and report["contact_designs"]
+    assert report["robustness"]["designs"] > 0 and set(report["robustness"]["tried"]) == set(PRESETS)
     assert [r["group"] for r in report["rows"]][0] == "reference"
     reference = report["rows"][0]
     assert reference["path_error_max"] == 0.0 and reference["kendall_tau"] == pytest.approx(1.0)

@@ -101,3 +101,5 @@ def test_bench_json_has_the_documented_keys(capsys):
         assert {"median_s", "p90_s", "newton_iterations"} <= set(row)
         assert 0 < row["median_s"] <= row["p90_s"]
     assert report["solid_newton_iteration_ms"] > 0
+    if "contact" in report:
+        assert report["contact"]["median_s_contact_pruned"] > 0

@@ -175,13 +175,9 @@ def test_evaluate_refuses_a_bad_design(name, content, tmp_path, monkeypatch, cap
     _assert_refused(code, capsys.readouterr(), before, tmp_path)
 
 
-NON_FINITE_LOAD = pytest.mark.xfail(strict=True, reason="evaluate --load accepts NaN and inf, runs the analysis "
-                                                        "(inverted_element) and exits 0")
-
-
 @pytest.mark.parametrize("args", [
     ["--deadline", "nan"], ["--deadline", "-1"], ["--deadline", "inf"],
-    pytest.param(["--load", "nan"], marks=NON_FINITE_LOAD), pytest.param(["--load", "inf"], marks=NON_FINITE_LOAD),
+    ["--load", "nan"], ["--load", "inf"],
     ["--design", "missing.yaml"], ["--design", "."],
 ], ids=lambda a: " ".join(a))
 def test_evaluate_refuses_bad_options(args, tmp_path, monkeypatch, capsys):
@@ -252,8 +248,7 @@ BAD_CAMPAIGNS = [(name, (lambda content: lambda tmp: content)(content)) for name
     ("output is a directory", lambda tmp: _campaign(tmp, output=str(tmp))),
 ]
 #: Cases a command wrongly accepts today (reported; strict, so a fix shows up).
-KNOWN_GAPS = {("validate", "output is a directory"): "validate accepts an output path that is a directory; "
-                                                    "run refuses it"}
+KNOWN_GAPS = {}
 
 
 @pytest.mark.parametrize("command", ["validate", "run"])

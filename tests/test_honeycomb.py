@@ -91,3 +91,17 @@ def test_kept_cells_are_edge_connected_to_supports(paper_scene):
                 reached.add(j)
                 frontier.append(j)
     assert len(reached) == len(cells)
+
+
+def test_fidelity_preset_sets_defaults_and_keys_override_it():
+    from solver import InputError, Scene
+    from solver.presets import PRESETS
+
+    base = {"supports": [{"box": [-1, -1, 0.5, 40]}], "input": {"point": [43, 19]}, "output": {"point": [43, 37]}}
+    paper = Scene.from_mapping({**base, "fidelity": {"preset": "paper", "load_steps": 30}}).fidelity
+    assert paper.quadrature == PRESETS["paper"]["quadrature"] and paper.load_steps == 30
+    assert paper.gradient_correction == PRESETS["paper"]["gradient_correction"]
+    import pytest
+
+    with pytest.raises(InputError, match="fidelity.preset"):
+        Scene.from_mapping({**base, "fidelity": {"preset": "fast"}})

@@ -188,8 +188,6 @@ def test_very_fine_load_steps_with_room_for_them(exact):
     assert np.allclose(result.path[::50], reference.path, rtol=0, atol=1e-9)
 
 
-@pytest.mark.xfail(strict=True, reason="solver defect (reported): load_steps up to 1000 is valid, but the default "
-                                       "limits.max_increments = 400 stops every such analysis at load fraction 0.4")
 def test_very_fine_load_steps_with_default_limits(exact):
     design = sculpted(exact, frame(exact), 1000.0)
     run_case(exact.with_changes(fidelity={"load_steps": 1000}), design, {Status.CONVERGED}, cap=60.0)

@@ -1,0 +1,14 @@
+"""Named fidelity presets, chosen from the measured accuracy-cost front (docs/accuracy.md).
+
+Each preset is a complete ``fidelity`` section. ``ccm-campaign accuracy`` re-measures
+them; the rules that pick them are in :mod:`campaign.accuracy`.
+"""
+
+PRESETS = {
+    "draft": {"quadrature": 3, "gradient_correction": True, "load_steps": 5, "residual_tol": 1e-6,
+              "max_newton_iterations": 25},
+    "standard": {"quadrature": 12, "gradient_correction": True, "load_steps": 5, "residual_tol": 1e-6,
+                 "max_newton_iterations": 25},
+    "paper": {"quadrature": 25, "gradient_correction": False, "load_steps": 10, "residual_tol": 1e-6,
+              "max_newton_iterations": 25},
+}
