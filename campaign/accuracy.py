@@ -34,20 +34,16 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-#: Fidelity presets (the scene's ``fidelity`` keys), chosen by :data:`PRESET_RULES` from
-#: ``ccm-campaign accuracy`` on the paper scene (23 designs, docs/accuracy.md):
-#: median CPU s per analysis / p90 path error / Kendall tau / pair agreement
-#: draft 0.061 / 6.4e-2 / 0.964 / 0.970, standard 0.102 / 9.7e-3 / 0.982 / 0.985,
-#: paper 0.330 / 4.4e-4 / 0.991 / 1.000 (the scene default today, 3 points, 20 steps:
-#: 0.234 / 6.4e-2 / 0.978 / 0.970).
-PRESETS = {
-    "draft": {"quadrature": 3, "gradient_correction": True, "load_steps": 5, "residual_tol": 1e-6,
-              "max_newton_iterations": 25},
-    "standard": {"quadrature": 12, "gradient_correction": True, "load_steps": 5, "residual_tol": 1e-6,
-                 "max_newton_iterations": 25},
-    "paper": {"quadrature": 25, "gradient_correction": False, "load_steps": 10, "residual_tol": 1e-6,
-              "max_newton_iterations": 25},
-}
+#: Fidelity presets (the scene's ``fidelity`` keys), chosen by :data:`PRESET_RULES` and
+#: the robustness stage from ``ccm-campaign accuracy`` on the paper scene (23 designs;
+#: 226 sweep designs for robustness; docs/accuracy.md). Median CPU s per analysis /
+#: p90 path error / Kendall tau / pair agreement: draft 0.100 / 6.4e-2 / 0.978 / 0.970,
+#: standard 0.102 / 9.7e-3 / 0.982 / 0.985, paper 0.330 / 4.4e-4 / 0.991 / 1.000 (the
+#: scene default today, 3 points, 20 steps: 0.234 / 6.4e-2 / 0.978 / 0.970). Three
+#: points with 5 steps would be faster still but fail a sweep design.
+#: The named presets live with the solver, which reads them for ``fidelity.preset``;
+#: the study re-measures them and tests/test_accuracy.py checks the rules still pick them.
+from solver.presets import PRESETS  # noqa: E402
 #: The preset the measurements justify as the scene default.
 DEFAULT_PRESET = "standard"
 
@@ -574,6 +570,12 @@ def finish_report(report):
     report["rules"] = PRESET_RULES
     report["presets"] = {name: None if row is None else _preset_entry(report, row)
                          for name, row in choose_presets(rows).items()}
+    tried = (report.get("robustness") or {}).get("tried", {})
+    for name, candidates in preset_candidates(rows).items():
+        failed = {t["label"] for t in tried.get(name, []) if t["failures"]}
+        # A saved robustness stage rules out the candidates that failed it.
+        row = next((r for r in candidates if row_key(r) not in failed), None)
+        report["presets"][name] = None if row is None else _preset_entry(report, row)
     return report
 
 
@@ -697,7 +699,8 @@ def markdown_report(report, figures=(), command=""):
         "that on this shared machine):",
         "",
         *[f"* `{name}`: " + ", ".join(f"{_RULE_NAMES[k]} {'<=' if 'error' in k else '>='} {v:g}"
-                                       for k, v in rule.items()) for name, rule in report.get("rules", PRESET_RULES).items()],
+                                       for k, v in rule.items())
+          for name, rule in report.get("rules", PRESET_RULES).items()],
         "",
         *_robustness_lines(report),
         preset_table(report),

@@ -3,7 +3,7 @@
 #   mpirun -n 2 ccm-campaign configs/sweep.yaml
 #
 # 2 targets x 3 replicas = 6 independent hill-climber chains on the paper2016
-# scene at its standard fidelity (20 load steps, 3-point quadrature), each run to
+# scene at its standard fidelity (preset standard: 12-point quadrature, 5 load steps), each run to
 # its own step budget (300 steps). About 5 minutes with `-n 2` on a 2-core machine; the run
 # ends by printing how to inspect the store:
 #

@@ -1,11 +1,13 @@
 """Named fidelity presets, chosen from the measured accuracy-cost front (docs/accuracy.md).
 
-Each preset is a complete ``fidelity`` section. ``ccm-campaign accuracy`` re-measures
+Each preset is a complete ``fidelity`` section; ``standard`` is also the default of
+:class:`solver.scene.Fidelity`, because the study measured it more accurate (6.6x smaller
+path error, better ranking) than 3 points at 20 load steps for at most the same time. ``ccm-campaign accuracy`` re-measures
 them; the rules that pick them are in :mod:`campaign.accuracy`.
 """
 
 PRESETS = {
-    "draft": {"quadrature": 3, "gradient_correction": True, "load_steps": 5, "residual_tol": 1e-6,
+    "draft": {"quadrature": 3, "gradient_correction": True, "load_steps": 10, "residual_tol": 1e-6,
               "max_newton_iterations": 25},
     "standard": {"quadrature": 12, "gradient_correction": True, "load_steps": 5, "residual_tol": 1e-6,
                  "max_newton_iterations": 25},

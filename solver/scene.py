@@ -47,10 +47,11 @@ class Effects:
 
 @dataclass(frozen=True)
 class Fidelity:
-    quadrature: int = 3  #: points per sub-triangle: 1, 3, 6, 7, 12 or 25
+    # The defaults are the measured "standard" preset (solver/presets.py, docs/accuracy.md).
+    quadrature: int = 12  #: points per sub-triangle: 1, 3, 6, 7, 12 or 25
     gradient_correction: bool = True
-    load_steps: int = 20  #: nominal equal load increments
-    residual_tol: float = 1e-9  #: Newton: |R_free| <= tol * max(|F_ext|, 1 N)
+    load_steps: int = 5  #: nominal equal load increments
+    residual_tol: float = 1e-6  #: Newton: |R_free| <= tol * max(|F_ext|, 1 N)
     max_newton_iterations: int = 25  #: per increment
 
 

@@ -141,3 +141,11 @@ def test_accuracy_refuses_bad_options(args, capsys):
     assert accuracy_main([config_path("scenes", "small.yaml"), *args]) == 2
     err = capsys.readouterr().err.strip()
     assert err and "\n" not in err
+
+
+def test_the_scene_default_is_the_preset_the_study_justifies():
+    from dataclasses import asdict
+
+    from solver.scene import Fidelity
+
+    assert asdict(Fidelity()) == PRESETS[accuracy.DEFAULT_PRESET]

@@ -194,15 +194,15 @@ def test_re_evaluating_the_exported_design_reproduces_the_stored_path(exported, 
 def test_higher_fidelity_re_check_reports_how_far_the_path_moves(exported, capsys):
     capsys.readouterr()
     argv = ["--compare-store", exported["store"], "--chain", str(exported["chain"]),
-            "--fidelity", "quadrature=12,load_steps=20"]
+            "--fidelity", "quadrature=25,load_steps=20"]
     assert cli_evaluate.main([*argv, "--json"]) == 0
     c = json.loads(capsys.readouterr().out)["comparison"]
-    assert c["fidelity_changes"] == {"quadrature": [3, 12], "load_steps": [10, 20]}
+    assert c["fidelity_changes"] == {"quadrature": [12, 25], "load_steps": [10, 20]}
     assert 0 < c["deviation"]["max"] < 0.1 * c["deviation"]["reference_length"]
     assert c["deviation"]["levels"] == len(exported["rec"].best["path"])
     assert cli_evaluate.main(argv) == 0
     text = capsys.readouterr().out
-    assert "quadrature 3 -> 12, load_steps 10 -> 20" in text and "path moves" in text
+    assert "quadrature 12 -> 25, load_steps 10 -> 20" in text and "path moves" in text
 
 
 @pytest.mark.parametrize("argv, message", [

@@ -39,7 +39,8 @@ def run_case(scene, design, allowed, cap=CAP_S):
     assert not problems, f"{result.status.value}: {result.reason}; {problems}"
     assert elapsed < cap, f"took {elapsed:.1f} s > cap {cap} s"
     allowed = set(allowed)
-    assert result.status in allowed, f"{result.status.value} ({result.reason}) not in {sorted(s.value for s in allowed)}"
+    names = sorted(s.value for s in allowed)
+    assert result.status in allowed, f"{result.status.value} ({result.reason}) not in {names}"
     return result
 
 

@@ -52,8 +52,8 @@ def test_slivers_after_smoothing_are_dropped_by_the_area_guard(paper):
     assert len(guarded.cells) == len(unguarded.cells) - 1  # exactly the sliver is dropped
     assert cell_area_fractions(guarded, paper).min() >= paper.smoothing.min_cell_area
     # The dropped sliver is stiffness the structure barely had.
-    change = np.linalg.norm(guarded.path[-1] - unguarded.path[-1]) / np.linalg.norm(unguarded.path[-1] - unguarded.path[0])
-    assert change < 0.05
+    moved = np.linalg.norm(unguarded.path[-1] - unguarded.path[0])
+    assert np.linalg.norm(guarded.path[-1] - unguarded.path[-1]) < 0.05 * moved
 
 
 def test_strongly_concave_cells_get_positive_sub_triangles(paper):

@@ -172,8 +172,9 @@ def test_very_coarse_load_steps_reach_the_same_equilibrium(exact):
     """One nominal step of 1000 N (the solver cuts it back as it needs): the end state
     of a hyperelastic analysis without contact does not depend on the path taken."""
     design = sculpted(exact, frame(exact), 1000.0)
-    fine = run_case(exact, design, {Status.CONVERGED})
-    coarse = run_case(exact.with_changes(fidelity={"load_steps": 1}), design, {Status.CONVERGED})
+    tight = exact.with_changes(fidelity={"residual_tol": 1e-10})  # compare equilibria, not tolerances
+    fine = run_case(tight, design, {Status.CONVERGED})
+    coarse = run_case(tight.with_changes(fidelity={"load_steps": 1}), design, {Status.CONVERGED})
     assert len(coarse.path) >= 2 and coarse.load_factors[-1] == 1.0
     u_fine, u_coarse = fine.path[-1] - fine.path[0], coarse.path[-1] - coarse.path[0]
     assert np.linalg.norm(u_coarse - u_fine) < 1e-6 * np.linalg.norm(u_fine)
@@ -181,6 +182,7 @@ def test_very_coarse_load_steps_reach_the_same_equilibrium(exact):
 
 def test_very_fine_load_steps_with_room_for_them(exact):
     design = sculpted(exact, frame(exact), 1000.0)
+    exact = exact.with_changes(fidelity={"load_steps": 20, "residual_tol": 1e-10})
     fine = exact.with_changes(fidelity={"load_steps": 1000}, limits={"max_increments": 2000})
     result = run_case(fine, design, {Status.CONVERGED}, cap=60.0)
     assert len(result.path) == 1001
