@@ -19,6 +19,8 @@ import time
 
 from solver import InputError, Scene
 
+from .cli_args import parse
+
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 DEFAULT_SCENE = os.path.join(ROOT, "configs", "scenes", "paper2016.yaml")
 DEFAULT_TARGETS = os.path.join(ROOT, "configs", "targets")
@@ -51,10 +53,9 @@ def build_parser():
 
 def main(argv=None):
     parser = build_parser()
-    try:
-        args = parser.parse_args(argv)
-    except SystemExit as stop:
-        return int(stop.code or 0)
+    args, code = parse(parser, argv)
+    if args is None:
+        return code
     try:
         scene, space, targets, parents, levels = _checked(args)
     except InputError as err:

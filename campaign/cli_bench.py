@@ -17,6 +17,8 @@ import numpy as np
 
 from solver import Design, InputError, Scene, analyze
 
+from .cli_args import parse
+
 DEFAULT_SCENE = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
                              "configs", "scenes", "paper2016.yaml")
 SETTINGS = ((1, True), (3, True), (3, False), (6, True), (7, True), (12, True), (25, False), (25, True))
@@ -153,10 +155,9 @@ def solid_newton_iteration_ms(scene):
 
 def main(argv=None):
     parser = build_parser()
-    try:
-        args = parser.parse_args(argv)
-    except SystemExit as stop:
-        return int(stop.code or 0)
+    args, code = parse(parser, argv)
+    if args is None:
+        return code
     try:
         scene = Scene.from_yaml(args.scene)
     except InputError as err:

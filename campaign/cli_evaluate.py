@@ -19,6 +19,8 @@ import numpy as np
 
 from solver import Design, InputError, Scene, analyze
 
+from .cli_args import parse
+
 
 def build_parser():
     parser = argparse.ArgumentParser(prog="ccm-campaign evaluate", description=__doc__)
@@ -39,10 +41,9 @@ def build_parser():
 
 def main(argv=None):
     parser = build_parser()
-    try:
-        args = parser.parse_args(argv)
-    except SystemExit as stop:
-        return int(stop.code or 0)
+    args, code = parse(parser, argv)
+    if args is None:
+        return code
     if args.scene is None and args.compare_store is None:
         print("ccm-campaign evaluate: a scene file is needed (or --compare-store STORE)", file=sys.stderr)
         return 2

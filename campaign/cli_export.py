@@ -19,6 +19,7 @@ from __future__ import annotations
 import argparse
 import sys
 
+from .cli_args import parse
 from .export import KINDS, ExportError, export_chain
 
 
@@ -37,10 +38,9 @@ def build_parser():
 
 def main(argv=None):
     """Entry point; returns the exit code (2 for a bad store, chain or option)."""
-    try:
-        args = build_parser().parse_args(argv)
-    except SystemExit as stop:
-        return int(stop.code or 0)
+    args, code = parse(build_parser(), argv)
+    if args is None:
+        return code
     from .cli_report import _read
     from .report import campaign_summary, detail_status, find_chain
 

@@ -22,6 +22,7 @@ import os
 import sys
 import time
 
+from .cli_args import parse
 from .evaluator import OK
 from .report import FINAL_STATUSES, TERMS, campaign_summary, chain_details, jsonable
 
@@ -49,10 +50,9 @@ def build_parser():
 def main(argv=None):
     """Entry point; returns the exit code (2 if the store cannot be read or the options clash)."""
     parser = build_parser()
-    try:
-        args = parser.parse_args(argv)
-    except SystemExit as stop:
-        return int(stop.code or 0)
+    args, code = parse(parser, argv)
+    if args is None:
+        return code
     problem = _option_problem(args)
     if problem:
         print(f"ccm-campaign report: {problem}", file=sys.stderr)

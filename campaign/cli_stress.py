@@ -17,6 +17,7 @@ import sys
 
 from solver import InputError, Scene
 
+from .cli_args import parse
 from .random_designs import KINDS
 
 DEFAULT_SCENE = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
@@ -43,10 +44,9 @@ def build_parser():
 
 def main(argv=None):
     parser = build_parser()
-    try:
-        args = parser.parse_args(argv)
-    except SystemExit as stop:
-        return int(stop.code or 0)
+    args, code = parse(parser, argv)
+    if args is None:
+        return code
     try:
         scene, space, kinds = _checked(args)
     except InputError as err:
