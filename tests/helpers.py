@@ -49,3 +49,25 @@ def cantilever_scene(cells_x=40, cells_y=4, radius=1.0, load_steps=10, **changes
         scene = scene.with_changes(**changes)
     tip = scene.mesh.nodes[scene.input_node]
     return scene, float(tip[0] - np.sqrt(3.0) / 2.0 * radius), height
+
+
+def wait_for(predicate, timeout=30.0):
+    """Poll ``predicate`` every 50 ms until it is true (True) or ``timeout`` s pass (False)."""
+    import time
+
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if predicate():
+            return True
+        time.sleep(0.05)
+    return False
+
+
+def steps_in(store):
+    """Chain steps checkpointed in the store at ``store`` (0 while nothing is published)."""
+    from campaign.store import HDF5Store
+
+    try:
+        return sum(c.steps for c in HDF5Store(store).read().chains)
+    except Exception:  # noqa: BLE001 - not written yet
+        return 0

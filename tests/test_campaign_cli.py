@@ -14,7 +14,7 @@ import yaml
 
 from campaign import cli_report, cli_run
 from campaign.store import HDF5Store
-from helpers import config_path
+from helpers import config_path, steps_in, wait_for
 
 TIMEOUT = 120
 
@@ -114,35 +114,19 @@ def test_report_summary_and_json(tmp_path, capsys):
     assert cli_report.main([str(tmp_path / "none.h5")]) == 2
 
 
-def wait_for(predicate, timeout=30.0):
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if predicate():
-            return True
-        time.sleep(0.05)
-    return False
-
-
-def checkpointed_steps(store):
-    try:
-        return sum(c.steps for c in HDF5Store(store).read().chains)
-    except Exception:  # noqa: BLE001 - not written yet
-        return 0
-
-
 def test_kill_9_then_resume_gives_the_uninterrupted_digest(tmp_path, capsys):
     cfg, out = write_config(tmp_path, steps=40, cost=0.02, replicas=1)
     reference = str(tmp_path / "ref.h5")
     assert cli_run.main([cfg, "--output", reference]) == 0
     proc = subprocess.Popen(["ccm-campaign", cfg, "--serial"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     try:
-        assert wait_for(lambda: checkpointed_steps(out) >= 8)
+        assert wait_for(lambda: steps_in(out) >= 8)
         proc.kill()  # SIGKILL: no handler runs
         proc.wait(TIMEOUT)
     finally:
         if proc.poll() is None:
             proc.kill()
-    partial = checkpointed_steps(out)
+    partial = steps_in(out)
     assert 8 <= partial < 80 and HDF5Store(out).read().status == "running"
     assert os.path.exists(out + ".lock")  # left behind; the next run takes it over
     first = ccm(cfg, "--resume")
@@ -155,7 +139,7 @@ def test_kill_9_then_resume_gives_the_uninterrupted_digest(tmp_path, capsys):
 def test_sigterm_checkpoints_and_exits_resumable(tmp_path, capsys):
     cfg, out = write_config(tmp_path, steps=60, cost=0.02, replicas=1)
     proc = subprocess.Popen(["ccm-campaign", cfg], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-    assert wait_for(lambda: checkpointed_steps(out) >= 5)
+    assert wait_for(lambda: steps_in(out) >= 5)
     proc.send_signal(signal.SIGTERM)
     _, err = proc.communicate(timeout=TIMEOUT)
     assert proc.returncode == cli_run.EXIT_INTERRUPTED == 3

@@ -11,7 +11,8 @@ import pytest
 from campaign import cli_report, cli_run
 from campaign.store import HDF5Store
 from helpers import ROOT
-from test_campaign_cli import checkpointed_steps, digest_of, wait_for, write_config
+from helpers import steps_in, wait_for
+from test_campaign_cli import digest_of, write_config
 
 pytestmark = pytest.mark.mpi
 
@@ -67,7 +68,7 @@ def test_kill_9_of_the_master_then_resume(tmp_path, capsys):
     assert cli_run.main([cfg, "--output", reference]) == 0
     proc = popen(2, cfg)
     try:
-        assert wait_for(lambda: checkpointed_steps(out) >= 8)
+        assert wait_for(lambda: steps_in(out) >= 8)
         os.kill(master_pid(out), signal.SIGKILL)
         proc.communicate(timeout=TIMEOUT)  # mpirun tears the job down: no orphaned worker keeps it alive
     finally:
@@ -83,7 +84,7 @@ def test_kill_9_of_the_master_then_resume(tmp_path, capsys):
 def test_sigterm_to_mpirun_exits_resumable(tmp_path):
     cfg, out = write_config(tmp_path, steps=60, cost=0.02, replicas=1)
     proc = popen(3, cfg)
-    assert wait_for(lambda: checkpointed_steps(out) >= 5)
+    assert wait_for(lambda: steps_in(out) >= 5)
     proc.send_signal(signal.SIGTERM)  # what SLURM sends before the wall-time kill
     _, err = proc.communicate(timeout=TIMEOUT)
     assert proc.returncode == 3, err
@@ -96,7 +97,7 @@ def test_master_failure_aborts_instead_of_hanging(tmp_path):
     outdir = tmp_path / "out"
     cfg, out = write_config(tmp_path, steps=200, cost=0.02, replicas=1, output=str(outdir / "s.h5"))
     proc = popen(2, cfg)
-    assert wait_for(lambda: checkpointed_steps(out) >= 3)
+    assert wait_for(lambda: steps_in(out) >= 3)
     shutil.rmtree(outdir)
     outdir.write_text("not a directory")
     t0 = time.monotonic()

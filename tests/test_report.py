@@ -21,7 +21,7 @@ import yaml
 
 from campaign import cli_report, cli_run, report, report_figures
 from campaign.store import HDF5Store
-from helpers import config_path
+from helpers import config_path, steps_in, wait_for
 
 STRIP_WIDTH = 12 * math.sqrt(3.0)
 TIMEOUT = 120
@@ -202,22 +202,6 @@ def test_digest_is_unchanged(synthetic_store, capsys):
 
 
 # -- interrupted and live stores ------------------------------------------------------
-def wait_for(predicate, timeout=30.0):
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if predicate():
-            return True
-        time.sleep(0.05)
-    return False
-
-
-def steps_in(store):
-    try:
-        return sum(c.steps for c in HDF5Store(store).read().chains)
-    except Exception:  # noqa: BLE001 - not published yet
-        return 0
-
-
 def test_report_of_a_sigterm_interrupted_store_says_so(tmp_path, capsys):
     cfg, out = write_synthetic(tmp_path, steps=400, cost=0.01)
     proc = subprocess.Popen(["ccm-campaign", cfg, "--serial"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
