@@ -68,7 +68,7 @@ def run(cmd, timeout=1800):
 
 def last_run(store):
     sys.path.insert(0, ROOT)
-    from campaign.store import HDF5Store
+    from campaign.service.store import HDF5Store
 
     return HDF5Store(store).read().meta["runs"][-1]
 
@@ -119,7 +119,7 @@ def store_writes(sizes=(10_000, 100_000, 1_000_000)):
     sys.path.insert(0, ROOT)
     import numpy as np
 
-    from campaign.store import CampaignState, ChainRecord, HDF5Store
+    from campaign.service.store import CampaignState, ChainRecord, HDF5Store
 
     rows = []
     with tempfile.TemporaryDirectory() as d:

@@ -3,7 +3,7 @@
 Each preset is a complete ``fidelity`` section; ``standard`` is also the default of
 :class:`solver.scene.Fidelity`, because the study measured it more accurate (6.6x smaller
 path error, better ranking) than 3 points at 20 load steps for at most the same time. ``ccm-campaign accuracy`` re-measures
-them; the rules that pick them are in :mod:`campaign.accuracy`.
+them; the rules that pick them are in :mod:`campaign.studies.accuracy`.
 """
 
 PRESETS = {

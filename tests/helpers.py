@@ -65,7 +65,7 @@ def wait_for(predicate, timeout=30.0):
 
 def steps_in(store):
     """Chain steps checkpointed in the store at ``store`` (0 while nothing is published)."""
-    from campaign.store import HDF5Store
+    from campaign.service.store import HDF5Store
 
     try:
         return sum(c.steps for c in HDF5Store(store).read().chains)

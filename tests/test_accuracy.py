@@ -8,10 +8,10 @@ import pytest
 
 from solver import Scene
 
-from campaign import accuracy
-from campaign.accuracy import (PRESETS, Run, Setting, choose_presets, kendall_tau, pair_agreement, pareto_front,
+from campaign.studies import accuracy
+from campaign.studies.accuracy import (PRESETS, Run, Setting, choose_presets, kendall_tau, pair_agreement, pareto_front,
                                path_error, write_doc_section)
-from campaign.cli_accuracy import main as accuracy_main
+from campaign.cli.accuracy import main as accuracy_main
 
 from helpers import config_path
 
@@ -108,7 +108,7 @@ def test_summarise_counts_failures_and_is_exact_against_itself(small_scene):
                "load_factors": np.array([0.0, 0.5, 1.0]), "volume_fraction": 0.4, "seconds": 0.1,
                "newton_iterations": 3, "touched": False}
     failed = dict(outcome, status="not_converged")
-    from campaign.targets import TargetPath
+    from campaign.search.targets import TargetPath
 
     target = TargetPath.from_yaml(config_path("targets", "kink1_mid_45.yaml"))
     reference = Run(Setting("reference", "reference"), [outcome, outcome])

@@ -12,8 +12,10 @@ import time
 
 import yaml
 
-from campaign import cli_report, cli_run
-from campaign.store import HDF5Store
+from campaign.cli import report as cli_report
+
+from campaign.cli import run as cli_run
+from campaign.service.store import HDF5Store
 from helpers import config_path, steps_in, wait_for
 
 TIMEOUT = 120

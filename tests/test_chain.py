@@ -7,10 +7,10 @@ import pickle
 import numpy as np
 import pytest
 
-from campaign.chain import Candidate, Evaluation, HillClimberChain
-from campaign.design_space import DesignSpace
-from campaign.mutation import MutationSettings, mutate
-from campaign.stopping import (
+from campaign.search.chain import Candidate, Evaluation, HillClimberChain
+from campaign.search.design_space import DesignSpace
+from campaign.search.mutation import MutationSettings, mutate
+from campaign.search.stopping import (
     AnyOf,
     RestartPolicy,
     StallPatience,

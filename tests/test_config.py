@@ -6,8 +6,8 @@ import re
 import pytest
 import yaml
 
-from campaign import cli_validate
-from campaign.config import DELEGATED, SECTIONS, chain_settings, load_config, physics_differences
+from campaign.cli import validate as cli_validate
+from campaign.service.config import DELEGATED, SECTIONS, chain_settings, load_config, physics_differences
 from helpers import ROOT, config_path
 from solver.errors import InputError
 

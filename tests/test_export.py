@@ -13,8 +13,14 @@ import xml.etree.ElementTree as ET
 import numpy as np
 import pytest
 
-from campaign import cli_evaluate, cli_export, export, report
-from campaign.store import HDF5Store
+from campaign.cli import evaluate as cli_evaluate
+
+from campaign.cli import export as cli_export
+
+from campaign.report import export
+
+from campaign.report import summary as report
+from campaign.service.store import HDF5Store
 from solver import Design, Scene, analyze
 from solver.continuum import build_continuum, cell_areas
 from test_report import solver_store, synthetic_store  # noqa: F401 - session fixtures shared with test_report

@@ -8,8 +8,10 @@ import time
 
 import pytest
 
-from campaign import cli_report, cli_run
-from campaign.store import HDF5Store
+from campaign.cli import report as cli_report
+
+from campaign.cli import run as cli_run
+from campaign.service.store import HDF5Store
 from helpers import ROOT
 from helpers import steps_in, wait_for
 from test_campaign_cli import digest_of, write_config

@@ -5,8 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from campaign.design_space import DesignSpace
-from campaign.mutation import MutationSettings, mutate
+from campaign.search.design_space import DesignSpace
+from campaign.search.mutation import MutationSettings, mutate
 from solver.design import Design
 from solver.errors import InputError
 

@@ -8,7 +8,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from campaign.objective import (
+from campaign.search.objective import (
     ObjectiveTerms,
     ObjectiveWeights,
     objective_terms,
@@ -17,7 +17,7 @@ from campaign.objective import (
     shape_descriptors,
     wrap_angle,
 )
-from campaign.targets import TargetPath
+from campaign.search.targets import TargetPath
 from solver.errors import InputError
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -271,7 +271,7 @@ def test_invalid_targets_raise_input_error(data, field):
 
 
 def test_target_point_cap(tmp_path):
-    from campaign import targets
+    from campaign.search import targets
 
     rows = [[float(i) * 1e-3, 0.0] for i in range(targets.MAX_POINTS + 1)]
     with pytest.raises(InputError, match="2 to"):

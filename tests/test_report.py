@@ -3,7 +3,7 @@
 Two small stores are made once per session: a synthetic one (4 chains, with
 injected failures) and a real-solver one on a 12 x 3 cell strip that presses
 on a scene disc (contact), both in about two seconds. The store is read with
-h5py directly in the checks, not through ``campaign.store``.
+h5py directly in the checks, not through ``campaign.service.store``.
 """
 
 import json
@@ -19,8 +19,14 @@ import numpy as np
 import pytest
 import yaml
 
-from campaign import cli_report, cli_run, report, report_figures
-from campaign.store import HDF5Store
+from campaign.cli import report as cli_report
+
+from campaign.cli import run as cli_run
+
+from campaign.report import summary as report
+
+from campaign.report import figures as report_figures
+from campaign.service.store import HDF5Store
 from helpers import config_path, steps_in, wait_for
 
 STRIP_WIDTH = 12 * math.sqrt(3.0)
@@ -194,7 +200,7 @@ def test_chain_details_text_and_json(solver_store, capsys):
 
 
 def test_digest_is_unchanged(synthetic_store, capsys):
-    from campaign.digest import digest
+    from campaign.service.digest import digest
 
     capsys.readouterr()
     assert cli_report.main([synthetic_store, "--digest"]) == 0
@@ -250,7 +256,7 @@ def test_follow_refreshes_until_complete_without_disturbing_the_writer(tmp_path,
     lines = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
     assert len(lines) >= 2 and lines[-1]["status"] == "complete"
     assert [x["steps"] for x in lines] == sorted(x["steps"] for x in lines)
-    from campaign.digest import digest
+    from campaign.service.digest import digest
 
     assert digest(HDF5Store(out).read()) == digest(HDF5Store(reference).read())
 

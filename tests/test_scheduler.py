@@ -10,12 +10,12 @@ import numpy as np
 import pytest
 import yaml
 
-from campaign.config import resolve
-from campaign.digest import digest
-from campaign.evaluator import SyntheticEvaluator, Task, evaluate
-from campaign.scheduler import BROKEN, COMPLETE, INTERRUPTED, CircuitBreaker, Scheduler, build_drivers
-from campaign.store import MemoryStore, new_state
-from campaign.transport import SerialTransport, run_task
+from campaign.service.config import resolve
+from campaign.service.digest import digest
+from campaign.service.evaluator import SyntheticEvaluator, Task, evaluate
+from campaign.service.scheduler import BROKEN, COMPLETE, INTERRUPTED, CircuitBreaker, Scheduler, build_drivers
+from campaign.service.store import MemoryStore, new_state
+from campaign.service.transport import SerialTransport, run_task
 from helpers import config_path
 
 
@@ -214,7 +214,7 @@ def test_history_holds_current_and_best_terms_and_counts(tmp_path):
 def test_progress_views_show_chains_workers_and_eta(tmp_path):
     import io
 
-    from campaign.progress import LiveProgress, LogProgress, make_progress, summary_line
+    from campaign.service.progress import LiveProgress, LogProgress, make_progress, summary_line
 
     config = campaign(tmp_path, stopping={"steps": 5}, synthetic={"fault": "raise", "fault_fraction": 0.3})
     ev = SyntheticEvaluator.from_config(config.data["synthetic"])

@@ -11,9 +11,9 @@ import h5py
 import numpy as np
 import pytest
 
-from campaign import store as store_mod
-from campaign.digest import digest
-from campaign.store import CampaignState, ChainRecord, EvalLog, HDF5Store, MemoryStore, RunLock, StoreError
+from campaign.service import store as store_mod
+from campaign.service.digest import digest
+from campaign.service.store import CampaignState, ChainRecord, EvalLog, HDF5Store, MemoryStore, RunLock, StoreError
 
 
 def sample_state(n_eval=5):
@@ -147,7 +147,7 @@ def test_readers_never_disturb_the_writer(tmp_path):
     writer = textwrap.dedent(f"""
         import sys; sys.path.insert(0, {os.path.dirname(__file__)!r})
         from test_store import sample_state
-        from campaign.store import HDF5Store
+        from campaign.service.store import HDF5Store
         s = HDF5Store({str(path)!r})
         for i in range(60):
             s.write(sample_state(200 + i))

@@ -7,9 +7,9 @@ import pytest
 
 from solver import Design, Result, Status
 
-from campaign.cli_stress import main as stress_main
-from campaign.random_designs import KINDS, draw, mutants, samples, scene_space
-from campaign.stress import markdown, report, run_sweep, soundness, status_histogram
+from campaign.cli.stress import main as stress_main
+from campaign.studies.random_designs import KINDS, draw, mutants, samples, scene_space
+from campaign.studies.stress import markdown, report, run_sweep, soundness, status_histogram
 
 from helpers import config_path
 

@@ -13,7 +13,7 @@ import numpy as np
 
 from solver import Design, Status, analyze
 
-from campaign.stress import soundness
+from campaign.studies.stress import soundness
 
 #: Default wall-clock cap of one case (s); the solver's deadline is set below it.
 CAP_S = 20.0

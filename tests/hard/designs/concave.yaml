@@ -1,5 +1,5 @@
 # Strongly concave cells after smoothing on the paper scene (a 206 degree interior angle):
-# campaign.random_designs draw 'mutation' 222 of seed 3 with every disc flag cleared, frozen here.
+# campaign.studies.random_designs draw 'mutation' 222 of seed 3 with every disc flag cleared, frozen here.
 load: 500.0
 masks:
 - [0.0, 2.125, 0.1, 0.0, 0.25]

@@ -1,5 +1,5 @@
 # A sliver after smoothing on the paper scene: a cell under the top-left support keeps
-# 2.9 % of its area (campaign.random_designs draw 'mutation' 172 of seed 3 with every
+# 2.9 % of its area (campaign.studies.random_designs draw 'mutation' 172 of seed 3 with every
 # disc flag cleared, frozen here).
 load: 500.0
 masks:

@@ -3,7 +3,7 @@
 Two evaluators share one contract, ``evaluator(task, deadline_s) -> Evaluation``:
 
 * :class:`SolverEvaluator` runs ``solver.analyze`` and scores the result with
-  :func:`campaign.objective.score_result`;
+  :func:`campaign.search.objective.score_result`;
 * :class:`SyntheticEvaluator` is a deterministic stand-in with a tunable cost
   and fault injection, for tests and the scaling benchmark.
 
@@ -27,7 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .chain import Evaluation
+from campaign.search.chain import Evaluation
 
 #: Status of an evaluation that produced a usable objective.
 OK = "converged"
@@ -118,7 +118,7 @@ class SolverEvaluator:
 
     def __call__(self, task, deadline_s):
         import solver
-        from campaign.objective import score_result
+        from campaign.search.objective import score_result
 
         scene = self.scenes[task.scene]
         result = solver.analyze(scene, solver.Design(task.masks, task.load), deadline=deadline_s)
@@ -315,9 +315,9 @@ def build_evaluator(config):
     if config.evaluator == "synthetic":
         return SyntheticEvaluator.from_config(config.data["synthetic"])
     import solver
-    from campaign.objective import ObjectiveWeights
+    from campaign.search.objective import ObjectiveWeights
 
-    from .config import load_target
+    from campaign.service.config import load_target
 
     chains = config.data["chains"]
     scenes = [solver.Scene.from_mapping(config.parsed_file(p), source=p) for p in chains["scenes"]]

@@ -2,6 +2,11 @@
 
 from __future__ import annotations
 
+import os
+
+#: The project folder (holds ``configs/``): the default scene and targets of the studies.
+PROJECT_ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
 
 def parse(parser, argv):
     """Parse ``argv`` without letting argparse exit the process.

@@ -19,7 +19,7 @@ fraction is computed from.
 * design YAML: masks and load, floats written exactly, to feed back into
   ``ccm-campaign evaluate``; the scene YAML is the text the campaign used.
 * VTU: the reference mesh with the displacement of every load level
-  (:func:`campaign.vtu.write_vtu`).
+  (:func:`campaign.report.vtu.write_vtu`).
 """
 
 from __future__ import annotations
@@ -289,7 +289,7 @@ def chain_outline(state, chain_id, context=None):
     """The :class:`Outline` of a chain's best design (smoothed mesh from the store or rebuilt)."""
     from solver import Design
 
-    from .report import ChainContext, best_mesh, find_chain
+    from campaign.report.summary import ChainContext, best_mesh, find_chain
 
     context = context or ChainContext(state)
     rec = find_chain(state, chain_id)
@@ -336,7 +336,7 @@ def export_chain(state, chain_id, directory, kinds=KINDS, prefix=None, store_pat
     KeyError
         No such chain.
     """
-    from .report import ChainContext, detail_status, find_chain
+    from campaign.report.summary import ChainContext, detail_status, find_chain
 
     context = ChainContext(state)
     rec = find_chain(state, chain_id)
@@ -373,7 +373,7 @@ def export_chain(state, chain_id, directory, kinds=KINDS, prefix=None, store_pat
         _write_text(paths["scene"], context.scene_text(rec.scene))
         written["scene"] = paths["scene"]
     if "vtu" in kinds:
-        from .vtu import write_vtu
+        from campaign.report.vtu import write_vtu
 
         d = rec.detail
         write_vtu(paths["vtu"], np.asarray(d["nodes"]), np.asarray(d["cells"]), np.asarray(d["displacements"]),

@@ -30,8 +30,8 @@ import numpy as np
 
 from solver.design import Design
 
-from .mutation import mutate
-from .objective import CONVERGED, NON_FINITE
+from campaign.search.mutation import mutate
+from campaign.search.objective import CONVERGED, NON_FINITE
 
 #: Version of :meth:`HillClimberChain.state_dict`'s layout.
 STATE_VERSION = 1

@@ -9,16 +9,16 @@ from __future__ import annotations
 import importlib
 import sys
 
-#: subcommand -> module under ``campaign`` that implements it
+#: subcommand -> module under ``campaign.cli`` that implements it
 SUBCOMMANDS = {
-    "run": "cli_run",
-    "validate": "cli_validate",
-    "evaluate": "cli_evaluate",
-    "bench": "cli_bench",
-    "report": "cli_report",
-    "accuracy": "cli_accuracy",
-    "stress": "cli_stress",
-    "export": "cli_export",
+    "run": "run",
+    "validate": "validate",
+    "evaluate": "evaluate",
+    "bench": "bench",
+    "report": "report",
+    "accuracy": "accuracy",
+    "stress": "stress",
+    "export": "export",
 }
 
 USAGE = (
@@ -43,9 +43,9 @@ def main(argv=None):
         print(f"ccm-campaign: unknown option {name!r}\n{USAGE}", file=sys.stderr)
         return 2
     try:
-        impl = importlib.import_module(f"campaign.{module}")
+        impl = importlib.import_module(f"campaign.cli.{module}")
     except ModuleNotFoundError as err:
-        if err.name != f"campaign.{module}":
+        if err.name != f"campaign.cli.{module}":
             raise
         print(f"ccm-campaign: subcommand {name!r} is not available in this build", file=sys.stderr)
         return 2
@@ -55,6 +55,3 @@ def main(argv=None):
         sys.stderr.close()
         return 0
 
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -7,7 +7,7 @@ All three transports offer the same small interface to the scheduler:
 ``capacity``
     how many tasks each worker may hold at once (1 = no prefetch);
 ``send(worker, task)``
-    hand a :class:`~campaign.evaluator.Task` to an idle worker;
+    hand a :class:`~campaign.service.evaluator.Task` to an idle worker;
 ``poll(timeout)``
     the ``(worker, Evaluation)`` pairs that finished, waiting at most
     ``timeout`` seconds for the first one;
@@ -41,7 +41,7 @@ def pin_threads():
     """One compute thread per process for numba and the BLAS libraries.
 
     Only effective before numpy and numba are imported, which is why
-    :mod:`campaign.cli_run` calls it first thing (the console script imports
+    :mod:`campaign.cli.run` calls it first thing (the console script imports
     nothing heavy before it); spawned pool workers inherit the environment.
     Overrides the user's values on purpose: more threads per rank would
     oversubscribe the cores and make parallel reductions run-to-run different.
@@ -58,7 +58,7 @@ def ignore_stop_signals():
 
 def run_task(evaluator, task, deadline_s, worker):
     """Evaluate one task and stamp the worker id (never raises)."""
-    from .evaluator import evaluate  # imported late: this module must not pull in numpy
+    from campaign.service.evaluator import evaluate  # imported late: this module must not pull in numpy
 
     ev = evaluate(evaluator, task, deadline_s)
     ev.extra["worker"] = worker
@@ -202,7 +202,7 @@ def _pool_worker(config, worker, deadline_s, tasks, results):
     """Body of one pool process."""
     ignore_stop_signals()  # the master decides when to stop
     pin_threads()
-    from .evaluator import build_evaluator
+    from campaign.service.evaluator import build_evaluator
 
     evaluator = build_evaluator(config)
     evaluator.warm_up()

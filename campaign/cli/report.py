@@ -22,9 +22,9 @@ import os
 import sys
 import time
 
-from .cli_args import parse
-from .evaluator import OK
-from .report import FINAL_STATUSES, TERMS, campaign_summary, chain_details, jsonable
+from campaign.cli.args import parse
+from campaign.service.evaluator import OK
+from campaign.report.summary import FINAL_STATUSES, TERMS, campaign_summary, chain_details, jsonable
 
 #: Seconds between refreshes of ``--follow``.
 FOLLOW_INTERVAL_S = 2.0
@@ -79,7 +79,7 @@ def _option_problem(args):
 
 def _read(path):
     """The store's state, or None after a one-line message."""
-    from .store import HDF5Store, StoreError
+    from campaign.service.store import HDF5Store, StoreError
 
     store = HDF5Store(path)
     if not store.exists():
@@ -95,7 +95,7 @@ def _read(path):
 def show(state, args):
     """Print what ``args`` ask for about ``state``; write figures; return the exit code."""
     if args.digest:
-        from .digest import digest
+        from campaign.service.digest import digest
 
         print(digest(state))
         return 0
@@ -105,7 +105,7 @@ def show(state, args):
         print(f"ccm-campaign report: --chain: {err.args[0]}", file=sys.stderr)
         return 2
     if args.term is not None:
-        from .report import term_names
+        from campaign.report.summary import term_names
 
         if args.term not in term_names(state):
             print(f"ccm-campaign report: --term: {args.term!r} is not a term of this store "
@@ -129,14 +129,14 @@ def show(state, args):
 
 
 def summary(state, store_path=None):
-    """Campaign and per-chain figures as plain data (see :func:`campaign.report.campaign_summary`)."""
+    """Campaign and per-chain figures as plain data (see :func:`campaign.report.summary.campaign_summary`)."""
     return campaign_summary(state, store_path)
 
 
 def write_report_files(state, s, directory, chain_id=None, term=None, store_path=""):
     """Figures and ``report.html`` into ``directory``; returns the paths written (html last)."""
-    from .report_figures import write_figures
-    from .report_html import write_html
+    from campaign.report.figures import write_figures
+    from campaign.report.html import write_html
 
     chains = None if chain_id is None else [chain_id]
     figures = write_figures(state, directory, chains, term)
@@ -154,7 +154,7 @@ def follow(args, sleep=time.sleep, clock=time.monotonic):
     for this reader and this reader never sees a half-written file. Stops when
     the store reaches a final status, when its writer is gone, or on Ctrl-C.
     """
-    from .store import HDF5Store, StoreError
+    from campaign.service.store import HDF5Store, StoreError
 
     console = _console()
     live = _live(console) if console.is_terminal and not args.json else None
@@ -402,7 +402,7 @@ def save_snapshot(renderable, path, width=150):
     """Save what the terminal shows as .png (drawn here), .svg, .html or .txt (rich's exporters)."""
     ext = os.path.splitext(path)[1].lower()
     if ext == ".png":
-        from .report_figures import save_terminal_png
+        from campaign.report.figures import save_terminal_png
 
         return save_terminal_png(renderable, path, width)
     import io

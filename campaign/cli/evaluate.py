@@ -19,7 +19,7 @@ import numpy as np
 
 from solver import Design, InputError, Scene, analyze
 
-from .cli_args import parse
+from campaign.cli.args import parse
 
 
 def build_parser():
@@ -76,7 +76,7 @@ def main(argv=None):
     if args.json:
         out = result_summary(result)
         if comparison is not None:
-            from .report import jsonable
+            from campaign.report.summary import jsonable
 
             out["comparison"] = jsonable(comparison)
         print(json.dumps(out, indent=1))
@@ -85,11 +85,11 @@ def main(argv=None):
         if comparison is not None:
             _print_comparison(comparison)
     if args.png:
-        from .figures import save_analysis_png
+        from campaign.report.drawing import save_analysis_png
 
         save_analysis_png(result, args.png)
     if args.vtu and len(result.cells):
-        from .vtu import write_vtu
+        from campaign.report.vtu import write_vtu
 
         write_vtu(args.vtu, result.nodes, result.cells, result.displacements, result.load_factors)
     return 0
@@ -177,8 +177,8 @@ def stored_reference(store_path, chain_id=None):
     InputError
         The store cannot be read, or has no such chain or no best design.
     """
-    from .report import ChainContext, campaign_summary, find_chain
-    from .store import HDF5Store, StoreError
+    from campaign.report.summary import ChainContext, campaign_summary, find_chain
+    from campaign.service.store import HDF5Store, StoreError
 
     store = HDF5Store(store_path)
     if not store.exists():
@@ -210,8 +210,8 @@ def stored_reference(store_path, chain_id=None):
 
 def compare(result, scene, reference):
     """How far ``result``'s path is from the stored one, and the objective now and then."""
-    from .objective import score_result
-    from .report import path_deviation, stored_load_factors
+    from campaign.search.objective import score_result
+    from campaign.report.summary import path_deviation, stored_load_factors
 
     rec, context = reference["rec"], reference["context"]
     base = reference["campaign_scene"].fidelity

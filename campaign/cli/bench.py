@@ -17,10 +17,9 @@ import numpy as np
 
 from solver import Design, InputError, Scene, analyze
 
-from .cli_args import parse
+from campaign.cli.args import PROJECT_ROOT, parse
 
-DEFAULT_SCENE = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
-                             "configs", "scenes", "paper2016.yaml")
+DEFAULT_SCENE = os.path.join(PROJECT_ROOT, "configs", "scenes", "paper2016.yaml")
 SETTINGS = ((1, True), (3, True), (3, False), (6, True), (7, True), (12, True), (25, False), (25, True))
 
 

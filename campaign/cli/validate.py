@@ -43,8 +43,8 @@ def main(argv=None):
 
 def check(path, steps=None):
     """Validate everything ``run`` would; returns (config, ChainSettings)."""
-    from .config import chain_settings, load_config
-    from .evaluator import build_evaluator
+    from campaign.service.config import chain_settings, load_config
+    from campaign.service.evaluator import build_evaluator
 
     config = load_config(path)
     if steps is not None:

@@ -3,7 +3,7 @@
 Families (``KINDS``), each a distribution over designs of a :class:`DesignSpace`:
 
 * ``"mutation"``: 1 to ``MUTATION_STEPS`` successive mutations (the campaign's own
-  operator, :func:`campaign.mutation.mutate`) of ``space.initial_design()``: the
+  operator, :func:`campaign.search.mutation.mutate`) of ``space.initial_design()``: the
   neighbourhood a hill climber explores in its first steps.
 * ``"uniform"``: every variable uniform within its bounds, s = 1 with probability
   1/2. Taken literally; with the paper's 80 masks of radius up to 6 mm nearly every
@@ -32,8 +32,8 @@ import numpy as np
 
 from solver.design import Design
 
-from .design_space import R, S, X, Y, F
-from .mutation import MutationSettings, mutate
+from campaign.search.design_space import R, S, X, Y, F
+from campaign.search.mutation import MutationSettings, mutate
 
 #: Families in the order a mixed sweep cycles through them.
 KINDS = ("mutation", "uniform", "sparse", "discs")
@@ -68,7 +68,7 @@ class Sample:
 
 def scene_space(scene, overrides=None):
     """The design space of ``scene`` (its ``design_space`` section on its node box)."""
-    from .config import space_for_scene
+    from campaign.service.config import space_for_scene
 
     return space_for_scene(scene, overrides or {})
 

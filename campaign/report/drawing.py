@@ -50,7 +50,7 @@ def save_analysis_png(result, path, title=None):
     plt.close(fig)
 
 
-# -- primitives shared by the report figures (campaign/report_figures.py) -------
+# -- primitives shared by the report figures (campaign/report/figures.py) -------
 #: Okabe–Ito colours by role, beyond those of :func:`draw_analysis`.
 ROLE_COLOURS = {
     "solid": "#BBBBBB",      # undeformed material
@@ -108,7 +108,7 @@ def draw_outline(ax, nodes, cells, displacement=None, colour=None, linewidth=0.6
     """
     from matplotlib.collections import LineCollection
 
-    from .export import outline_loops
+    from campaign.report.export import outline_loops
 
     x = nodes if displacement is None else nodes + displacement
     loops = [x[np.append(loop, loop[0])] for loop in outline_loops(cells)]

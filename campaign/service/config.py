@@ -247,10 +247,10 @@ def _delegated(root, base, files):
     The design space needs the scene's box to be built; for validation any box
     will do, since its keys and ranges do not depend on it.
     """
-    from campaign.design_space import DesignSpace
-    from campaign.mutation import MutationSettings
-    from campaign.objective import ObjectiveWeights
-    from campaign.stopping import RestartPolicy, stopping_from_mapping
+    from campaign.search.design_space import DesignSpace
+    from campaign.search.mutation import MutationSettings
+    from campaign.search.objective import ObjectiveWeights
+    from campaign.search.stopping import RestartPolicy, stopping_from_mapping
 
     src = root.source
     out = {key: copy.deepcopy(root.raw(key)) for key in DELEGATED}
@@ -449,8 +449,8 @@ def chain_settings(config):
         Naming the field and file (campaign or scene) of any problem.
     """
     import solver
-    from campaign.mutation import MutationSettings
-    from campaign.stopping import RestartPolicy, stopping_from_mapping
+    from campaign.search.mutation import MutationSettings
+    from campaign.search.stopping import RestartPolicy, stopping_from_mapping
 
     d, src = config.data, config.source
     spaces, initial = [], []
@@ -469,7 +469,7 @@ def chain_settings(config):
 def space_for_scene(scene, overrides, scene_source=None, source=None):
     """The design space of a scene: its node bounding box, the scene file's
     ``design_space`` section, then the campaign's ``design_space`` on top."""
-    from campaign.design_space import DesignSpace
+    from campaign.search.design_space import DesignSpace
 
     x0, y0, x1, y1 = scene.mesh.bounds
     from_scene = {}
@@ -484,7 +484,7 @@ def space_for_scene(scene, overrides, scene_source=None, source=None):
 
 def load_target(config, path):
     """The TargetPath of a target file listed in ``config`` (named by its stem)."""
-    from campaign.targets import TargetPath
+    from campaign.search.targets import TargetPath
 
     stem = os.path.splitext(os.path.basename(path))[0]
     return TargetPath.from_mapping(config.parsed_file(path), source=path, name=stem)

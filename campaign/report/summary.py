@@ -1,10 +1,10 @@
 """What a campaign store holds, as plain data: the numbers behind ``ccm-campaign report``.
 
-Everything here reads a :class:`~campaign.store.CampaignState` (one published
+Everything here reads a :class:`~campaign.service.store.CampaignState` (one published
 snapshot of the store) and returns plain Python values (dicts, lists, floats,
 numpy arrays for geometry); nothing prints, draws or re-runs an analysis.
-Rendering is in :mod:`campaign.cli_report` (terminal), :mod:`campaign.report_figures`
-(matplotlib) and :mod:`campaign.report_html`.
+Rendering is in :mod:`campaign.cli.report` (terminal), :mod:`campaign.report.figures`
+(matplotlib) and :mod:`campaign.report.html`.
 
 A few numbers the store does not hold directly are derived without any FE
 work: the volume fraction of a best design is the summed area of its smoothed
@@ -24,12 +24,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .evaluator import OK
+from campaign.service.evaluator import OK
 
 #: Store statuses after which no writer will touch the store again (until a --resume).
 FINAL_STATUSES = ("complete", "interrupted", "circuit_breaker", "aborted")
 
-#: The objective's terms, in the order of :class:`campaign.objective.ObjectiveTerms`.
+#: The objective's terms, in the order of :class:`campaign.search.objective.ObjectiveTerms`.
 TERMS = ("shape_a", "shape_b", "length", "orientation", "volume")
 
 #: Smallest turning (rad) at a target vertex that counts as a kink.
@@ -210,11 +210,11 @@ class ChainContext:
         return self.state.inputs["scenes"][index][1]
 
     def target(self, index):
-        """The :class:`~campaign.targets.TargetPath` of target ``index``."""
+        """The :class:`~campaign.search.targets.TargetPath` of target ``index``."""
         if index not in self._targets:
             from solver.yamlio import parse_yaml_text
 
-            from .targets import TargetPath
+            from campaign.search.targets import TargetPath
 
             path, text = self.state.inputs["targets"][index]
             self._targets[index] = TargetPath.from_mapping(parse_yaml_text(text, path), source=path,
@@ -222,8 +222,8 @@ class ChainContext:
         return self._targets[index]
 
     def weights(self):
-        """The campaign's :class:`~campaign.objective.ObjectiveWeights`."""
-        from .objective import ObjectiveWeights
+        """The campaign's :class:`~campaign.search.objective.ObjectiveWeights`."""
+        from campaign.search.objective import ObjectiveWeights
 
         config = json.loads(self.state.meta.get("config_json") or "{}")
         return ObjectiveWeights.from_mapping(config.get("objective"))
@@ -326,7 +326,7 @@ def volume_fraction(rec, context):
     """
     masks = np.asarray(rec.best["masks"], dtype=float).reshape(-1, 5)
     if context.evaluator == "synthetic":
-        from .evaluator import synthetic_volume
+        from campaign.service.evaluator import synthetic_volume
 
         return synthetic_volume(masks)
     nodes, cells = best_mesh(rec, context)
@@ -387,7 +387,7 @@ def chain_details(state, chain_id, store_path=None):
 
 
 def find_chain(state, chain_id):
-    """The :class:`~campaign.store.ChainRecord` with id ``chain_id``; KeyError if none."""
+    """The :class:`~campaign.service.store.ChainRecord` with id ``chain_id``; KeyError if none."""
     for rec in state.chains:
         if rec.chain_id == chain_id:
             return rec
@@ -694,7 +694,7 @@ def path_deviation(ref_path, ref_factors, path, factors):
         b = np.column_stack([np.interp(at, f_new, new[:, 0]), np.interp(at, f_new, new[:, 1])])
         by = "load_factor"
     else:
-        from .objective import clean_path, resample_by_arc_length
+        from campaign.search.objective import clean_path, resample_by_arc_length
 
         a, b = (resample_by_arc_length(clean_path(p), 64) if len(clean_path(p)) > 1 else p[:1]
                 for p in (ref, new))

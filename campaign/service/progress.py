@@ -1,7 +1,7 @@
 """Progress of a running campaign: a rich live view, or plain log lines.
 
 The scheduler calls ``update(view)`` about four times a second with a plain
-dict (see :meth:`campaign.scheduler.Scheduler.view`); the display decides what
+dict (see :meth:`campaign.service.scheduler.Scheduler.view`); the display decides what
 to draw and how often. Nothing here touches the chains or the store.
 
 * On a terminal: a rich ``Live`` table per chain (step/budget, best and
@@ -17,7 +17,7 @@ import math
 import sys
 import time
 
-from .evaluator import OK
+from campaign.service.evaluator import OK
 
 #: Most chain rows drawn in the live view.
 MAX_CHAIN_ROWS = 24

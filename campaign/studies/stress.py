@@ -1,6 +1,6 @@
 """Random sweep: many random designs, one deadline each, and what went wrong.
 
-:func:`run_sweep` analyses the draws of :func:`campaign.random_designs.samples`
+:func:`run_sweep` analyses the draws of :func:`campaign.studies.random_designs.samples`
 and keeps one :class:`Record` per design. :func:`soundness` lists what must never
 happen, whatever the design: an exception escaping :func:`solver.analyze` (or caught
 by it: status ``internal_error``), a NaN or infinite number anywhere in the result,
@@ -20,7 +20,7 @@ import numpy as np
 
 from solver import Status, analyze
 
-from .random_designs import KINDS, samples
+from campaign.studies.random_designs import KINDS, samples
 
 #: An analysis that takes longer than deadline * OVERRUN_FACTOR + OVERRUN_GRACE_S
 #: seconds counts as a hang.
@@ -37,7 +37,7 @@ class Record:
     Attributes
     ----------
     kind, index : str, int
-        Family and index of the draw (``campaign.random_designs.draw`` redraws it).
+        Family and index of the draw (``campaign.studies.random_designs.draw`` redraws it).
     status, reason : str
     seconds : float
         Wall-clock time of the call (s).
@@ -97,7 +97,7 @@ def soundness(result, seconds, deadline):
 
 
 def analyse_sample(scene, sample, deadline):
-    """Analyse one :class:`~campaign.random_designs.Sample`; never raises."""
+    """Analyse one :class:`~campaign.studies.random_designs.Sample`; never raises."""
     t0 = time.perf_counter()
     try:
         result = analyze(scene, sample.design, deadline=deadline)

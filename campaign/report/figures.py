@@ -1,6 +1,6 @@
 """Figures of a campaign store for ``ccm-campaign report --figures DIR`` (matplotlib, Agg).
 
-Per chain (from its best design, :func:`campaign.report.best_view`):
+Per chain (from its best design, :func:`campaign.report.summary.best_view`):
 
 * ``chainNNN-design.png``: the best design undeformed and deformed at full
   load, every disc drawn, the ones in contact hatched;
@@ -15,7 +15,7 @@ step, all chains), ``term-<name>.png`` (one objective term of the best design
 against step) and ``status.png`` (outcomes of all consumed steps).
 
 Geometry is in mm with equal aspect. Colours are Okabe–Ito
-(:mod:`campaign.figures`); contact is also shown by hatching and lines of
+(:mod:`campaign.report.drawing`); contact is also shown by hatching and lines of
 different chains also differ by style, so nothing depends on colour alone.
 Every function returns the :class:`~matplotlib.figure.Figure` so tests can
 inspect its axes; :func:`write_figures` saves and closes them.
@@ -29,9 +29,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import figures as fx
-from .figures import ROLE_COLOURS, plt
-from .report import (TERMS, ChainContext, best_view, consumed_status_counts, dominant_term, history_series,
+from campaign.report import drawing as fx
+from campaign.report.drawing import ROLE_COLOURS, plt
+from campaign.report.summary import (TERMS, ChainContext, best_view, consumed_status_counts, dominant_term, history_series,
                      stage_levels)
 
 #: Resolution of the PNG files (dots per inch).
@@ -226,7 +226,7 @@ def path_figure(view, title=""):
 
 
 def stages_figure(view, levels=None, title=""):
-    """Deformed configurations at several load levels (default :func:`campaign.report.stage_levels`).
+    """Deformed configurations at several load levels (default :func:`campaign.report.summary.stage_levels`).
 
     Returns
     -------
@@ -262,7 +262,7 @@ def stages_figure(view, levels=None, title=""):
 
 # -- campaign -------------------------------------------------------------------
 def _chain_label(rec, context):
-    from .report import stem
+    from campaign.report.summary import stem
 
     return f"chain {rec.chain_id}: {stem(context.target_paths[rec.target])}, rep {rec.replica}"
 
@@ -355,7 +355,7 @@ def write_figures(state, directory, chain_ids=None, term=None):
     list of FigureFile
         In the order written: campaign figures, then per chain design, path, stages.
     """
-    from .report import find_chain
+    from campaign.report.summary import find_chain
 
     os.makedirs(directory, exist_ok=True)
     term = term or dominant_term(state)

@@ -12,7 +12,7 @@ import html
 import math
 import time
 
-from .report import TERMS
+from campaign.report.summary import TERMS
 
 STYLE = """
 body { font-family: system-ui, -apple-system, "Segoe UI", sans-serif; margin: 2em auto; max-width: 78em;
@@ -38,9 +38,9 @@ def write_html(path, summary, details, figures, store_path=""):
     ----------
     path : str
     summary : dict
-        :func:`campaign.report.campaign_summary`.
+        :func:`campaign.report.summary.campaign_summary`.
     details : list of dict
-        :func:`campaign.report.chain_details` of the chains to show.
+        :func:`campaign.report.summary.chain_details` of the chains to show.
     figures : list of FigureFile
         Written figures (embedded).
     store_path : str

@@ -18,7 +18,7 @@ import numpy as np
 
 from solver.errors import InputError
 
-from .design_space import DesignSpace
+from campaign.search.design_space import DesignSpace
 
 MODES = ("paper", "scaled")
 

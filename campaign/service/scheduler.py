@@ -1,7 +1,7 @@
 """Master logic: keep every worker busy with candidates from many chains.
 
 The scheduler owns the chains (pure ask/tell objects), a transport (where
-evaluations run) and the in-memory :class:`~campaign.store.CampaignState`
+evaluations run) and the in-memory :class:`~campaign.service.store.CampaignState`
 that is checkpointed to the store. Its loop:
 
 1. fill every free worker slot: detail re-evaluations first, then the chain
@@ -26,8 +26,8 @@ from collections import deque
 
 import numpy as np
 
-from .evaluator import OK, Task
-from .store import fill_value, plain_scalar
+from campaign.service.evaluator import OK, Task
+from campaign.service.store import fill_value, plain_scalar
 
 #: Outcomes of :meth:`Scheduler.run`.
 COMPLETE, INTERRUPTED, BROKEN = "complete", "interrupted", "circuit_breaker"
@@ -219,11 +219,11 @@ class Scheduler:
     ----------
     drivers : list of ChainDriver
     transport : object
-        See :mod:`campaign.transport`.
+        See :mod:`campaign.service.transport`.
     state : CampaignState
         Its evaluation log and chain records are updated in place.
     store : object
-        ``write(state)``; see :mod:`campaign.store`.
+        ``write(state)``; see :mod:`campaign.service.store`.
     speculation : "auto" or int
         Most candidates of one chain in flight at once. ``auto``: the number
         of worker slots divided by the number of unfinished chains, rounded up.
@@ -449,8 +449,8 @@ def build_drivers(config, state, settings=None):
     settings : ChainSettings, optional
         Built from ``config`` when not given.
     """
-    from .chain import HillClimberChain
-    from .config import chain_settings
+    from campaign.search.chain import HillClimberChain
+    from campaign.service.config import chain_settings
 
     s = chain_settings(config) if settings is None else settings
     drivers = []

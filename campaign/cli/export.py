@@ -19,8 +19,8 @@ from __future__ import annotations
 import argparse
 import sys
 
-from .cli_args import parse
-from .export import KINDS, ExportError, export_chain
+from campaign.cli.args import parse
+from campaign.report.export import KINDS, ExportError, export_chain
 
 
 def build_parser():
@@ -41,8 +41,8 @@ def main(argv=None):
     args, code = parse(build_parser(), argv)
     if args is None:
         return code
-    from .cli_report import _read
-    from .report import campaign_summary, detail_status, find_chain
+    from campaign.cli.report import _read
+    from campaign.report.summary import campaign_summary, detail_status, find_chain
 
     kinds, explicit = _kinds(args.only)
     if kinds is None:
@@ -83,7 +83,7 @@ SMALL_HOLE_MM2 = 0.05
 
 
 def _note_small_holes(state, chain_id, min_hole):
-    from .export import chain_outline, small_holes
+    from campaign.report.export import chain_outline, small_holes
 
     outline = chain_outline(state, chain_id)
     dropped = len(small_holes(outline, min_hole)) if min_hole > 0 else 0

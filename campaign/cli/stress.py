@@ -1,7 +1,7 @@
 """``ccm-campaign stress [SCENE] [--count N]``: analyse many random designs.
 
 Draws designs from the mutation distribution around the initial design and from
-uniform random designs of the scene's design space (``campaign/random_designs.py``),
+uniform random designs of the scene's design space (``campaign/studies/random_designs.py``),
 analyses each with a deadline, and prints the status histogram, the time
 distribution and the slowest cases. Exit code 0 when every result is sound (no
 exception, NaN, incomplete converged path or hang), 1 otherwise, 2 on bad input.
@@ -17,11 +17,10 @@ import sys
 
 from solver import InputError, Scene
 
-from .cli_args import parse
-from .random_designs import KINDS
+from campaign.cli.args import PROJECT_ROOT, parse
+from campaign.studies.random_designs import KINDS
 
-DEFAULT_SCENE = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
-                             "configs", "scenes", "paper2016.yaml")
+DEFAULT_SCENE = os.path.join(PROJECT_ROOT, "configs", "scenes", "paper2016.yaml")
 
 
 def build_parser():
@@ -33,7 +32,7 @@ def build_parser():
     parser.add_argument("--kinds", default="mutation,uniform,sparse,discs",
                         help=f"comma-separated design families, of {', '.join(KINDS)} (default: all)")
     parser.add_argument("--preset", choices=("draft", "standard", "paper"),
-                        help="replace the scene's fidelity by a preset of campaign/accuracy.py")
+                        help="replace the scene's fidelity by a preset of campaign/studies/accuracy.py")
     parser.add_argument("--slowest", type=int, default=8, help="slowest cases to list (default 8)")
     parser.add_argument("--json", action="store_true", help="print JSON instead of Markdown")
     parser.add_argument("--docs", metavar="FILE", help="also write the summary into FILE (e.g. docs/accuracy.md)")
@@ -54,7 +53,7 @@ def main(argv=None):
         return 2
     from solver import Design, analyze
 
-    from .stress import markdown, report, run_sweep
+    from campaign.studies.stress import markdown, report, run_sweep
 
     analyze(scene, Design(space.initial_design().masks, 1.0))  # compile the kernels outside the timings
 
@@ -69,7 +68,7 @@ def main(argv=None):
     text = markdown(summary)
     print(json.dumps(summary, indent=1) if args.json else text)
     if args.docs:
-        from .accuracy import write_doc_section
+        from campaign.studies.accuracy import write_doc_section
 
         command = f"ccm-campaign stress {_shown(args.scene)} --count {args.count} --seed {args.seed} " \
                   f"--deadline {args.deadline:g}" + (f" --preset {args.preset}" if args.preset else "")
@@ -81,11 +80,11 @@ def main(argv=None):
 
 
 def _checked(args):
-    from .random_designs import scene_space
+    from campaign.studies.random_designs import scene_space
 
     scene = Scene.from_yaml(args.scene)
     if args.preset:
-        from .accuracy import with_preset
+        from campaign.studies.accuracy import with_preset
 
         scene = with_preset(scene, args.preset)
     if not 1 <= args.count <= 1_000_000:
@@ -112,7 +111,7 @@ def _shown(path):
 def _save_cases(directory, summary, space, seed, scene):
     import yaml
 
-    from .random_designs import draw
+    from campaign.studies.random_designs import draw
 
     os.makedirs(directory, exist_ok=True)
     for r in summary["slowest"] + summary["problems"]:

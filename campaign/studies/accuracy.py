@@ -10,7 +10,7 @@ converged reference (:data:`REFERENCE`):
   displacement path and the reference's, at the same load factors (the reference
   interpolated linearly in the load factor), over the reference path's length;
 * **objective error**: |f - f_ref| / |f_ref| of the campaign objective
-  (:func:`campaign.objective.score_result`) against every target of
+  (:func:`campaign.search.objective.score_result`) against every target of
   ``configs/targets``;
 * **ranking**: Kendall tau-b between the objectives of all designs and the
   reference's (per target, then averaged), and **pair agreement**: the share of
@@ -140,7 +140,7 @@ def study_designs(scene, space, seed=2016, parents=(4, 4, 4), mutants_per_parent
     """
     from solver import analyze
 
-    from .random_designs import feasible_samples, mutants
+    from campaign.studies.random_designs import feasible_samples, mutants
 
     def moving(result):
         return result.ok and _length(result.path - result.path[0]) > MIN_PATH_LENGTH
@@ -282,7 +282,7 @@ def path_error(path, factors, ref_path, ref_factors):
 def objectives(run, targets, weights=None):
     """Objective of every design against every target: array (designs, targets); inf
     where the analysis failed (the climber rejects it)."""
-    from .objective import score_result
+    from campaign.search.objective import score_result
 
     out = np.full((len(run.outcomes), len(targets)), np.inf)
     for i, o in enumerate(run.outcomes):
@@ -457,7 +457,7 @@ def robustness_designs(scene, space, draws, seed=7):
     the checks before any FE work (the ones a preset can fail on)."""
     from solver import analyze
 
-    from .random_designs import samples
+    from campaign.studies.random_designs import samples
 
     out = []
     for i in range(draws):

@@ -5,7 +5,7 @@ fidelity settings and prints, for each, the time per analysis and the error agai
 a converged reference: path error, objective error, and agreement of the ranking of
 designs (Kendall tau, parent-mutant pair agreement). ``--figures`` draws the Pareto
 front; ``--docs`` writes the tables and the plot into a Markdown page. See
-``campaign/accuracy.py`` and ``docs/accuracy.md``.
+``campaign/studies/accuracy.py`` and ``docs/accuracy.md``.
 """
 
 from __future__ import annotations
@@ -19,9 +19,9 @@ import time
 
 from solver import InputError, Scene
 
-from .cli_args import parse
+from campaign.cli.args import PROJECT_ROOT, parse
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+ROOT = PROJECT_ROOT
 DEFAULT_SCENE = os.path.join(ROOT, "configs", "scenes", "paper2016.yaml")
 DEFAULT_TARGETS = os.path.join(ROOT, "configs", "targets")
 
@@ -63,7 +63,7 @@ def main(argv=None):
         return 2
     from solver import Design, analyze
 
-    from . import accuracy
+    from campaign.studies import accuracy
 
     if args.from_json:
         report = _saved_report(args.from_json, scene)
@@ -100,8 +100,8 @@ def main(argv=None):
 
 
 def _checked(args):
-    from .random_designs import scene_space
-    from .targets import TargetPath
+    from campaign.studies.random_designs import scene_space
+    from campaign.search.targets import TargetPath
 
     scene = Scene.from_yaml(args.scene)
     paths = sorted(glob.glob(os.path.join(args.targets, "*.yaml")))
@@ -131,7 +131,7 @@ def _checked(args):
 def _saved_report(path, scene):
     from dataclasses import asdict
 
-    from . import accuracy
+    from campaign.studies import accuracy
 
     try:
         with open(path, encoding="utf-8") as fh:

@@ -15,7 +15,7 @@ run again with ``--resume``), 4 stopped by the circuit breaker.
 
 from __future__ import annotations
 
-from .transport import pin_threads
+from campaign.service.transport import pin_threads
 
 # Before numpy/numba load anywhere: one compute thread per rank.
 pin_threads()
@@ -96,8 +96,8 @@ def prepare(args):
     """
     from solver.errors import InputError
 
-    from .config import load_config
-    from .store import HDF5Store, RunLock
+    from campaign.service.config import load_config
+    from campaign.service.store import HDF5Store, RunLock
 
     if args.resume and args.overwrite:
         raise InputError("--resume", "cannot be combined with --overwrite")
@@ -119,8 +119,8 @@ def prepare(args):
 def _prepare_locked(config, store, lock, args):
     from solver.errors import InputError
 
-    from .scheduler import build_drivers
-    from .store import new_state, update_for_resume
+    from campaign.service.scheduler import build_drivers
+    from campaign.service.store import new_state, update_for_resume
 
     store.remove_stale_temporaries()
     resumed = store.exists() and not args.overwrite
@@ -146,7 +146,7 @@ def check_resumable(state, config):
 
     from solver.errors import InputError
 
-    from .config import physics_differences
+    from campaign.service.config import physics_differences
 
     if state.meta.get("physics_sha256") == config.physics_sha256():
         return
@@ -161,8 +161,8 @@ def check_resumable(state, config):
 
 # -- local runs ---------------------------------------------------------------
 def _main_local(args):
-    from .evaluator import build_evaluator
-    from .transport import PoolTransport, SerialTransport
+    from campaign.service.evaluator import build_evaluator
+    from campaign.service.transport import PoolTransport, SerialTransport
 
     prep = _prepare_or_report(args)
     if isinstance(prep, int):
@@ -186,7 +186,7 @@ def _prepare_or_report(args):
     """``prepare(args)``, or the exit code after printing why it failed."""
     from solver.errors import InputError
 
-    from .store import StoreError
+    from campaign.service.store import StoreError
 
     try:
         prep = prepare(args)
@@ -213,7 +213,7 @@ def prefetch(config, transport):
 
 # -- MPI runs ----------------------------------------------------------------
 def _main_mpi(args):
-    from .transport import mpi_comm
+    from campaign.service.transport import mpi_comm
 
     comm = mpi_comm()
     if comm.Get_size() == 1:
@@ -246,8 +246,8 @@ def _warm_up_in_turn(comm, evaluator):
 
 
 def _mpi_worker(comm, config):
-    from .evaluator import build_evaluator
-    from .transport import ignore_stop_signals, mpi_worker
+    from campaign.service.evaluator import build_evaluator
+    from campaign.service.transport import ignore_stop_signals, mpi_worker
 
     ignore_stop_signals()
     try:
@@ -261,8 +261,8 @@ def _mpi_worker(comm, config):
 
 
 def _mpi_master(comm, prep, args):
-    from .evaluator import build_evaluator
-    from .transport import MPITransport
+    from campaign.service.evaluator import build_evaluator
+    from campaign.service.transport import MPITransport
 
     config = prep.config
     par = config.data["parallel"]
@@ -308,9 +308,9 @@ class StopFlag:
 
 def run_master(prep, transport, args):
     """Run the scheduler on ``transport``; checkpoint whatever happens."""
-    from .progress import make_progress
-    from .scheduler import CircuitBreaker, Scheduler
-    from .transport import mpi_abort
+    from campaign.service.progress import make_progress
+    from campaign.service.scheduler import CircuitBreaker, Scheduler
+    from campaign.service.transport import mpi_abort
 
     config, state = prep.config, prep.state
     _note_run(state, transport, prep.resumed)
@@ -367,7 +367,7 @@ def _resume_command(prep, transport, args):
 
 
 def _report_outcome(outcome, scheduler, prep, resume_command):
-    from .scheduler import BROKEN, COMPLETE
+    from campaign.service.scheduler import BROKEN, COMPLETE
 
     store = prep.store.path
     if outcome == COMPLETE:
