@@ -24,6 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from campaign.search.path_error import kink_vertices
 from campaign.service.evaluator import OK
 
 #: Store statuses after which no writer will touch the store again (until a --resume).
@@ -31,9 +32,6 @@ FINAL_STATUSES = ("complete", "interrupted", "circuit_breaker", "aborted")
 
 #: The objective's terms, in the order of :class:`campaign.search.objective.ObjectiveTerms`.
 TERMS = ("shape_a", "shape_b", "length", "orientation", "volume")
-
-#: Smallest turning (rad) at a target vertex that counts as a kink.
-KINK_MIN_TURN = math.radians(1.0)
 
 
 # -- campaign ---------------------------------------------------------------
@@ -286,6 +284,48 @@ def chain_summary(rec, context):
         "failures": sum(v for k, v in counts.items() if k != OK),
         "detail": detail_state,
     }
+
+
+def best_path_error(rec, context):
+    """The designer's path error of a chain's best design (:func:`~campaign.search.path_error.path_error`).
+
+    The target is anchored at the best path's first point (the undeformed port). Contact
+    onsets (the first level each disc, or self-contact, touches) come from the stored
+    detail when it is current; otherwise they are unknown (``contact_onset`` None).
+
+    Returns
+    -------
+    dict or None
+        :meth:`PathError.as_dict` plus ``meets`` (:meth:`PathError.meets`); None without
+        a best path.
+    """
+    from campaign.search.path_error import path_error
+
+    best = rec.best or {}
+    path = np.asarray(best.get("path", np.zeros((0, 2))), dtype=float).reshape(-1, 2)
+    if len(path) == 0 or not np.all(np.isfinite(path)):
+        return None
+    onsets = None
+    if detail_status(rec) == "current":
+        factors = np.asarray(rec.detail["load_factors"], dtype=float)
+        if len(factors) == len(path):
+            onsets = onset_levels(rec.detail)
+    err = path_error(path, context.target(rec.target), onset_levels=onsets)
+    out = err.as_dict()
+    out["meets"] = err.meets()
+    return out
+
+
+def onset_levels(detail):
+    """Levels where a contact starts: each disc's first touch and, when the detail records
+    self-contact (``self_contact_active``, one flag per level), its first touch."""
+    levels = [e["level"] for e in contact_events(detail)]
+    own = detail.get("self_contact_active") if hasattr(detail, "get") else None
+    if own is not None:
+        flags = np.asarray(own, dtype=bool).reshape(len(np.asarray(detail["load_factors"])), -1).any(axis=1)
+        starts = np.flatnonzero(flags & ~np.concatenate([[False], flags[:-1]]))
+        levels += [int(i) for i in starts]
+    return sorted(set(levels))
 
 
 def _history_row(h, step):
@@ -574,17 +614,6 @@ def best_view(state, chain_id, context=None):
         input_direction=np.asarray(scene.input_direction, dtype=float),
         load=float(best["load"]), fixed=_supported(nodes, scene), source=source,
     )
-
-
-def kink_vertices(points, min_turn=KINK_MIN_TURN):
-    """Interior vertices of a polyline where it turns by more than ``min_turn`` (rad)."""
-    p = np.asarray(points, dtype=float).reshape(-1, 2)
-    if len(p) < 3:
-        return np.zeros(0, dtype=int)
-    d = np.diff(p, axis=0)
-    psi = np.arctan2(d[:, 1], d[:, 0])
-    turn = np.abs(np.mod(np.diff(psi) + math.pi, 2 * math.pi) - math.pi)
-    return np.flatnonzero(turn > min_turn) + 1
 
 
 def _node_at(nodes, point, tol=1e-9):

@@ -1,0 +1,152 @@
+"""The designer's path error against geometry computed by hand."""
+
+import math
+
+import numpy as np
+import pytest
+
+from campaign.search.path_error import BAR, path_error, point_polyline_distance
+
+
+def rot(points, deg):
+    c, s = math.cos(math.radians(deg)), math.sin(math.radians(deg))
+    return np.asarray(points, dtype=float) @ np.array([[c, s], [-s, c]])
+
+
+def test_identical_paths_have_no_error_wherever_the_port_is():
+    target = [[0, 0], [2, 0], [2, 1.5]]
+    e = path_error(np.asarray(target) + [10.0, -3.0], target)
+    assert e.hausdorff == pytest.approx(0, abs=1e-12) and e.mean == pytest.approx(0, abs=1e-12)
+    assert e.pointwise_mean == pytest.approx(0, abs=1e-12)
+    assert e.length_ratio == pytest.approx(1) and e.direction_error == pytest.approx(0, abs=1e-9)
+    (k,) = e.kinks
+    assert k.target_turn == pytest.approx(90) and k.traced_turn == pytest.approx(90)
+    assert k.target_fraction == pytest.approx(2 / 3.5) and k.contact_onset is None
+    assert e.meets()["all"]
+
+
+def test_half_length_straight_path():
+    # Traced: 0..L/2 along x; target 0..L. Directed distances: traced->target 0,
+    # target->traced max(0, s - L/2): Hausdorff L/2, directed mean L/8, mean (0 + L/8)/2 = L/16.
+    # Corresponding points: |s L/2 - s L| = s L/2, mean L/4.
+    L = 4.0
+    e = path_error([[0, 0], [L / 2, 0]], [[0, 0], [L, 0]])
+    assert e.hausdorff == pytest.approx(L / 2) and e.hausdorff_rel == pytest.approx(0.5)
+    assert e.mean == pytest.approx(L / 16, rel=1e-4)
+    assert e.pointwise_mean == pytest.approx(L / 4, rel=1e-9)
+    assert e.length_ratio == pytest.approx(0.5) and e.direction_error == pytest.approx(0, abs=1e-9)
+    assert not e.meets()["length"] and not e.meets()["hausdorff"]
+
+
+def test_parallel_offset_line():
+    e = path_error([[0, 0.3], [5, 0.3]], [[0, 0], [5, 0]])  # anchored at (0, 0.3): no offset left
+    assert e.hausdorff == pytest.approx(0, abs=1e-12)
+    # The anchor is the traced start; an offset *after* the start is an error.
+    e = path_error([[0, 0], [0, 0.5], [5, 0.5]], [[0, 0], [5, 0]])
+    assert e.hausdorff == pytest.approx(0.5)  # every far traced point is 0.5 above the target
+
+
+def test_rotated_copy_of_a_straight_line():
+    # A segment of length L rotated by a about its start: the far end is L sin a from the
+    # other segment (a <= 90 deg), so Hausdorff = L sin a; corresponding points are s*2L sin(a/2)
+    # apart, mean L sin(a/2); the directed mean distance is the mean of s L sin a, L sin(a)/2.
+    L, a = 3.0, 40.0
+    e = path_error(rot([[0, 0], [L, 0]], a), [[0, 0], [L, 0]])
+    assert e.hausdorff == pytest.approx(L * math.sin(math.radians(a)))
+    assert e.pointwise_mean == pytest.approx(L * math.sin(math.radians(a / 2)))
+    assert e.mean == pytest.approx(L * math.sin(math.radians(a)) / 2, rel=1e-4)
+    assert e.direction_error == pytest.approx(a)
+    e = path_error(rot([[0, 0], [L, 0]], -a), [[0, 0], [L, 0]])
+    assert e.direction_error == pytest.approx(-a)
+
+
+def test_rotated_l_path_keeps_its_turn_and_is_off_by_its_rotation():
+    target = np.array([[0, 0], [3, 0], [3, 2]])
+    e = path_error(rot(target, 90), target)
+    assert e.direction_error == pytest.approx(90)
+    (k,) = e.kinks
+    assert k.traced_turn == pytest.approx(90) and k.turn_error == pytest.approx(0, abs=1e-9)
+    # Rotated end (-2, 3): to the target, nearest is its first leg start region: distance to
+    # segment (0,0)-(3,0) is hypot(2, 3); to the leg x = 3 it is hypot(5, 1); Hausdorff is the
+    # larger of the directed maxima, which by symmetry of the rotation is hypot(2, 3).
+    assert e.hausdorff == pytest.approx(math.hypot(2, 3))
+
+
+def test_straight_path_misses_the_kink_of_an_l_target():
+    # Target (0,0)-(a,0)-(a,b); traced straight (0,0)-(a+b,0). Farthest points: target's end
+    # (a,b) is b from the x axis; traced end (a+b,0) is b from the leg x = a. Hausdorff b.
+    a, b = 3.0, 1.0
+    e = path_error([[0, 0], [a + b, 0]], [[0, 0], [a, 0], [a, b]])
+    assert e.hausdorff == pytest.approx(b)
+    assert e.length_ratio == pytest.approx(1) and e.direction_error == pytest.approx(0, abs=1e-9)
+    (k,) = e.kinks
+    assert k.target_turn == pytest.approx(90) and k.traced_turn == pytest.approx(0, abs=1e-9)
+    assert k.traced_fraction == pytest.approx(a / (a + b)) and k.distance == pytest.approx(0)
+    m = e.meets()
+    assert m["hausdorff"] == (b / (a + b) <= BAR["hausdorff_rel"])  # 0.25: close, but smooth
+    assert m["direction"] and m["length"] and not m["kink_turn"] and not m["all"]
+
+
+def test_turn_is_measured_over_the_windows_not_one_vertex():
+    # The traced path turns by 45 deg through a rounded corner of three small steps; the
+    # chord over the windows sees the whole 45 deg.
+    pts = [[0, 0], [2, 0]]
+    ang = 0.0
+    for _ in range(3):
+        ang += 15
+        pts.append([pts[-1][0] + 0.05 * math.cos(math.radians(ang)), pts[-1][1] + 0.05 * math.sin(math.radians(ang))])
+    end = np.array(pts[-1]) + 2 * np.array([math.cos(math.radians(45)), math.sin(math.radians(45))])
+    pts.append(end.tolist())
+    target = [[0, 0], [2, 0], (np.array([2, 0]) + 2 * np.array([math.cos(math.radians(45)),
+                                                                  math.sin(math.radians(45))])).tolist()]
+    (k,) = path_error(pts, target).kinks
+    assert k.traced_turn == pytest.approx(45, abs=3.0)  # the chord after the corner starts 0.15 mm early
+
+
+def test_contact_onset_coincides_only_near_the_kink():
+    target = [[0, 0], [2, 0], [2, 2]]
+    traced = np.array([[0, 0], [0.5, 0], [1, 0], [1.5, 0], [2, 0], [2, 0.5], [2, 1], [2, 1.5], [2, 2]])
+    (k,) = path_error(traced, target, onset_levels=[4]).kinks  # level 4 is the corner
+    assert k.contact_onset is True and k.onset_offset == pytest.approx(0, abs=1e-12)
+    (k,) = path_error(traced, target, onset_levels=[1]).kinks  # a quarter of the length early
+    assert k.contact_onset is False and k.onset_offset == pytest.approx(-0.375)
+    (k,) = path_error(traced, target, onset_levels=[]).kinks
+    assert k.contact_onset is False
+    assert path_error(traced, target, onset_levels=[4]).meets()["kink_at_contact"]
+
+
+def test_two_kink_target_turns_each_kink():
+    target = [[0, 0], [1.5, 0], [1.5 + 1.5 / math.sqrt(2), 1.5 / math.sqrt(2)],
+              [1.5 + 1.5 / math.sqrt(2) + 2, 1.5 / math.sqrt(2)]]
+    e = path_error(target, target)
+    assert [round(k.target_turn) for k in e.kinks] == [45, -45]
+    assert all(abs(k.turn_error) < 1e-9 for k in e.kinks)
+
+
+def test_port_that_does_not_move():
+    # Hausdorff = farthest target point from the port; direction 180 (worst); no turns.
+    e = path_error([[5, 5], [5, 5]], [[0, 0], [3, 0], [3, 4]])
+    assert e.degenerate and e.hausdorff == pytest.approx(5.0) and e.length_ratio == 0
+    assert e.direction_error == 180 and math.isnan(e.kinks[0].traced_turn)
+    assert not e.meets()["all"]
+
+
+def test_short_straight_path_does_not_turn_and_misses_the_kink_by_its_distance():
+    e = path_error([[0, 0], [1, 0]], [[0, 0], [3, 0], [3, 1]])
+    (k,) = e.kinks
+    assert k.traced_turn == pytest.approx(0, abs=1e-9) and k.turn_error == pytest.approx(-90)
+    assert k.distance == pytest.approx(2.0) and not e.meets()["kink_turn"]
+
+
+def test_bad_input_is_a_value_error():
+    with pytest.raises(ValueError):
+        path_error([[0, 0], [math.nan, 1]], [[0, 0], [1, 0]])
+    with pytest.raises(ValueError):
+        path_error([[0, 0], [1, 0]], [[0, 0], [0, 0]])
+    with pytest.raises(ValueError):
+        path_error(np.zeros((0, 2)), [[0, 0], [1, 0]])
+
+
+def test_point_polyline_distance_against_hand_values():
+    d = point_polyline_distance(np.array([[1, 1], [-1, 0], [3, 0], [2, -2]]), np.array([[0, 0], [2, 0], [2, 2]]))
+    assert d == pytest.approx([1, 1, 1, 2])
