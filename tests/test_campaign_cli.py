@@ -183,5 +183,24 @@ def test_circuit_breaker_exit_code(tmp_path):
     cfg, out = write_config(tmp_path, steps=500, synthetic={"fault": "raise", "fault_fraction": 1.0})
     run = ccm(cfg)
     assert run.returncode == 4
-    assert "circuit breaker: 50 of the last 50 evaluations failed" in run.stderr
-    assert HDF5Store(out).read().status == "circuit_breaker"
+    assert "circuit breaker: 4 of 4 chains stopped" in run.stderr and "last 50 consumed steps" in run.stderr
+    state = HDF5Store(out).read()
+    assert state.status == "circuit_breaker" and [c.steps for c in state.chains] == [50] * 4
+
+
+def breaker_config(tmp_path, name="cb"):
+    """Faults near the breaker's threshold: some chains trip, some do not."""
+    return write_config(tmp_path, name=name, steps=40, cost=0.001, synthetic={"fault": "raise", "fault_fraction": 0.5},
+                        circuit_breaker={"window": 8, "max_failure_fraction": 0.7})
+
+
+def test_circuit_breaker_verdict_is_the_same_serial_and_on_a_process_pool(tmp_path, capsys):
+    cfg, out = breaker_config(tmp_path)
+    assert cli_run.main([cfg, "--serial"]) == 4
+    pool = str(tmp_path / "pool.h5")
+    assert cli_run.main([cfg, "--processes", "3", "--output", pool]) == 4
+    assert digest_of(out, capsys) == digest_of(pool, capsys)
+    steps = [c.steps for c in HDF5Store(out).read().chains]
+    assert min(steps) < 40 == max(steps)  # some chains tripped, others ran to their budget
+    assert cli_run.main([cfg, "--resume"]) == 4  # the verdict is in the store: resume gives it again
+    assert digest_of(out, capsys) == digest_of(pool, capsys)

@@ -14,7 +14,7 @@ from campaign.cli import run as cli_run
 from campaign.service.store import HDF5Store
 from helpers import ROOT
 from helpers import steps_in, wait_for
-from test_campaign_cli import digest_of, write_config
+from test_campaign_cli import breaker_config, digest_of, write_config
 
 pytestmark = pytest.mark.mpi
 
@@ -61,6 +61,18 @@ def test_serial_n2_and_n3_give_the_same_digest(tmp_path, capsys):
         last = HDF5Store(store).read().meta["runs"][-1]
         assert last["transport"] == "mpi" and last["mpi_size"] == n
         assert last["master_evaluates"] is (n == 2)
+    assert len(set(digests.values())) == 1, digests
+
+
+def test_circuit_breaker_verdict_is_the_same_for_any_rank_count(tmp_path, capsys):
+    cfg, out = breaker_config(tmp_path)
+    assert cli_run.main([cfg, "--serial"]) == 4
+    digests = {"serial": digest_of(out, capsys)}
+    for n in (2, 3):
+        store = str(tmp_path / f"n{n}.h5")
+        run = mpirun(n, cfg, "--output", store)
+        assert run.returncode == 4, run.stderr
+        digests[f"-n {n}"] = digest_of(store, capsys)
     assert len(set(digests.values())) == 1, digests
 
 

@@ -73,11 +73,11 @@ class ShuffledTransport:
         return {"transport": self.kind, "workers": len(self.workers)}
 
 
-def run_campaign(config, transport, store=None, state=None, stop=None, breaker=None):
+def run_campaign(config, transport, store=None, state=None, stop=None):
     state = new_state(config) if state is None else state
     store = MemoryStore() if store is None else store
     sched = Scheduler(build_drivers(config, state), transport, state, store,
-                      config.data["parallel"]["speculation"], breaker)
+                      config.data["parallel"]["speculation"])
     outcome = sched.run(stop or (lambda: None))
     return outcome, store, sched
 
@@ -156,20 +156,64 @@ def test_evaluate_never_raises():
 
 
 def test_circuit_breaker_stops_an_all_failing_campaign(tmp_path):
-    config = campaign(tmp_path, synthetic={"fault": "raise", "fault_fraction": 1.0}, stopping={"steps": 1000})
+    config = campaign(tmp_path, synthetic={"fault": "raise", "fault_fraction": 1.0}, stopping={"steps": 1000},
+                      circuit_breaker={"window": 20, "max_failure_fraction": 0.95})
     ev = SyntheticEvaluator.from_config(config.data["synthetic"])
-    outcome, store, sched = run_campaign(config, SerialTransport(ev, None), breaker=CircuitBreaker(20, 0.95))
+    outcome, store, sched = run_campaign(config, SerialTransport(ev, None))
     assert outcome == BROKEN
-    assert "20 of the last 20 evaluations failed" in sched.message and "error: 20" in sched.message
+    assert "4 of 4 chains stopped" in sched.message and "error: 80" in sched.message
     state = store.read()
-    assert state.status == BROKEN and len(state.evaluations) == 20
+    assert state.status == BROKEN and len(state.evaluations) == 4 * 20  # each chain stops after its window
+    assert all(rec.done and rec.steps == 20 and rec.stop_reason.startswith("circuit breaker") for rec in state.chains)
+
+
+class StatusHistory:
+    """Just what the breaker reads of a chain."""
+
+    def __init__(self, statuses):
+        self.statuses = statuses
+
+    def recent_statuses(self, n):
+        return self.statuses[-n:]
 
 
 def test_circuit_breaker_tolerates_ordinary_failure_rates():
     breaker = CircuitBreaker(10, 0.9)
     statuses = (["converged"] + ["error"] * 4) * 10  # 8 of any 10 fail
-    assert not any(breaker.add(s) for s in statuses)
-    assert any(breaker.add("infeasible") for _ in range(10))
+    assert not any(breaker.done(StatusHistory(statuses[:i])) for i in range(len(statuses) + 1))
+    assert not breaker.done(StatusHistory(["infeasible"] * 9))  # fewer steps than the window
+    assert breaker.done(StatusHistory(statuses + ["infeasible"] * 9))  # 9 of the last 10
+
+
+@pytest.mark.parametrize("fault_fraction, tripped", [(0.2, "none"), (0.5, "some"), (0.85, "all")])
+def test_circuit_breaker_verdict_is_the_same_for_any_workers_arrival_order_and_resume(tmp_path, fault_fraction,
+                                                                                      tripped):
+    """Fault fractions around the threshold (0.7 of a window of 8): chains trip at steps that
+    must not depend on how many workers ran, in which order outcomes arrived, or on a resume."""
+    config = campaign(tmp_path, synthetic={"fault": "raise", "fault_fraction": fault_fraction},
+                      circuit_breaker={"window": 8, "max_failure_fraction": 0.7}, stopping={"steps": 40})
+    ev = SyntheticEvaluator.from_config(config.data["synthetic"])
+    outcome, serial, _ = run_campaign(config, SerialTransport(ev, None))
+    reference = digest(serial.read())
+    verdict = [(rec.steps, rec.stop_reason) for rec in serial.read().chains]
+    broken = [reason.startswith("circuit breaker") for _, reason in verdict]
+    assert {"none": not any(broken), "some": any(broken) and not all(broken), "all": all(broken)}[tripped]
+    assert outcome == (BROKEN if any(broken) else COMPLETE)
+    for n, seed in ((2, 1), (3, 2), (7, 3), (16, 4)):
+        got, store, _ = run_campaign(config, ShuffledTransport(ev, n, seed))
+        assert got == outcome, f"{n} workers"
+        assert [(rec.steps, rec.stop_reason) for rec in store.read().chains] == verdict
+        assert digest(store.read()) == reference, f"{n} workers"
+    polls = {"n": 0}
+
+    def stop_soon():
+        polls["n"] += 1
+        return "test stop" if polls["n"] > 12 else None
+
+    store = MemoryStore()
+    assert run_campaign(config, ShuffledTransport(ev, 5, seed=6), store=store, stop=stop_soon)[0] == INTERRUPTED
+    resumed, store, _ = run_campaign(config, ShuffledTransport(ev, 3, seed=7), store=store, state=store.read())
+    assert resumed == outcome and digest(store.read()) == reference
 
 
 def test_interrupt_then_resume_gives_the_uninterrupted_digest(tmp_path):

@@ -309,18 +309,16 @@ class StopFlag:
 def run_master(prep, transport, args):
     """Run the scheduler on ``transport``; checkpoint whatever happens."""
     from campaign.service.progress import make_progress
-    from campaign.service.scheduler import CircuitBreaker, Scheduler
+    from campaign.service.scheduler import Scheduler
     from campaign.service.transport import mpi_abort
 
     config, state = prep.config, prep.state
     _note_run(state, transport, prep.resumed)
-    cb = config.data["circuit_breaker"]
-    breaker = CircuitBreaker(cb["window"], cb["max_failure_fraction"]) if cb["enabled"] else None
     prog = config.data["progress"]
     progress = make_progress(args.progress or prog["mode"], prog["log_interval_s"],
                              config.data["evaluation"]["deadline_s"])
     scheduler = Scheduler(prep.drivers, transport, state, prep.store, config.data["parallel"]["speculation"],
-                          breaker, config.data["store"]["checkpoint_interval_s"], progress,
+                          config.data["store"]["checkpoint_interval_s"], progress,
                           elapsed_before=float(state.meta.get("elapsed_s", 0.0)))
     stop = StopFlag()
     stop.install()

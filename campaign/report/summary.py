@@ -94,7 +94,7 @@ def run_state(status, writer):
                                "the store holds its last periodic checkpoint")
     notes = {
         "interrupted": "not finished: stopped before every chain reached its budget",
-        "circuit_breaker": "stopped by the circuit breaker: almost every evaluation failed",
+        "circuit_breaker": "stopped by the circuit breaker: almost every step of a chain failed",
         "aborted": "stopped by an internal error",
         "new": "no checkpoint with results yet",
     }

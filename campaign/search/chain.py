@@ -241,6 +241,10 @@ class HillClimberChain:
             "epoch": np.array(h["epoch"], dtype=np.int64),
         }
 
+    def recent_statuses(self, n):
+        """Statuses of the last ``n`` consumed steps (fewer early on), oldest first."""
+        return self._history["status"][-n:] if n > 0 else []
+
     def rng(self, step):
         """Generator of the mutation at ``step``: a pure function of (seed, chain, step)."""
         seq = np.random.SeedSequence(self.campaign_seed, spawn_key=(self.chain_id, int(step)))

@@ -14,8 +14,8 @@ that is checkpointed to the store. Its loop:
 
 Budgets are per chain (each chain's stopping rule); nothing here counts
 evaluations globally, so which chain gets how many steps never depends on
-timing. A circuit breaker stops a campaign in which almost every evaluation
-fails.
+timing. A circuit breaker (a stopping rule on each chain's consumed steps)
+stops chains in which almost every evaluation fails.
 """
 
 from __future__ import annotations
@@ -26,42 +26,74 @@ from collections import deque
 
 import numpy as np
 
+from campaign.search.stopping import StoppingRule
 from campaign.service.evaluator import OK, Task
 from campaign.service.store import fill_value, plain_scalar
 
 #: Outcomes of :meth:`Scheduler.run`.
 COMPLETE, INTERRUPTED, BROKEN = "complete", "interrupted", "circuit_breaker"
 
+#: Start of the stop reason of a chain the circuit breaker stopped.
+BREAKER_REASON = "circuit breaker"
 
-class CircuitBreaker:
-    """Trips when at least ``max_failure_fraction`` of the last ``window`` evaluations failed.
+
+class CircuitBreaker(StoppingRule):
+    """Stops a chain once at least ``max_failure_fraction`` of its last ``window`` consumed steps failed.
+
+    A stopping rule, so it judges what the chain consumed, in step order, and
+    nothing else: speculative outcomes that were discarded never count, and the
+    window is read from the chain's history, which the store keeps. Its verdict
+    (at which step, if any, a chain trips) is therefore the same for every
+    number of workers, every arrival order, and across interrupt and resume.
+    A tripped chain stops; the campaign ends with status ``circuit_breaker``
+    once every chain is done, if any chain tripped.
 
     Parameters
     ----------
     window : int
+        >= 1.
     max_failure_fraction : float
-        In (0, 1].
+        In (0, 1]. A failure is any status but ``converged``.
     """
 
+    step_limit = None
+
     def __init__(self, window=50, max_failure_fraction=0.95):
-        self.window, self.max_failure_fraction = window, max_failure_fraction
-        self.recent = deque(maxlen=window)
-        self.statuses = {}
+        self.window, self.max_failure_fraction = int(window), float(max_failure_fraction)
+        self.reason = (f"{BREAKER_REASON}: at least {self.max_failure_fraction:.0%} of the last {self.window} "
+                       "consumed steps failed")
 
-    def add(self, status):
-        """Record one outcome; True if the breaker trips now."""
-        self.recent.append(status != OK)
-        if status != OK:
-            self.statuses[status] = self.statuses.get(status, 0) + 1
-        return len(self.recent) == self.window and sum(self.recent) >= self.max_failure_fraction * self.window
+    def failures(self, chain):
+        """Failed steps among the chain's last ``window`` consumed ones (None while fewer were consumed)."""
+        recent = chain.recent_statuses(self.window)
+        return None if len(recent) < self.window else sum(s != OK for s in recent)
 
-    def message(self):
-        """Why it tripped, with the commonest failure statuses."""
-        top = ", ".join(f"{k}: {v}" for k, v in sorted(self.statuses.items(), key=lambda kv: -kv[1])[:3])
-        return (
-            f"circuit breaker: {sum(self.recent)} of the last {self.window} evaluations failed ({top}); "
-            "the scene, target or solver settings are probably broken"
-        )
+    def done(self, chain):
+        failed = self.failures(chain)
+        return failed is not None and failed >= self.max_failure_fraction * self.window
+
+    def __repr__(self):
+        return f"CircuitBreaker({self.window}, {self.max_failure_fraction})"
+
+
+def tripped(drivers):
+    """Drivers whose chain the circuit breaker stopped."""
+    return [d for d in drivers if (d.chain.stop_reason or "").startswith(BREAKER_REASON)]
+
+
+def breaker_message(drivers):
+    """Why the campaign stopped: the tripped chains and their commonest failure statuses."""
+    broken = tripped(drivers)
+    counts = {}
+    for d in broken:
+        for status, n in d.chain.counts.items():
+            if status != OK:
+                counts[status] = counts.get(status, 0) + n
+    top = ", ".join(f"{k}: {v}" for k, v in sorted(counts.items(), key=lambda kv: (-kv[1], kv[0]))[:3])
+    ids = ", ".join(str(d.chain_id) for d in broken)
+    return (f"{BREAKER_REASON}: {len(broken)} of {len(drivers)} chains stopped ({ids}): "
+            f"{broken[0].chain.stop_reason[len(BREAKER_REASON) + 2:]} ({top}); "
+            "the scene, target or solver settings are probably broken")
 
 
 class ChainDriver:
@@ -227,7 +259,6 @@ class Scheduler:
     speculation : "auto" or int
         Most candidates of one chain in flight at once. ``auto``: the number
         of worker slots divided by the number of unfinished chains, rounded up.
-    breaker : CircuitBreaker, optional
     checkpoint_interval_s : float
         Seconds between checkpoints (stretched to 20 store writes' time when
         writes get slow, so a big store does not eat the run).
@@ -237,11 +268,11 @@ class Scheduler:
         Campaign seconds spent in earlier runs (for the history's wall time).
     """
 
-    def __init__(self, drivers, transport, state, store, speculation="auto", breaker=None,
+    def __init__(self, drivers, transport, state, store, speculation="auto",
                  checkpoint_interval_s=30.0, progress=None, elapsed_before=0.0):
         self.drivers = {d.chain_id: d for d in drivers}
         self.transport, self.state, self.store = transport, state, store
-        self.speculation, self.breaker, self.progress = speculation, breaker, progress
+        self.speculation, self.progress = speculation, progress
         self.checkpoint_interval_s = checkpoint_interval_s
         self.load = dict.fromkeys(transport.workers, 0)
         self.inflight = {}  # eval_id -> (driver, task, worker, t_submit wall, t_submit monotonic)
@@ -255,7 +286,7 @@ class Scheduler:
 
     # -- the loop ---------------------------------------------------------
     def run(self, stop_requested=lambda: None):
-        """Run until every chain is done, a stop is requested, or the breaker trips.
+        """Run until every chain is done or a stop is requested.
 
         Parameters
         ----------
@@ -265,8 +296,9 @@ class Scheduler:
         Returns
         -------
         str
-            :data:`COMPLETE`, :data:`INTERRUPTED` or :data:`BROKEN`; the store
-            holds a checkpoint of the final state in every case.
+            :data:`COMPLETE`, :data:`INTERRUPTED` or :data:`BROKEN` (every chain
+            done, some stopped by the circuit breaker); the store holds a
+            checkpoint of the final state in every case.
         """
         next_checkpoint = time.monotonic() + self.checkpoint_interval_s
         next_view = 0.0
@@ -278,11 +310,12 @@ class Scheduler:
                 break
             self._fill()
             if self._finished():
-                outcome = COMPLETE
+                outcome = BROKEN if tripped(self.drivers.values()) else COMPLETE
+                if outcome == BROKEN:
+                    self.message = breaker_message(list(self.drivers.values()))
                 break
             for worker, ev in self.transport.poll(0.05):
-                if self._handle(worker, ev):
-                    outcome = BROKEN
+                self._handle(worker, ev)
             now = time.monotonic()
             if now >= next_checkpoint:
                 self.checkpoint("running")
@@ -350,7 +383,7 @@ class Scheduler:
 
     # -- results ----------------------------------------------------------
     def _handle(self, worker, ev):
-        """Log one result and tell its chain; True if the circuit breaker trips."""
+        """Log one result and tell its chain."""
         eval_id = ev.extra.get("eval_id")
         d, task, _, t_submit, _ = self.inflight.pop(eval_id)
         self.load[worker] -= 1
@@ -362,15 +395,10 @@ class Scheduler:
             detail["step"] = task.step
             detail["status"] = ev.status
             d.record.detail = detail
-            return False
+            return
         d.tell(ev, row, self.state.evaluations, self.elapsed())
         if d.chain.done:
             d.queue.clear()
-        return self.breaker is not None and self.breaker.add(ev.status) and self._trip()
-
-    def _trip(self):
-        self.message = self.breaker.message()
-        return True
 
     def _log(self, ev, task, worker, t_submit):
         log = self.state.evaluations
@@ -453,14 +481,18 @@ def build_drivers(config, state, settings=None):
     from campaign.service.config import chain_settings
 
     s = chain_settings(config) if settings is None else settings
+    cb = config.data["circuit_breaker"]
+    stopping = s.stopping
+    if cb["enabled"]:  # first, so that its reason wins when it fires with another rule
+        stopping = CircuitBreaker(cb["window"], cb["max_failure_fraction"]) | stopping
     drivers = []
     for spec, rec in zip(config.chain_specs(), state.chains):
         space = s.spaces[spec.scene]
         if rec.state is None:
             chain = HillClimberChain(spec.chain_id, config.seed, space, s.mutation, s.initial[spec.scene],
-                                     s.stopping, s.restart)
+                                     stopping, s.restart)
         else:
-            chain = HillClimberChain.from_state_dict(rec.state, space, s.mutation, s.stopping, s.restart)
+            chain = HillClimberChain.from_state_dict(rec.state, space, s.mutation, stopping, s.restart)
         rec.budget = int(s.stopping.step_limit)
         drivers.append(ChainDriver(chain, rec))
     return drivers
