@@ -9,26 +9,96 @@ import pytest
 from solver import Scene
 
 from campaign.studies import accuracy
-from campaign.studies.accuracy import (PRESETS, Run, Setting, choose_presets, kendall_tau, pair_agreement, pareto_front,
-                               path_error, write_doc_section)
+from campaign.studies.accuracy import (PRESETS, Run, Setting, choose_presets, curve_distance, kendall_tau,
+                                       level_error, pair_agreement, pareto_front, write_doc_section)
 from campaign.cli.accuracy import main as accuracy_main
 
 from helpers import config_path
 
 
-def test_path_error_is_relative_and_interpolates_the_reference():
+def test_level_error_is_relative_and_interpolates_the_reference():
     factors = np.linspace(0.0, 1.0, 5)
     ref_factors = np.linspace(0.0, 1.0, 9)
     ref = np.column_stack([ref_factors, ref_factors**2]) + [3.0, 4.0]  # a parabola, offset
     same = np.column_stack([factors, factors**2]) - [1.0, 1.0]  # same shape, another start
-    err = path_error(same, factors, ref, ref_factors)
+    err = level_error(same, factors, ref, ref_factors)
     # Linear interpolation of the reference between its points is the only difference.
     assert err < 0.25 * (1.0 / 8) ** 2
     moved = same + np.outer(factors, [0.0, 0.1])
     length = np.sum(np.linalg.norm(np.diff(ref, axis=0), axis=1))
-    assert path_error(moved, factors, ref, ref_factors) == pytest.approx(0.1 / length, rel=0.02)
-    assert path_error(10 * moved, factors, 10 * ref, ref_factors) == pytest.approx(
-        path_error(moved, factors, ref, ref_factors))
+    assert level_error(moved, factors, ref, ref_factors) == pytest.approx(0.1 / length, rel=0.02)
+    assert level_error(10 * moved, factors, 10 * ref, ref_factors) == pytest.approx(
+        level_error(moved, factors, ref, ref_factors))
+
+
+def _arc(count, radius=7.0):
+    """Points of a quarter circle of ``radius`` (mm) at ``count`` equal angles, and the angles' load factors."""
+    t = np.linspace(0.0, 1.0, count)
+    angle = 0.5 * np.pi * t
+    return radius * np.column_stack([np.sin(angle), 1.0 - np.cos(angle)]), t
+
+
+def test_curve_distance_sees_a_turn_between_levels_that_the_level_error_misses():
+    radius = 7.0
+    fine, fine_t = _arc(41, radius)
+    coarse, coarse_t = _arc(6, radius)  # the same curve, at 5 of the fine levels
+    assert level_error(coarse, coarse_t, fine, fine_t) < 1e-12
+    # The fine polyline's vertex halfway along a coarse chord lies R (1 - cos(pi/20)) off the chord.
+    length = 40 * 2.0 * radius * np.sin(np.pi / 160)
+    hausdorff, mean = curve_distance(coarse, fine)
+    assert hausdorff == pytest.approx(radius * (1.0 - np.cos(np.pi / 20)) / length, rel=1e-9)
+    assert 0.0 < mean < hausdorff
+    assert max(curve_distance(fine + [3.0, -2.0], fine)) < 1e-12  # only the displacement path counts
+    assert curve_distance(fine[::-1] - fine[-1] + fine[0], fine)[0] > 0.5  # the same curve backwards is another
+
+
+def _bent_strip(load_steps):
+    """The clamped strip under a dead tip load at 135 deg of PL^2/EI = 10: the tip path turns by far
+    more between 5 nominal levels than between 40."""
+    from solver import Design, analyze
+
+    from helpers import cantilever_scene
+
+    phi = np.radians(135.0)
+    scene, length, height = cantilever_scene(20, 2, load_steps=load_steps,
+                                             input_direction=(np.cos(phi), np.sin(phi)))
+    ei = scene.E / (1.0 - scene.nu**2) * scene.thickness * height**3 / 12.0
+    result = analyze(scene, Design(np.zeros((0, 5)), 10.0 * ei / length**2))
+    assert result.ok
+    return result
+
+
+def _outcome(result):
+    return {"status": result.status.value, "path": result.path, "load_factors": result.load_factors,
+            "volume_fraction": 0.3, "seconds": 0.0, "newton_iterations": 0, "touched": False}
+
+
+def test_the_study_sees_the_turn_a_5_step_polyline_misses():
+    from campaign.search.targets import TargetPath
+
+    coarse, fine = _bent_strip(5), _bent_strip(40)
+    assert list(coarse.load_factors) == pytest.approx(np.arange(6) / 5)
+    # At the 5 levels both analyses agree (to the Newton tolerance): the old metric sees nothing.
+    assert level_error(coarse.path, coarse.load_factors, fine.path, fine.load_factors) < 1e-5
+    # Between them the fine path bends away from the coarse chords (distance to the chord of
+    # each fine point's own coarse increment, written out here).
+    u, v = coarse.path - coarse.path[0], fine.path - fine.path[0]
+    off = []
+    for lam, p in zip(fine.load_factors, v):
+        k = min(int(lam * 5), 4)
+        a, b = u[k], u[k + 1]
+        t = np.clip(np.dot(p - a, b - a) / np.dot(b - a, b - a), 0.0, 1.0)
+        off.append(np.linalg.norm(a + t * (b - a) - p))
+    length = np.sum(np.linalg.norm(np.diff(v, axis=0), axis=1))
+    assert max(off) / length > 0.01
+    targets = [TargetPath.from_yaml(config_path("targets", name)) for name in
+               ("kink1_mid_45.yaml", "kink1_early_shallow.yaml", "kink2_hook.yaml")]
+    reference = Run(Setting("reference", "40 steps"), [_outcome(fine)])
+    row = accuracy.summarise(Run(Setting("load_steps", "n5"), [_outcome(coarse)]), reference, targets, [])
+    assert row["level_error_max"] < 1e-5
+    assert row["path_error_max"] >= max(off) / length * (1.0 - 1e-9)
+    assert row["shape_error_max"] > 0.05  # the shape terms, the heart of the objective, move
+    assert row["designer_error_max"] > 0.0
 
 
 def test_ranking_metrics():
@@ -113,7 +183,7 @@ def test_summarise_counts_failures_and_is_exact_against_itself(small_scene):
     target = TargetPath.from_yaml(config_path("targets", "kink1_mid_45.yaml"))
     reference = Run(Setting("reference", "reference"), [outcome, outcome])
     row = accuracy.summarise(reference, reference, [target], [(0, 1)])
-    assert row["failures"] == 0 and row["path_error_max"] == 0.0 and row["objective_error_median"] == 0.0
+    assert row["failures"] == 0 and row["path_error_max"] < 1e-12 and row["objective_error_median"] == 0.0
     bad = accuracy.summarise(Run(Setting("x", "y"), [outcome, failed]), reference, [target], [(0, 1)])
     assert bad["failures"] == 1
 
@@ -129,7 +199,7 @@ def test_accuracy_command_end_to_end(tmp_path, capsys):
     assert report["robustness"]["designs"] > 0 and set(report["robustness"]["tried"]) == set(PRESETS)
     assert [r["group"] for r in report["rows"]][0] == "reference"
     reference = report["rows"][0]
-    assert reference["path_error_max"] == 0.0 and reference["kendall_tau"] == pytest.approx(1.0)
+    assert reference["path_error_max"] < 1e-12 and reference["kendall_tau"] == pytest.approx(1.0)
     assert (tmp_path / "fig" / "accuracy_pareto.png").stat().st_size > 10_000
     text = docs.read_text()
     assert "### Presets" in text and "![accuracy_pareto](fig/accuracy_pareto.png)" in text

@@ -6,12 +6,19 @@ families, some with active contact, each with one mutant, as a hill climber woul
 compare them) at many settings (:func:`sweep_settings`) and compares each with a
 converged reference (:data:`REFERENCE`):
 
-* **path error** of a design: the largest distance between the output-port
-  displacement path and the reference's, at the same load factors (the reference
-  interpolated linearly in the load factor), over the reference path's length;
+* **path error** of a design: the Hausdorff distance between its traced output
+  path and the reference's, both taken as curves (polylines through every converged
+  level, relative to their first point), over the reference path's length
+  (:func:`curve_distance`); so a turn between two load levels that one polyline
+  cuts short counts. The former metric, the distance at the load factors both share
+  (:func:`level_error`), is kept as *level error*: it cannot see between levels;
 * **objective error**: |f - f_ref| / |f_ref| of the campaign objective
   (:func:`campaign.search.objective.score_result`) against every target of
-  ``configs/targets``;
+  ``configs/targets``, and the same per term (shape a, shape b, length,
+  orientation, and the shape sum a + b the search mostly trades on), since the
+  total is dominated by the length and volume terms;
+* **designer error**: the change of the designer's path error (Hausdorff distance
+  to the target over the target length, :func:`campaign.search.path_error.path_error`);
 * **ranking**: Kendall tau-b between the objectives of all designs and the
   reference's (per target, then averaged), and **pair agreement**: the share of
   (parent, mutant, target) triples in which the better of the two stays the better,
@@ -74,6 +81,12 @@ EXCLUDED_GROUPS = MODEL_GROUPS + ("reference",)
 STUDY_DEADLINE = 600.0
 #: Paths shorter than this (mm) have no meaningful relative error.
 MIN_PATH_LENGTH = 1e-9
+#: Points equally spaced in arc length (besides the vertices) at which
+#: :func:`curve_distance` samples each path.
+CURVE_SAMPLES = 400
+#: Objective terms smaller than this are compared in absolute terms (their relative
+#: error would be round-off over round-off).
+MIN_TERM = 1e-9
 
 
 @dataclass(frozen=True)
@@ -262,9 +275,12 @@ def _length(path):
     return float(np.sum(np.linalg.norm(np.diff(path, axis=0), axis=1)))
 
 
-def path_error(path, factors, ref_path, ref_factors):
+def level_error(path, factors, ref_path, ref_factors):
     """Largest distance between two displacement paths at the same load factors, over
     the reference length (-). Both paths are taken relative to their first point.
+
+    Blind between load levels: two paths that agree at every level of ``factors``
+    but differ in between have no level error (:func:`curve_distance` sees them).
 
     Parameters
     ----------
@@ -279,18 +295,96 @@ def path_error(path, factors, ref_path, ref_factors):
     return float(np.max(np.linalg.norm(u - at, axis=1)) / max(_length(v), MIN_PATH_LENGTH))
 
 
+def curve_distance(path, ref_path, samples=CURVE_SAMPLES):
+    """Hausdorff and mean distance between two traced curves, over the reference length.
+
+    Each path is the polyline through its converged levels, taken relative to its
+    first point (the undeformed port). Each is sampled at its vertices plus
+    ``samples`` points equally spaced in arc length, and the exact distance from
+    every sample to the other polyline is taken; the Hausdorff distance is the
+    largest of both directions, the mean distance the mean of the two directed
+    arc-length means.
+
+    Parameters
+    ----------
+    path, ref_path : ndarray, shape (n+1, 2), (m+1, 2)
+        Output-port positions (mm).
+    samples : int
+
+    Returns
+    -------
+    hausdorff, mean : float
+        Over the reference path's length (-).
+    """
+    from campaign.search.objective import clean_path
+
+    a = clean_path(np.asarray(path, dtype=float).reshape(-1, 2) - path[0])
+    b = clean_path(np.asarray(ref_path, dtype=float).reshape(-1, 2) - ref_path[0])
+    scale = max(_length(b), MIN_PATH_LENGTH)
+    to_b, arc_a = _to_curve(a, b, samples)
+    to_a, arc_b = _to_curve(b, a, samples)
+    hausdorff = max(float(to_b.max()), float(to_a.max()))
+    mean = 0.5 * (_arc_mean(arc_a, to_b) + _arc_mean(arc_b, to_a))
+    return hausdorff / scale, mean / scale
+
+
+def _to_curve(a, b, samples):
+    """Distances from samples of polyline ``a`` to polyline ``b`` and the samples' arc lengths."""
+    from campaign.search.path_error import point_polyline_distance
+
+    if len(a) < 2:
+        return point_polyline_distance(a, b), np.zeros(len(a))
+    seg = np.linalg.norm(np.diff(a, axis=0), axis=1)
+    arc = np.concatenate([[0.0], np.cumsum(seg)])
+    s = np.union1d(arc, np.linspace(0.0, arc[-1], samples))  # vertices and equal spacing, sorted
+    points = np.column_stack([np.interp(s, arc, a[:, 0]), np.interp(s, arc, a[:, 1])])
+    return point_polyline_distance(points, b), s
+
+
+def _arc_mean(arc, values):
+    """Trapezoidal mean of ``values`` over the arc lengths ``arc`` (plain mean if no length)."""
+    if len(arc) < 2 or arc[-1] <= 0.0:
+        return float(np.mean(values))
+    return float(np.sum(0.5 * (values[1:] + values[:-1]) * np.diff(arc)) / arc[-1])
+
+
 def objectives(run, targets, weights=None):
     """Objective of every design against every target: array (designs, targets); inf
     where the analysis failed (the climber rejects it)."""
-    from campaign.search.objective import score_result
+    return scores(run, targets, weights)["total"]
 
-    out = np.full((len(run.outcomes), len(targets)), np.inf)
+
+#: Objective terms whose error the study reports one by one ("shape" is shape_a + shape_b).
+TERMS = ("shape_a", "shape_b", "shape", "length", "orientation")
+
+
+def scores(run, targets, weights=None):
+    """Objective, its terms and the designer's path error of every design and target.
+
+    Returns
+    -------
+    dict of ndarray, shape (designs, targets)
+        ``total`` (inf where the analysis failed), every name of :data:`TERMS` and
+        ``designer`` (Hausdorff distance to the target over the target length),
+        NaN where the analysis failed.
+    """
+    from campaign.search.objective import score_result
+    from campaign.search.path_error import path_error as designer_path_error
+
+    shape = (len(run.outcomes), len(targets))
+    out = {"total": np.full(shape, np.inf), **{k: np.full(shape, np.nan) for k in (*TERMS, "designer")}}
     for i, o in enumerate(run.outcomes):
         record = _Scored(o)
         for j, target in enumerate(targets):
-            status, value, _ = score_result(record, target, weights)
-            if status == "converged":
-                out[i, j] = value
+            status, value, terms = score_result(record, target, weights)
+            if status != "converged":
+                continue
+            out["total"][i, j] = value
+            values = terms.as_dict()
+            values["shape"] = terms.shape_a + terms.shape_b
+            for key in TERMS:
+                out[key][i, j] = values[key]
+            out["designer"][i, j] = designer_path_error(o["path"], target).hausdorff_rel
     return out
 
 
@@ -361,30 +455,31 @@ def summarise(run, reference, targets, pairs, contact_designs=(), weights=None, 
     errors = _path_errors(run, reference)
     failures = Counter(o["status"] for o, r in zip(run.outcomes, reference.outcomes)
                        if r["status"] == "converged" and o["status"] != "converged")
-    f = objectives(run, targets, weights)
-    f_ref = objectives(reference, targets, weights)
+    got, want = scores(run, targets, weights), scores(reference, targets, weights)
+    f, f_ref = got["total"], want["total"]
     both = np.isfinite(f) & np.isfinite(f_ref)
     rel = np.abs(f[both] - f_ref[both]) / np.maximum(np.abs(f_ref[both]), 1e-12)
     taus = [kendall_tau(f[:, j], f_ref[:, j]) for j in range(f.shape[1])]
     agreements = [pair_agreement(f[:, j], f_ref[:, j], pairs) for j in range(f.shape[1])]
     cpu = np.array([o.get("cpu_s", o["seconds"]) for o in run.outcomes])
-    contact_err = errors[list(contact_designs)] if len(contact_designs) else np.array([math.nan])
-    vs_base = _path_errors(run, base) if base is not None else np.array([math.nan])
-    return {
+    contact_err = errors["curve"][list(contact_designs)] if len(contact_designs) else np.array([math.nan])
+    vs_base = _path_errors(run, base)["curve"] if base is not None else np.array([math.nan])
+    row = {
         "group": run.setting.group,
         "label": run.setting.label,
         "changes": run.setting.changes,
         "designs": len(run.outcomes),
-        "compared": int(np.count_nonzero(np.isfinite(errors))),
+        "compared": int(np.count_nonzero(np.isfinite(errors["curve"]))),
         "failures": int(sum(failures.values())),
         "failure_statuses": dict(failures),
         "median_s": float(np.median(cpu)),
         "p90_s": float(np.percentile(cpu, 90)),
         "wall_median_s": float(np.median([o["seconds"] for o in run.outcomes])),
         "newton_iterations": float(np.median([o["newton_iterations"] for o in run.outcomes])),
-        "path_error_median": _stat(np.nanmedian, errors),
-        "path_error_p90": _stat(lambda e: np.nanpercentile(e, 90), errors),
-        "path_error_max": _stat(np.nanmax, errors),
+        "levels": float(np.median([len(o["load_factors"]) for o in run.outcomes])),
+        **_spread("path_error", errors["curve"]),
+        **_spread("path_mean_error", errors["mean"]),
+        **_spread("level_error", errors["level"]),
         "contact_path_error_max": _stat(np.nanmax, contact_err),
         "path_error_vs_base_p90": _stat(lambda e: np.nanpercentile(e, 90), vs_base),
         "objective_error_median": float(np.median(rel)) if len(rel) else None,
@@ -393,15 +488,39 @@ def summarise(run, reference, targets, pairs, contact_designs=(), weights=None, 
         "kendall_tau_min": _stat(np.nanmin, np.array(taus)),
         "pair_agreement": _stat(np.nanmean, np.array(agreements)),
     }
+    for key in TERMS:
+        row.update(_spread(f"{key}_error", term_errors(got[key], want[key])))
+    row.update(_spread("designer_error", np.abs(got["designer"] - want["designer"])))
+    return row
+
+
+def term_errors(values, reference):
+    """|t - t_ref| / |t_ref| of one objective term, per design and target (flattened; NaN
+    where either failed); terms below :data:`MIN_TERM` are compared in absolute terms."""
+    values, reference = np.ravel(values), np.ravel(reference)
+    return np.abs(values - reference) / np.maximum(np.abs(reference), MIN_TERM)
+
+
+def _spread(name, values):
+    """``{name}_median``, ``_p90`` and ``_max`` of ``values`` (NaN ignored; None if none)."""
+    return {f"{name}_median": _stat(np.nanmedian, values),
+            f"{name}_p90": _stat(lambda e: np.nanpercentile(e, 90), values),
+            f"{name}_max": _stat(np.nanmax, values)}
 
 
 def _path_errors(run, reference):
-    """Path error of every design (NaN where either analysis did not converge)."""
-    out = []
+    """Per design: curve (Hausdorff), mean and level error (NaN where either analysis failed)."""
+    out = {"curve": [], "mean": [], "level": []}
     for o, r in zip(run.outcomes, reference.outcomes):
-        ok = o["status"] == "converged" and r["status"] == "converged"
-        out.append(path_error(o["path"], o["load_factors"], r["path"], r["load_factors"]) if ok else math.nan)
-    return np.array(out)
+        if o["status"] == "converged" and r["status"] == "converged":
+            hausdorff, mean = curve_distance(o["path"], r["path"])
+            level = level_error(o["path"], o["load_factors"], r["path"], r["load_factors"])
+        else:
+            hausdorff = mean = level = math.nan
+        out["curve"].append(hausdorff)
+        out["mean"].append(mean)
+        out["level"].append(level)
+    return {k: np.array(v) for k, v in out.items()}
 
 
 def _stat(fn, values):
@@ -583,10 +702,11 @@ def _preset_entry(report, row):
     return {"label": row_key(row), "fidelity": preset_fidelity(report, row), **{k: row[k] for k in _PRESET_KEYS}}
 
 
-_RULE_NAMES = {"path_error_p90": "p90 path error", "objective_error_median": "median objective error",
-               "kendall_tau": "Kendall tau", "pair_agreement": "pair agreement"}
+_RULE_NAMES = {"path_error_p90": "p90 path (curve) error", "objective_error_median": "median objective error",
+               "shape_error_p90": "p90 shape-term error", "kendall_tau": "Kendall tau",
+               "pair_agreement": "pair agreement"}
 _PRESET_KEYS = ("median_s", "p90_s", "path_error_median", "path_error_p90", "objective_error_median",
-                "kendall_tau", "pair_agreement")
+                "shape_error_p90", "shape_error_max", "designer_error_p90", "kendall_tau", "pair_agreement")
 
 
 def _subset(designs, labels, pairs, reference, keep):
@@ -617,53 +737,88 @@ def row_key(row):
     return f"{row['group']}: {row['label']}"
 
 
+def _failures(r):
+    statuses = r.get("failure_statuses")
+    detail = "" if not statuses else " (" + ", ".join(f"{v} {k}" for k, v in statuses.items()) + ")"
+    return str(r["failures"]) + detail
+
+
 _COLUMNS = (
     ("setting", row_key),
     ("median s", lambda r: f"{r['median_s']:.3f}"),
     ("p90 s", lambda r: f"{r['p90_s']:.3f}"),
     ("Newton it", lambda r: f"{r['newton_iterations']:.0f}"),
-    ("fail", lambda r: str(r["failures"]) + ("" if not r.get("failure_statuses") else
-                                             " (" + ", ".join(f"{v} {k}" for k, v in r["failure_statuses"].items())
-                                             + ")")),
+    ("levels", lambda r: "-" if r.get("levels") is None else f"{r['levels']:.0f}"),
+    ("fail", _failures),
     ("n", lambda r: str(r.get("compared", ""))),
     ("path err med", lambda r: _fmt(r["path_error_median"])),
     ("path err p90", lambda r: _fmt(r["path_error_p90"])),
     ("path err max", lambda r: _fmt(r["path_error_max"])),
     ("contact max", lambda r: _fmt(r["contact_path_error_max"])),
     ("vs default p90", lambda r: _fmt(r.get("path_error_vs_base_p90"))),
+    ("level err p90", lambda r: _fmt(r.get("level_error_p90"))),
     ("obj err med", lambda r: _fmt(r["objective_error_median"])),
     ("tau", lambda r: "-" if r["kendall_tau"] is None else f"{r['kendall_tau']:.3f}"),
     ("pairs", lambda r: "-" if r["pair_agreement"] is None else f"{r['pair_agreement']:.3f}"),
 )
 
+#: The per-term table: relative error of each objective term (median / p90 over the
+#: design-target pairs), the shape sum's maximum, and the designer's path error.
+_TERM_COLUMNS = (
+    ("setting", row_key),
+    ("shape a med / p90", lambda r: _pair(r, "shape_a_error")),
+    ("shape b med / p90", lambda r: _pair(r, "shape_b_error")),
+    ("shape a+b med / p90", lambda r: _pair(r, "shape_error")),
+    ("shape a+b max", lambda r: _fmt(r.get("shape_error_max"))),
+    ("length med / p90", lambda r: _pair(r, "length_error")),
+    ("orientation med / p90", lambda r: _pair(r, "orientation_error")),
+    ("designer err med / p90 / max", lambda r: _pair(r, "designer_error") + " / " + _fmt(r.get("designer_error_max"))),
+    ("path mean err p90", lambda r: _fmt(r.get("path_mean_error_p90"))),
+)
 
-def markdown_table(rows, front=()):
+
+def _pair(row, name):
+    return f"{_fmt(row.get(name + '_median'))} / {_fmt(row.get(name + '_p90'))}"
+
+
+def markdown_table(rows, front=(), columns=_COLUMNS):
     """Rows as a Markdown table; rows on the Pareto front are marked with a star."""
-    lines = ["| " + " | ".join(name for name, _ in _COLUMNS) + " |",
-             "|---|" + "---:|" * (len(_COLUMNS) - 1)]
+    lines = ["| " + " | ".join(name for name, _ in columns) + " |",
+             "|---|" + "---:|" * (len(columns) - 1)]
     for r in rows:
-        cells = [fn(r) for _, fn in _COLUMNS]
+        cells = [fn(r) for _, fn in columns]
         if row_key(r) in front:
             cells[0] = f"**{cells[0]}** *"
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 
+def term_table(rows, front=()):
+    """Per-term objective errors and the designer's path error of every row, as Markdown."""
+    return markdown_table(rows, front, _TERM_COLUMNS)
+
+
 def preset_table(report):
     """The chosen presets as a Markdown table."""
-    lines = ["| preset | fidelity | median s | p90 s | path err med | path err p90 | obj err med | tau | pairs |",
-             "|---|---|---:|---:|---:|---:|---:|---:|---:|"]
+    lines = ["| preset | fidelity | median s | p90 s | path err med | path err p90 | shape err p90 | "
+             "shape err max | designer err p90 | obj err med | tau | pairs |",
+             "|---|---|" + "---:|" * 10]
     for name, p in report["presets"].items():
         if p is None:
-            lines.append(f"| `{name}` | no setting meets the rule | | | | | | | |")
+            lines.append(f"| `{name}` | no setting meets the rule |" + " |" * 10)
             continue
-        fid = p["fidelity"]
-        text = (f"{fid['quadrature']} pt{'' if fid['gradient_correction'] else ' plain'}, "
-                f"{fid['load_steps']} steps, tol {fid['residual_tol']:g}")
-        lines.append(f"| `{name}` | {text} | {p['median_s']:.3f} | {p['p90_s']:.3f} | "
+        lines.append(f"| `{name}` | {fidelity_text(p['fidelity'])} | {p['median_s']:.3f} | {p['p90_s']:.3f} | "
                      f"{_fmt(p['path_error_median'])} | {_fmt(p['path_error_p90'])} | "
+                     f"{_fmt(p.get('shape_error_p90'))} | {_fmt(p.get('shape_error_max'))} | "
+                     f"{_fmt(p.get('designer_error_p90'))} | "
                      f"{_fmt(p['objective_error_median'])} | {p['kendall_tau']:.3f} | {p['pair_agreement']:.3f} |")
     return "\n".join(lines)
+
+
+def fidelity_text(fid):
+    """A fidelity section in a few words, e.g. ``12 pt, 5 steps, tol 1e-06``."""
+    return (f"{fid['quadrature']} pt{'' if fid['gradient_correction'] else ' plain'}, "
+            f"{fid['load_steps']} steps, tol {fid['residual_tol']:g}")
 
 
 def _robustness_lines(report):
@@ -711,6 +866,13 @@ def markdown_report(report, figures=(), command=""):
         "beats in both median time and p90 path error).",
         "",
         markdown_table(report["rows"], report["front"]),
+        "",
+        "Objective terms: relative error |t - t_ref| / |t_ref| of each term over the design-target "
+        "pairs (median / p90; the shape sum's maximum too), and the change of the designer's path error "
+        "(Hausdorff distance to the target over the target length, absolute); \"path mean err\" is the "
+        "mean curve distance over the reference length.",
+        "",
+        term_table(report["rows"], report["front"]),
     ]
     if report["mesh"]:
         parts += ["", "### Mesh resolution", "",
