@@ -93,9 +93,13 @@ def _analyze(scene, design, deadline, timings):
     discs = np.vstack([scene.obstacle_array, design.discs])
     contact_history = []
     if scene.effects.contact != "off" and len(discs):
-        from .contact import contact_term
+        from .contact import contact_term, drop_resting_discs
 
-        term, reason = contact_term(scene, continuum, discs, f_ext)
+        contact_discs = discs
+        if scene.contact.rest_overlap == "drop":
+            contact_discs, dropped = drop_resting_discs(scene, continuum, discs)
+            base["dropped_discs"] = dropped
+        term, reason = contact_term(scene, continuum, contact_discs, f_ext)
         if reason:
             return Result(Status.INFEASIBLE, reason, discs=discs, **base)
         system.contact = term

@@ -117,6 +117,34 @@ def inside_material(nodes, edges, points):
     return np.count_nonzero(straddles & (px < x_cross), axis=1) % 2 == 1
 
 
+def rest_overlaps(nodes, edges, discs, clearance):
+    """Which discs meet the undeformed material: centre inside it, or surface closer than
+    ``clearance`` (mm) to its boundary.
+
+    Parameters
+    ----------
+    nodes : ndarray, shape (p, 2)
+    edges : ndarray of int, shape (ne, 2)
+    discs : ndarray, shape (k, 3)
+    clearance : float
+
+    Returns
+    -------
+    inside : ndarray of bool, shape (k,)
+        The centre lies inside the material.
+    gaps : ndarray, shape (k,)
+        Smallest gap from the disc's surface to a boundary edge (mm).
+    """
+    k, ne = len(discs), len(edges)
+    if k == 0 or ne == 0:
+        return np.zeros(k, dtype=bool), np.full(k, np.inf)
+    gaps = segment_gaps(
+        np.tile(nodes[edges[:, 0]], (k, 1)), np.tile(nodes[edges[:, 1]], (k, 1)),
+        np.repeat(discs[:, :2], ne, axis=0), np.repeat(discs[:, 2], ne),
+    ).reshape(k, ne).min(axis=1)
+    return inside_material(nodes, edges, discs[:, :2]), gaps
+
+
 def rest_penetration(nodes, edges, discs, clearance, labels=None):
     """Why the undeformed material already meets a disc, or "" if it does not.
 
@@ -135,12 +163,7 @@ def rest_penetration(nodes, edges, discs, clearance, labels=None):
     """
     if len(discs) == 0 or len(edges) == 0:
         return ""
-    ne, k = len(edges), len(discs)
-    gaps = segment_gaps(
-        np.tile(nodes[edges[:, 0]], (k, 1)), np.tile(nodes[edges[:, 1]], (k, 1)),
-        np.repeat(discs[:, :2], ne, axis=0), np.repeat(discs[:, 2], ne),
-    ).reshape(k, ne).min(axis=1)
-    inside = inside_material(nodes, edges, discs[:, :2])
+    inside, gaps = rest_overlaps(nodes, edges, discs, clearance)
     bad = np.flatnonzero(inside | (gaps < clearance))
     if len(bad) == 0:
         return ""
@@ -152,6 +175,44 @@ def rest_penetration(nodes, edges, discs, clearance, labels=None):
         f"disc penetrates material at rest: disc {label} at ({x:.4g}, {y:.4g}) mm, radius {r:.4g} mm, "
         f"{where} (a clearance of {clearance:.3g} mm is required)"
     )
+
+
+def drop_resting_discs(scene, continuum, discs):
+    """Design discs that meet the material at rest, taken out of one analysis.
+
+    With ``contact.rest_overlap: drop`` a design disc that would make the design
+    infeasible under the rest rule is left out of the contact problem instead: it
+    is given radius 0, so the contact term never simulates it (it stays inactive at
+    every level, and never penetrates). Scene obstacles are never dropped: an
+    obstacle inside the material still makes the design infeasible.
+
+    Parameters
+    ----------
+    scene : Scene
+    continuum : Continuum
+    discs : ndarray, shape (k, 3)
+        Scene obstacles first, then the design's discs.
+
+    Returns
+    -------
+    contact_discs : ndarray, shape (k, 3)
+        ``discs`` with the dropped ones at radius 0 (a copy when any is dropped).
+    dropped : ndarray of int
+        Indices of the dropped discs into ``discs``.
+    """
+    discs = np.asarray(discs, dtype=float).reshape(-1, 3)
+    delta = scene.contact.penetration_tol * scene.cell_radius
+    first = len(scene.obstacle_array)
+    candidates = np.flatnonzero((np.arange(len(discs)) >= first) & (discs[:, 2] > delta))
+    if len(candidates) == 0:
+        return discs, np.zeros(0, dtype=np.int64)
+    inside, gaps = rest_overlaps(continuum.nodes, boundary_edges(continuum.cells), discs[candidates], delta)
+    dropped = candidates[inside | (gaps < delta)]
+    if len(dropped) == 0:
+        return discs, dropped.astype(np.int64)
+    out = discs.copy()
+    out[dropped, 2] = 0.0
+    return out, dropped.astype(np.int64)
 
 
 def displacement_bound(nodes, cells, fixed):

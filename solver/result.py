@@ -87,6 +87,9 @@ class Result:
         Tangent factorisations (iterations reuse a factor while it converges fast).
     load_reached : float
         Largest converged load fraction.
+    dropped_discs : ndarray of int
+        Indices into ``discs`` of design discs left out of the contact problem because
+        they met the material at rest (``contact.rest_overlap: drop``); never active.
     """
 
     status: Status
@@ -104,6 +107,7 @@ class Result:
     newton_iterations: int = 0
     factorizations: int = 0
     load_reached: float = 0.0
+    dropped_discs: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
 
     @property
     def ok(self):

@@ -65,6 +65,9 @@ class ContactSettings:
     onset_tol: float = 0.05  #: locate contact onset to this fraction of a nominal increment
     tangential_penalty: float = 0.1  #: tangential penalty as a fraction of the normal one
     reach_margin: float = 2.0  #: broad-phase margin in cell radii beyond the displacement bound
+    #: A design disc meeting the material at rest: "void" the design (infeasible, the paper's
+    #: rule) or "drop" the disc from that analysis (docs/contact.md, "Rest rule").
+    rest_overlap: str = "void"
 
 
 @dataclass(frozen=True)
@@ -203,6 +206,7 @@ CONTACT_RULES = {
     "onset_tol": ("num", 1e-4, 1.0),
     "tangential_penalty": ("num", 1e-4, 10.0),
     "reach_margin": ("num", 0.0, 100.0),
+    "rest_overlap": ("choice", ("void", "drop")),
 }
 LIMIT_RULES = {
     "max_cutbacks": ("int", 0, 40),

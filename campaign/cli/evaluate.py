@@ -166,7 +166,12 @@ def _scene(path, reference, overrides):
             raise InputError("fidelity", "must be a mapping", source)
         data = {**data, "fidelity": {**fidelity, **overrides}}
         source = f"{source} with --fidelity {','.join(f'{k}={v}' for k, v in overrides.items())}"
-    return Scene.from_mapping(data, source=source)
+    scene = Scene.from_mapping(data, source=source)
+    if reference is not None:
+        from campaign.service.config import campaign_scene
+
+        scene = campaign_scene(reference["context"].config(), scene)  # the campaign's analysis options
+    return scene
 
 
 def stored_reference(store_path, chain_id=None):
@@ -211,7 +216,7 @@ def stored_reference(store_path, chain_id=None):
 def compare(result, scene, reference):
     """How far ``result``'s path is from the stored one, and the objective now and then."""
     from campaign.search.objective import score_result
-    from campaign.report.summary import path_deviation, stored_load_factors
+    from campaign.report.summary import best_path_error, path_deviation, stored_load_factors
 
     rec, context = reference["rec"], reference["context"]
     base = reference["campaign_scene"].fidelity
@@ -221,7 +226,10 @@ def compare(result, scene, reference):
     changed = {k: (getattr(base, k), getattr(scene.fidelity, k)) for k in base.__dataclass_fields__
                if getattr(base, k) != getattr(scene.fidelity, k)}
     stored = float(rec.best["objective"])
+    target = context.target(rec.target)
     return {
+        "path_error": _path_error(result.path, target, _result_onsets(result)),
+        "stored_path_error": best_path_error(rec, context),
         "store": reference["store"], "chain": reference["chain"], "step": int(rec.best["step"]),
         "evaluator": reference["evaluator"],
         "fidelity_changes": {k: list(v) for k, v in changed.items()},
@@ -230,6 +238,28 @@ def compare(result, scene, reference):
         "objective": objective, "terms": terms.as_dict() if terms else None,
         "objective_change": (objective - stored) if objective is not None else None,
     }
+
+
+def _path_error(path, target, onsets):
+    """The designer's path error (a dict with ``meets``), or None for an empty path."""
+    from campaign.search.path_error import path_error
+
+    p = np.asarray(path, dtype=float).reshape(-1, 2)
+    if len(p) == 0 or not np.all(np.isfinite(p)):
+        return None
+    err = path_error(p, target, onset_levels=onsets)
+    return {**err.as_dict(), "meets": err.meets()}
+
+
+def _result_onsets(result):
+    """Levels where a disc starts to touch in an analysis (None if contact did not run)."""
+    if not result.contact:
+        return None if not result.effects.get("contact") else []
+    active = np.array([np.asarray(level.active, dtype=bool) for level in result.contact])
+    if active.ndim != 2 or len(active) != len(result.path):
+        return None
+    started = active & ~np.vstack([np.zeros((1, active.shape[1]), dtype=bool), active[:-1]])
+    return sorted({int(i) for i in np.flatnonzero(started.any(axis=1))})
 
 
 def _print_comparison(c):
@@ -250,3 +280,11 @@ def _print_comparison(c):
               f"({c['objective_change']:+.3e}, {100 * rel:+.3g} %)")
     else:
         print(f"  objective      stored {c['stored_objective']:.8g}, now not scored ({c['status']})")
+    for label, e in (("path error now", c["path_error"]), ("stored path   ", c["stored_path_error"])):
+        if e is not None:
+            kinks = "; ".join(f"{k['target_turn']:+.0f}° → {k['traced_turn']:+.0f}°"
+                              + {True: " at a contact onset", False: " (no contact onset)", None: ""}[k["contact_onset"]]
+                              for k in e["kinks"])
+            print(f"  {label} Hausdorff {e['hausdorff']:.4g} mm ({100 * e['hausdorff_rel']:.3g} % of the target "
+                  f"length), mean {e['mean']:.4g} mm, length × {e['length_ratio']:.3g}, direction "
+                  f"{e['direction_error']:+.3g}°, kinks {kinks or '-'}")

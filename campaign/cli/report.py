@@ -272,6 +272,9 @@ def summary_renderable(s, store_path=None):
         f"  statuses: {counts or '-'}",
     ]
     parts = [*head, chain_table(s), TABLE_KEY]
+    paths = path_error_table(s["chains"])
+    if paths is not None:
+        parts += ["path error of the best designs (target anchored at the undeformed port):", paths, PATH_KEY]
     rejected = rejection_table(s)
     return Group(*parts, *([rejected] if rejected is not None else []))
 
@@ -301,6 +304,56 @@ def chain_table(s):
     return table
 
 
+def path_error_table(chains):
+    """The designer's path error of each chain's best design, and the medians (None if none has one)."""
+    from rich.table import Table
+
+    rows = [c for c in chains if c.get("path_error")]
+    if not rows:
+        return None
+    table = Table(header_style="bold")
+    for name in ("chain", "target", "Hausdorff mm", "H/L", "mean mm", "mean/L", "length ×", "direction °",
+                 "kink turn ° (target → traced, at contact)", "bar"):
+        table.add_column(name, justify="left" if name in ("target", "bar") or name.startswith("kink") else "right")
+    for c in rows:
+        e = c["path_error"]
+        table.add_row(str(c["id"]), c["target"], _num(e["hausdorff"], 3), _num(e["hausdorff_rel"], 2),
+                      _num(e["mean"], 3), _num(e["mean_rel"], 2), _num(e["length_ratio"], 3),
+                      _num(e["direction_error"], 3), kink_text(e), bar_text(e["meets"]))
+    h = sorted(c["path_error"]["hausdorff_rel"] for c in rows)
+    median = h[len(h) // 2] if len(h) % 2 else 0.5 * (h[len(h) // 2 - 1] + h[len(h) // 2])
+    table.add_row("median", "", "", _num(median, 2), "", "", "", "", "", "", style="bold")
+    return table
+
+
+def kink_text(e):
+    """``+45 → +12 (contact)`` per kink of one path error."""
+    def one(k):
+        at = {True: " (contact)", False: " (no contact)", None: ""}[k["contact_onset"]]
+        return f"{k['target_turn']:+.0f} → {_signed(k['traced_turn'])}{at}"
+    return "; ".join(one(k) for k in e["kinks"]) or "-"
+
+
+def bar_text(meets):
+    """Which criteria of the synthesis bar a best design meets: H θ L turn contact, or ✓ for all."""
+    names = (("hausdorff", "H"), ("direction", "dir"), ("length", "L"), ("kink_turn", "turn"),
+             ("kink_at_contact", "contact"))
+    if all(meets[k] for k, _ in names):
+        return "✓"
+    return "✗ " + " ".join(label for k, label in names if not meets[k])
+
+
+def _signed(x):
+    return f"{x:+.0f}" if isinstance(x, (int, float)) and math.isfinite(x) else "-"
+
+
+PATH_KEY = ("[dim]Hausdorff: largest distance between traced and target path; mean: mean distance; "
+            "/L: over the target length; length ×: traced / target length; direction: initial direction "
+            "error; kink turn: the target's and the traced path's turn there, and whether a contact starts there; "
+            "bar: H/L <= 0.30, |direction| <= 30°, length within ±25 %, turn within 15°, at a contact onset "
+            "(docs/synthesis.md)[/dim]")
+
+
 def rejection_table(s):
     """Rejected steps per chain and status (None when nothing was rejected)."""
     from rich.table import Table
@@ -320,12 +373,13 @@ def rejection_table(s):
 
 
 TABLE_KEY = ("[dim]best: objective of the best design; its terms: a, b shape descriptors, L length, "
-             "θ orientation, vol volume; V volume fraction; discs: in contact at full load / all; "
+             "θ orientation, vol volume, pos position (designer objective); V volume fraction; discs: in contact at full load / all; "
              "best at: step (epoch after restarts); bold: the best chain[/dim]")
 
 
 def _short_terms():
-    return {"shape_a": "a", "shape_b": "b", "length": "L", "orientation": "θ", "volume": "vol"}.values()
+    return {"shape_a": "a", "shape_b": "b", "length": "L", "orientation": "θ", "volume": "vol",
+            "position": "pos"}.values()
 
 
 def _where(c):
@@ -354,6 +408,7 @@ def chain_renderable(s, d, store_path=None):
         ("design", f"{d['n_masks']} masks, {d['n_contact_masks']} holding a disc; volume fraction "
                    f"{_num(d['volume_fraction'], 4)}; input load {_num(d['load'], 6)} N"),
         ("path", _path_text(d)),
+        ("path error", _path_error_text(d.get("path_error"))),
         ("contact", _contact_text(d)),
         ("detail", {"current": "the best design was re-analysed at the end of the chain (mesh, contact)",
                     "stale": "the stored re-analysis is of an earlier best design",
@@ -386,6 +441,15 @@ def _path_text(d):
     dx, dy = p["end_displacement"]
     return (f"{p['points']} levels, length {_num(p['length'], 4)} mm (target {_num(d['target_length'], 4)} mm), "
             f"output port moves ({dx:+.4g}, {dy:+.4g}) mm")
+
+
+def _path_error_text(e):
+    if not e:
+        return "-"
+    return (f"Hausdorff {_num(e['hausdorff'], 3)} mm ({_num(100 * e['hausdorff_rel'], 3)} % of the target "
+            f"length), mean {_num(e['mean'], 3)} mm ({_num(100 * e['mean_rel'], 3)} %), length × "
+            f"{_num(e['length_ratio'], 3)}, initial direction off by {_num(e['direction_error'], 3)}°; "
+            f"kinks: {kink_text(e)}; bar: {bar_text(e['meets'])}")
 
 
 def _contact_text(d):

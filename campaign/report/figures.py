@@ -219,10 +219,26 @@ def path_figure(view, title=""):
                     textcoords="offset points", fontsize=8)
     limits = _square(_limits([t, p], margin=0.12))
     _apply_limits(ax, limits, title or f"chain {view.chain_id}: target and traced output path (true scale)")
+    if view.path_error:
+        ax.text(0.02, 0.02, path_error_note(view.path_error), transform=ax.transAxes, fontsize=7.5,
+                va="bottom", ha="left", family="monospace",
+                bbox=dict(boxstyle="round", facecolor="white", alpha=0.85, lw=0.5))
     ax.grid(True, lw=0.3, alpha=0.5)
     ax.legend(loc="best", fontsize=8, framealpha=0.85)
     fig.tight_layout()
     return fig
+
+
+def path_error_note(e):
+    """The designer's path error as a few lines of text for a figure."""
+    lines = [f"Hausdorff {e['hausdorff']:.3g} mm ({100 * e['hausdorff_rel']:.0f} % of target length)",
+             f"mean      {e['mean']:.3g} mm ({100 * e['mean_rel']:.0f} %)",
+             f"length × {e['length_ratio']:.2f}, direction {e['direction_error']:+.0f}°"]
+    for k in e["kinks"]:
+        traced = f"{k['traced_turn']:+.0f}°" if np.isfinite(k["traced_turn"]) else "-"
+        at = {True: ", at a contact onset", False: ", no contact onset", None: ""}[k["contact_onset"]]
+        lines.append(f"kink {100 * k['target_fraction']:.0f} %: turn {k['target_turn']:+.0f}° → {traced}{at}")
+    return "\n".join(lines)
 
 
 def stages_figure(view, levels=None, title=""):

@@ -31,7 +31,7 @@ from campaign.service.evaluator import OK
 FINAL_STATUSES = ("complete", "interrupted", "circuit_breaker", "aborted")
 
 #: The objective's terms, in the order of :class:`campaign.search.objective.ObjectiveTerms`.
-TERMS = ("shape_a", "shape_b", "length", "orientation", "volume")
+TERMS = ("shape_a", "shape_b", "length", "orientation", "volume", "position")
 
 
 # -- campaign ---------------------------------------------------------------
@@ -200,8 +200,11 @@ class ChainContext:
             from solver import Scene
             from solver.yamlio import parse_yaml_text
 
+            from campaign.service.config import campaign_scene
+
             path, text = self.state.inputs["scenes"][index]
-            self._scenes[index] = Scene.from_mapping(parse_yaml_text(text, path), source=path)
+            scene = Scene.from_mapping(parse_yaml_text(text, path), source=path)
+            self._scenes[index] = campaign_scene(self.config(), scene)
         return self._scenes[index]
 
     def scene_text(self, index):
@@ -219,12 +222,15 @@ class ChainContext:
                                                            name=stem(path))
         return self._targets[index]
 
+    def config(self):
+        """The resolved campaign config stored with the campaign (a dict; empty if none)."""
+        return json.loads(self.state.meta.get("config_json") or "{}")
+
     def weights(self):
         """The campaign's :class:`~campaign.search.objective.ObjectiveWeights`."""
         from campaign.search.objective import ObjectiveWeights
 
-        config = json.loads(self.state.meta.get("config_json") or "{}")
-        return ObjectiveWeights.from_mapping(config.get("objective"))
+        return ObjectiveWeights.from_mapping(self.config().get("objective"))
 
 
 def chain_summary(rec, context):
@@ -240,7 +246,8 @@ def chain_summary(rec, context):
         ``volume_fraction``, ``load``, ``n_masks``, ``n_contact_masks``,
         ``n_discs``, ``n_active_discs`` (at full load), ``accepted``,
         ``acceptance_rate``, ``restarts``, ``status_counts``, ``failures``,
-        ``detail`` (``current``, ``stale`` or ``missing``).
+        ``detail`` (``current``, ``stale`` or ``missing``), ``path_error``
+        (:func:`best_path_error`, None for the synthetic evaluator).
     """
     h = rec.history
     best = rec.best or {}
@@ -283,6 +290,7 @@ def chain_summary(rec, context):
         "status_counts": counts,
         "failures": sum(v for k, v in counts.items() if k != OK),
         "detail": detail_state,
+        "path_error": best_path_error(rec, context) if rec.best and context.evaluator != "synthetic" else None,
     }
 
 
@@ -552,6 +560,8 @@ class BestView:
     source : str
         ``detail`` (the stored re-analysis), ``rebuilt`` (mesh rebuilt from
         the masks, no displacements) or ``none`` (no continuum).
+    path_error : dict or None
+        :func:`best_path_error` of the chain.
     """
 
     chain_id: int
@@ -572,6 +582,7 @@ class BestView:
     load: float
     fixed: np.ndarray
     source: str
+    path_error: dict | None = None
 
 
 def best_view(state, chain_id, context=None):
@@ -613,6 +624,7 @@ def best_view(state, chain_id, context=None):
         output_node=_node_at(nodes, mesh.nodes[scene.output_node]),
         input_direction=np.asarray(scene.input_direction, dtype=float),
         load=float(best["load"]), fixed=_supported(nodes, scene), source=source,
+        path_error=best_path_error(rec, context) if context.evaluator != "synthetic" else None,
     )
 
 

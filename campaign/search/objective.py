@@ -5,6 +5,12 @@ prescribed target path (Kumar, Sauer, Saxena 2016, Eqs. 9-12):
 
     f = la*sum_n (a_dn - a_an)^2 + lb*sum_n (b_dn - b_an)^2
         + lL*(L_d - L_a)^2 + lt*wrap(theta_d - theta_a)^2 + lv*max(0, V - V*)
+        + lp*mean_i |alpha(s_i) - delta(s_i)| / L_d
+
+The last, position term is not the paper's (its weight is 0 in the paper's
+objective): the mean distance between corresponding points of the two paths,
+both resampled by arc length, the target anchored at the undeformed port. The
+FSD terms are blind to position and rotation; this term is not.
 
 Both paths are open polylines. Their descriptors are the exact Fourier integrals
 of the normalised cumulative angular function, which for an open path include a
@@ -60,6 +66,11 @@ class ObjectiveWeights:
     degenerate_length : float
         A path whose length is at most this (mm) is degenerate: it has no shape
         and no orientation (see :func:`objective_terms`).
+    lambda_position : float
+        Weight of the position term (-): mean distance between corresponding
+        points of the resampled paths over the target length. Paper: 0 (absent).
+    position_samples : int
+        Points both paths are resampled to for the position term.
     """
 
     lambda_a: float = 30.0
@@ -72,10 +83,22 @@ class ObjectiveWeights:
     resample: int | None = 64
     net_turning: bool = True
     degenerate_length: float = 1e-6
+    lambda_position: float = 0.0
+    position_samples: int = 64
+
+    @classmethod
+    def designer(cls):
+        """The designer's objective: the paper's terms plus position and a calibrated
+        orientation weight (docs/synthesis.md, section 1.8)."""
+        return cls(**DESIGNER_WEIGHTS)
 
     @classmethod
     def from_mapping(cls, data, source=None, field="objective"):
         """Build from a config mapping; every key is optional and named as the attribute.
+
+        ``preset: paper`` (the default) or ``preset: designer`` chooses the base
+        weights that the other keys override; the plain strings ``paper`` and
+        ``designer`` are the same as ``{preset: ...}``.
 
         Raises
         ------
@@ -85,14 +108,21 @@ class ObjectiveWeights:
         """
         if data is None:
             return cls()
+        if isinstance(data, str):
+            data = {"preset": data}
         if not isinstance(data, dict):
-            raise InputError(field, "must be a mapping of objective settings", source)
-        known = set(cls.__dataclass_fields__)
+            raise InputError(field, "must be a mapping of objective settings (or paper / designer)", source)
+        known = set(cls.__dataclass_fields__) | {"preset"}
         unknown = sorted(set(map(str, data)) - known)
         if unknown:
             raise InputError(f"{field}.{unknown[0]}", f"unknown key (allowed: {', '.join(sorted(known))})", source)
-        values = {}
-        for key in ("lambda_a", "lambda_b", "lambda_length", "lambda_orientation", "lambda_volume"):
+        preset = data.get("preset", "paper")
+        if preset not in OBJECTIVE_PRESETS:
+            raise InputError(f"{field}.preset", f"must be one of {', '.join(OBJECTIVE_PRESETS)}, got {preset!r}",
+                             source)
+        values = dict(OBJECTIVE_PRESETS[preset])
+        for key in ("lambda_a", "lambda_b", "lambda_length", "lambda_orientation", "lambda_volume",
+                    "lambda_position"):
             if key in data:
                 values[key] = _number(data[key], f"{field}.{key}", source, minimum=0.0)
         if "volume_target" in data:
@@ -101,6 +131,9 @@ class ObjectiveWeights:
             values["degenerate_length"] = _number(data["degenerate_length"], f"{field}.degenerate_length", source, 0.0)
         if "harmonics" in data:
             values["harmonics"] = _integer(data["harmonics"], f"{field}.harmonics", source, 1, 1000)
+        if "position_samples" in data:
+            values["position_samples"] = _integer(data["position_samples"], f"{field}.position_samples", source,
+                                                  3, 100_000)
         if "resample" in data:
             if data["resample"] is None:
                 values["resample"] = None
@@ -155,9 +188,13 @@ class ObjectiveTerms:
     volume : float
         lambda_v * max(0, V - V*).
     total : float
-        Sum of the five terms.
+        Sum of the terms.
     degenerate : bool
         The actual path was degenerate (scored by the documented penalty rule).
+    position : float
+        lambda_p * (mean distance of corresponding points) / L_d; 0 when not weighted.
+    position_weighted : bool
+        lambda_p > 0 (then ``position`` is one of the terms in :meth:`as_dict`).
     """
 
     shape_a: float
@@ -167,17 +204,30 @@ class ObjectiveTerms:
     volume: float
     total: float
     degenerate: bool = False
+    position: float = 0.0
+    position_weighted: bool = False
 
     def as_dict(self):
-        """The six float terms as a plain dict (``degenerate`` is left out)."""
-        return {
+        """The float terms as a plain dict (``degenerate`` is left out; ``position`` only
+        when it is weighted, so the paper's objective keeps its five terms)."""
+        out = {
             "shape_a": self.shape_a,
             "shape_b": self.shape_b,
             "length": self.length,
             "orientation": self.orientation,
             "volume": self.volume,
-            "total": self.total,
         }
+        if self.position_weighted:
+            out["position"] = self.position
+        out["total"] = self.total
+        return out
+
+
+#: Weights of the designer's objective, chosen by measurement (docs/synthesis.md section 1.8).
+DESIGNER_WEIGHTS = {"lambda_position": 30.0, "lambda_orientation": 1.0}
+
+#: Named bases of ``objective:`` (``preset``); the paper's is the dataclass default.
+OBJECTIVE_PRESETS = {"paper": {}, "designer": DESIGNER_WEIGHTS}
 
 
 def wrap_angle(angle):
@@ -338,7 +388,14 @@ def objective_terms(path, target, volume_fraction, weights=None):
     orientation = w.lambda_orientation * dtheta**2
     volume = w.lambda_volume * max(0.0, float(volume_fraction) - w.volume_target)
     total = shape_a + shape_b + length + orientation + volume
-    return ObjectiveTerms(shape_a, shape_b, length, orientation, volume, total, da.degenerate)
+    position = 0.0
+    if w.lambda_position > 0:
+        from campaign.search.path_error import corresponding_distance
+
+        position = w.lambda_position * corresponding_distance(actual, wanted, w.position_samples) / dd.length
+        total += position
+    return ObjectiveTerms(shape_a, shape_b, length, orientation, volume, total, da.degenerate, position,
+                          w.lambda_position > 0)
 
 
 def score_result(result, target, weights=None):

@@ -217,12 +217,28 @@ def path_error(traced, target, onset_levels=None, samples=SAMPLES, direction_fra
         to_a = point_polyline_distance(rd, a_clean)
         h = float(max(to_d.max(), to_a.max()))
         mean = 0.5 * (_arc_mean(ra, to_d) + _arc_mean(rd, to_a))
-        pw = float(np.mean(np.hypot(*(ra - rd).T)))
+        pw = corresponding_distance(a_clean, d, samples)
         direction = math.degrees(_wrap(initial_direction(a_clean, direction_fraction)
                                        - initial_direction(d, direction_fraction)))
     kinks = tuple(_kink_errors(a_clean, d, degenerate, onset_levels, a, kink_window, onset_tolerance))
     return PathError(length_d, length_a, h, mean, pw, h / length_d, mean / length_d, pw / length_d,
                      length_a / length_d, direction, kinks, degenerate)
+
+
+def corresponding_distance(traced, target, samples=64):
+    """Mean distance (mm) between corresponding points of a traced path and its target.
+
+    Both are resampled to ``samples`` points equally spaced in their own arc length
+    and the target is anchored at ``traced[0]``; point i of one is compared with
+    point i of the other. A traced path without length counts as its first point.
+    This is ``PathError.pointwise_mean`` (at ``samples`` points) without the rest
+    of the analysis, for the objective's position term.
+    """
+    a = _clean(np.asarray(traced, dtype=float).reshape(-1, 2))
+    wanted = np.asarray(getattr(target, "points", target), dtype=float).reshape(-1, 2)
+    rd = resample(_clean(wanted - wanted[0] + a[0]), samples)
+    ra = resample(a, samples) if _length(a) > DEGENERATE_LENGTH else np.repeat(a[:1], samples, axis=0)
+    return float(np.mean(np.hypot(*(ra - rd).T)))
 
 
 # -- geometry ---------------------------------------------------------------

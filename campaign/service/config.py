@@ -35,7 +35,7 @@ SECTIONS = {
         "circuit_breaker", "store", "progress",
     },
     "chains": {"scenes", "targets", "replicas"},
-    "evaluation": {"deadline_s"},
+    "evaluation": {"deadline_s", "rest_overlap"},
     "synthetic": {"cost_s", "jitter", "work", "fault", "fault_fraction", "fault_sleep_s"},
     "parallel": {"speculation", "master_evaluates", "prefetch"},
     "circuit_breaker": {"enabled", "window", "max_failure_fraction"},
@@ -52,7 +52,11 @@ DELEGATED = ("design_space", "initial", "mutation", "objective", "stopping", "re
 PHYSICS_FIELDS = (
     "seed", "evaluator", "chains.scenes", "chains.targets", "chains.replicas", "design_space",
     "initial", "mutation", "objective", "restart", "synthetic.fault", "synthetic.fault_fraction",
+    "evaluation.rest_overlap",
 )
+
+#: ``evaluation.rest_overlap``: ``scene`` keeps each scene file's own ``contact.rest_overlap``.
+REST_OVERLAP = ("scene", "void", "drop")
 
 EVALUATORS = ("solver", "synthetic")
 SYNTHETIC_WORK = ("spin", "sleep")
@@ -294,7 +298,25 @@ def _chains(r, base, files):
 
 
 def _evaluation(r):
-    return {"deadline_s": _optional_number(r, "deadline_s", low=0.0, high=86_400.0, low_open=True)}
+    return {
+        "deadline_s": _optional_number(r, "deadline_s", low=0.0, high=86_400.0, low_open=True),
+        "rest_overlap": r.choice("rest_overlap", REST_OVERLAP, "scene"),
+    }
+
+
+def campaign_scene(config_data, scene):
+    """``scene`` with the campaign's analysis overrides applied (``evaluation.rest_overlap``).
+
+    Parameters
+    ----------
+    config_data : dict
+        The resolved campaign config (``CampaignConfig.data`` or the stored config JSON).
+    scene : solver.Scene
+    """
+    mode = (config_data.get("evaluation") or {}).get("rest_overlap", "scene")
+    if mode in (None, "scene") or mode == scene.contact.rest_overlap:
+        return scene
+    return scene.with_changes(contact={"rest_overlap": mode})
 
 
 def _synthetic(r):

@@ -173,6 +173,7 @@ def solver_detail(result):
         "contact_force": stack("force", (k, 2)),
         "contact_stick": stack("stick", (k,), np.int8),
         "contact_max_penetration": np.array([lv.max_penetration for lv in contact], dtype=float),
+        "dropped_discs": np.asarray(getattr(result, "dropped_discs", np.zeros(0)), dtype=np.int64),
     }
 
 
@@ -317,10 +318,11 @@ def build_evaluator(config):
     import solver
     from campaign.search.objective import ObjectiveWeights
 
-    from campaign.service.config import load_target
+    from campaign.service.config import campaign_scene, load_target
 
     chains = config.data["chains"]
-    scenes = [solver.Scene.from_mapping(config.parsed_file(p), source=p) for p in chains["scenes"]]
+    scenes = [campaign_scene(config.data, solver.Scene.from_mapping(config.parsed_file(p), source=p))
+              for p in chains["scenes"]]
     targets = [load_target(config, p) for p in chains["targets"]]
     weights = ObjectiveWeights.from_mapping(config.data["objective"], source=config.source)
     return SolverEvaluator(scenes, targets, weights)
