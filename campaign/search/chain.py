@@ -192,6 +192,9 @@ class HillClimberChain:
         self.restarts = 0
         self.epoch_start = 0
         self.epoch_anchor_objective = math.inf
+        self.portfolio_checkpoint = 0  # last portfolio checkpoint decided (campaign.search.portfolio)
+        self.migrations = []  # (checkpoint, donor chain) of every migration
+        self.hold = None  # propose no step >= hold (a portfolio checkpoint not yet decided)
         self._history = {c: [] for c in HISTORY_COLUMNS}
         # Not part of the state: in-flight bookkeeping, rebuilt by proposing again.
         self._proposed = 0  # next step to propose
@@ -265,6 +268,8 @@ class HillClimberChain:
         if self.done:
             return []
         limit = None if self.stopping is None else self.stopping.step_limit
+        if self.hold is not None:
+            limit = self.hold if limit is None else min(limit, self.hold)
         out = []
         while len(out) < k and (limit is None or self._proposed < limit):
             cand = self._candidate(self._proposed)
@@ -359,6 +364,23 @@ class HillClimberChain:
         self.current_objective = self.epoch_anchor_objective = math.inf
         self.current_terms = None
 
+    def adopt(self, design, objective, terms, migration):
+        """Continue from another chain's design (a portfolio migration at a checkpoint).
+
+        Only allowed with nothing in flight (the chain is held at the checkpoint). The
+        design becomes current with its known objective (same scene and target, so
+        re-evaluating it would give the same number); the chain's own best is kept, and
+        any later accepted step improves on it. No epoch starts.
+        """
+        if self._pending:
+            raise ValueError(f"chain {self.chain_id}: adopt with steps in flight {sorted(self._pending)}")
+        self.current_design = design
+        self.current_objective = float(objective)
+        self.current_terms = None if terms is None else dict(terms)
+        self.current_origin = self.step
+        self.migrations.append((int(migration.checkpoint), int(migration.donor)))
+        self._proposed = self.step
+
     def _discard_after(self, s):
         """Drop proposals for steps > s (and their early outcomes); propose again from s + 1."""
         gone = sorted(t for t in self._pending if t > s)
@@ -400,6 +422,8 @@ class HillClimberChain:
             "best_terms": dict(self.best_terms or {}),
             "counts": dict(self.counts),
             "history": self.history,
+            "portfolio_checkpoint": self.portfolio_checkpoint,
+            "migrations": np.array(self.migrations, dtype=np.int64).reshape(-1, 2),
         }
 
     @classmethod
@@ -420,6 +444,9 @@ class HillClimberChain:
             chain.best_design = Design(np.asarray(state["best_masks"], dtype=float), float(state["best_load"]))
             chain.best_terms = dict(state["best_terms"]) or None
         chain.counts = {str(k): int(v) for k, v in state["counts"].items()}
+        chain.portfolio_checkpoint = int(state.get("portfolio_checkpoint", 0))
+        chain.migrations = [(int(a), int(b)) for a, b in np.asarray(state.get("migrations", np.zeros((0, 2))),
+                                                                      dtype=np.int64).reshape(-1, 2)]
         h = state["history"]
         chain._history = {
             "step": [int(v) for v in h["step"]],

@@ -31,7 +31,7 @@ CONFIG_VERSION = 1
 SECTIONS = {
     "": {
         "version", "name", "seed", "output", "evaluator", "chains", "design_space", "initial",
-        "mutation", "objective", "stopping", "restart", "evaluation", "synthetic", "parallel",
+        "mutation", "objective", "stopping", "restart", "portfolio", "evaluation", "synthetic", "parallel",
         "circuit_breaker", "store", "progress",
     },
     "chains": {"scenes", "targets", "replicas"},
@@ -44,7 +44,7 @@ SECTIONS = {
 }
 
 #: Sections validated by the module that uses them (see :func:`_delegated`).
-DELEGATED = ("design_space", "initial", "mutation", "objective", "stopping", "restart")
+DELEGATED = ("design_space", "initial", "mutation", "objective", "stopping", "restart", "portfolio")
 
 #: Fields whose change alters the trajectory of steps already taken. A resume
 #: with any of these changed is refused. Everything else (budgets, stopping
@@ -52,7 +52,7 @@ DELEGATED = ("design_space", "initial", "mutation", "objective", "stopping", "re
 PHYSICS_FIELDS = (
     "seed", "evaluator", "chains.scenes", "chains.targets", "chains.replicas", "design_space",
     "initial", "mutation", "objective", "restart", "synthetic.fault", "synthetic.fault_fraction",
-    "evaluation.rest_overlap",
+    "evaluation.rest_overlap", "portfolio",
 )
 
 #: ``evaluation.rest_overlap``: ``scene`` keeps each scene file's own ``contact.rest_overlap``.
@@ -254,18 +254,22 @@ def _delegated(root, base, files):
     from campaign.search.design_space import DesignSpace
     from campaign.search.mutation import MutationSettings
     from campaign.search.objective import ObjectiveWeights
+    from campaign.search.portfolio import Portfolio
     from campaign.search.stopping import RestartPolicy, stopping_from_mapping
 
     src = root.source
     out = {key: copy.deepcopy(root.raw(key)) for key in DELEGATED}
     out["design_space"] = _mapping(root, "design_space")
     out["initial"] = _mapping(root, "initial")
-    out["objective"] = _mapping(root, "objective")
+    raw_objective = root.raw("objective")
+    out["objective"] = {"preset": raw_objective} if isinstance(raw_objective, str) else _mapping(root, "objective")
     # Normal forms, so that a changed field is named as such on --resume.
     if out["mutation"] is None or isinstance(out["mutation"], str):
         out["mutation"] = {} if out["mutation"] is None else {"mode": out["mutation"]}
     if out["restart"] is False:
         out["restart"] = None
+    if out["portfolio"] is False:
+        out["portfolio"] = None
     if not root.has("stopping"):
         raise root.error("stopping", "missing (at least 'steps', the step budget of each chain)")
     stopping_from_mapping(out["stopping"], src)
@@ -277,6 +281,7 @@ def _delegated(root, base, files):
     MutationSettings.from_mapping(out["mutation"], src)
     ObjectiveWeights.from_mapping(out["objective"], src)
     RestartPolicy.from_mapping(out["restart"], src)
+    Portfolio.from_mapping(out["portfolio"], src)
     return out
 
 
@@ -452,6 +457,7 @@ class ChainSettings:
     mutation : MutationSettings
     stopping : StoppingRule
     restart : RestartPolicy or None
+    portfolio : Portfolio or None
     """
 
     spaces: list
@@ -460,6 +466,7 @@ class ChainSettings:
     mutation: object
     stopping: object
     restart: object
+    portfolio: object = None
 
 
 def chain_settings(config):
@@ -472,6 +479,7 @@ def chain_settings(config):
     """
     import solver
     from campaign.search.mutation import MutationSettings
+    from campaign.search.portfolio import Portfolio
     from campaign.search.stopping import RestartPolicy, stopping_from_mapping
 
     d, src = config.data, config.source
@@ -485,6 +493,7 @@ def chain_settings(config):
         spaces, initial, [load_target(config, p) for p in d["chains"]["targets"]],
         MutationSettings.from_mapping(d["mutation"], src),
         stopping_from_mapping(d["stopping"], src), RestartPolicy.from_mapping(d["restart"], src),
+        Portfolio.from_mapping(d.get("portfolio"), src),
     )
 
 

@@ -117,6 +117,7 @@ class ChainDriver:
         self.steps_at_start = chain.step
         self.detail_pending = False
         self._best_step = chain.best_step
+        self.portfolio = None  # PortfolioGroups shared by the chains, if the campaign has one
 
     @property
     def chain_id(self):
@@ -397,6 +398,8 @@ class Scheduler:
             d.record.detail = detail
             return
         d.tell(ev, row, self.state.evaluations, self.elapsed())
+        if d.portfolio is not None:
+            d.portfolio.advance()  # portfolio checkpoints: decided on consumed outcomes only
         if d.chain.done:
             d.queue.clear()
 
@@ -495,4 +498,11 @@ def build_drivers(config, state, settings=None):
             chain = HillClimberChain.from_state_dict(rec.state, space, s.mutation, stopping, s.restart)
         rec.budget = int(s.stopping.step_limit)
         drivers.append(ChainDriver(chain, rec))
+    if getattr(s, "portfolio", None) is not None:
+        from campaign.search.portfolio import PortfolioGroups
+
+        groups = PortfolioGroups(s.portfolio, [((r.scene, r.target), d.chain) for r, d in zip(state.chains, drivers)])
+        for d in drivers:
+            d.portfolio = groups
+        groups.advance()  # a resumed campaign may stop exactly at a checkpoint
     return drivers
