@@ -1,10 +1,10 @@
-"""Load stepping with contact: nested Uzawa augmentations, anti-chattering, onset location.
+"""Contact strategy of load stepping: nested Uzawa augmentations, anti-chattering, onset location.
 
-The increment logic mirrors :func:`solver.analysis._step_loads` exactly (nominal levels
-k/n are never stepped over, the same secant predictor, halving cut-backs, doubling
-regrowth capped at 1/n, the increment cap and the deadline), so that an analysis whose
-discs are never touched follows bitwise the same path as one without contact. On top of
-it, per increment:
+:class:`ContactStepping` plugs into the one increment loop of every analysis,
+:func:`solver.stepping.step_loads` (nominal levels k/n are never stepped over, the
+secant predictor, halving cut-backs, doubling regrowth capped at 1/n, the increment
+cap and the deadline), so that an analysis whose discs are never touched follows
+bitwise the same path as one without contact. On top of it, per increment:
 
 1. **Augmentations** (nested Uzawa). Newton converges with fixed multipliers; then
    lam <- <lam - eps g>+ (and the friction return-mapping update). The increment is
@@ -39,113 +39,79 @@ restored on every retry. Normal multipliers are warm-started from the previous l
 
 from __future__ import annotations
 
-import math
 import time
 
 import numpy as np
 
 from ._contact_kernels import FROZEN_OFF
-from .analysis import _extrapolated
 from .contact import empty_level
 from .linsolve import SingularSystem, solve
-from .newton import IncrementFailed, evaluate, newton
+from .newton import IncrementFailed, evaluate
 from .result import Status
+from .stepping import NewtonOnly
 
-#: Smallest increment, as a fraction of a nominal one: cut-backs that would go below it
-#: stop the analysis (accepted steps that keep halving would otherwise never end).
-MIN_INCREMENT = 1e-6
 #: Unfrozen re-solves allowed per increment before the active set counts as chattering.
 MAX_RECHECKS = 1
 #: Onset search: a retry goes at most this fraction of the way to the first touched load.
 ONSET_SAFEGUARD = 0.8
 
 
-def step_loads_with_contact(system, scene, deadline):
-    """Increment the load from 0 to 1 with contact.
+class ContactStepping(NewtonOnly):
+    """Strategy of :func:`solver.stepping.step_loads` for a system with a contact term.
 
-    Parameters
-    ----------
-    system : solver.newton.System
-        ``system.contact`` is a :class:`solver.contact.ContactTerm`.
-    scene : Scene
-    deadline : float
-        ``time.monotonic()`` value after which the analysis stops.
-
-    Returns
-    -------
-    factors : list of float
-        Converged load factors, 0 first.
-    displacements : list of ndarray (ndof,)
-    status : Status
-    reason : str
-    iterations : int
-        Newton iterations, all increments and retries.
-    history : list of ContactLevel
-        One per converged level, level 0 included.
+    ``run.system.contact`` is a :class:`solver.contact.ContactTerm`. After the loop,
+    :attr:`history` holds one :class:`~solver.result.ContactLevel` per converged
+    level, level 0 included.
     """
-    term = system.contact
-    t0 = time.perf_counter()
-    term.bind(system.layout, system.timings)
-    setup = term.setup_time + time.perf_counter() - t0
-    _charge(system, setup)
-    system.timings["contact_setup"] = system.timings.get("contact_setup", 0.0) + setup
-    n = scene.fidelity.load_steps
-    tol = scene.fidelity.residual_tol * max(np.linalg.norm(system.f_ext), 1.0)
-    onset_step = scene.contact.onset_tol / n
-    u = np.zeros(system.layout.ndof)
-    state = term.initial_state()
-    factors, displacements = [0.0], [u.copy()]
-    history = [empty_level(len(term.discs))]
-    multipliers = [state.lam_n.copy(), state.lam_n.copy()]  # at the last two levels
-    counter = [0]
 
-    def stop(status, why):
-        return factors, displacements, status, f"stopped at load fraction {level:.4g}: {why}", counter[0], history
+    def begin(self, run):
+        system = run.system
+        self.term = term = system.contact
+        t0 = time.perf_counter()
+        term.bind(system.layout, system.timings)
+        setup = term.setup_time + time.perf_counter() - t0
+        _charge(system, setup)
+        system.timings["contact_setup"] = system.timings.get("contact_setup", 0.0) + setup
+        self.onset_step = run.scene.contact.onset_tol / run.n
+        self.state = term.initial_state()
+        self.saved = None  # the state at the start of the increment, restored on every retry
+        self.history = [empty_level(len(term.discs))]
+        self.multipliers = [self.state.lam_n.copy(), self.state.lam_n.copy()]  # at the last two levels
+        self.onset_hi, self.onset_discs = None, None  # onset_hi: least load with a new contact
+        self.record = self.touched = None  # of the increment under review
 
-    step, cuts, increments = 1.0 / n, 0, 0
-    level, onset_hi, onset_discs = 0.0, None, None  # onset_hi: least load with a new contact
-    while level < 1.0 - 1e-12:
-        increments += 1
-        if increments > scene.fidelity.load_steps + scene.limits.max_increments:
-            return stop(Status.NOT_CONVERGED, "increment cap")
-        target = min(level + step, math.floor(level * n + 1e-9) / n + 1.0 / n, 1.0)
-        if onset_hi is not None:
-            target = min(target, onset_hi)
-        guess = _extrapolated(factors, displacements, target)
-        saved = state.copy()
-        state.lam_n = _extrapolated_multipliers(factors, multipliers, target)
+    def limit(self, level, target):
+        return target if self.onset_hi is None else min(target, self.onset_hi)
+
+    def solve(self, run, u, level, guess, target, factors):
+        self.saved = self.state.copy()
+        self.state.lam_n = _extrapolated_multipliers(factors, self.multipliers, target)
         try:
-            u_new = _solve_increment(system, term, u, level, guess, target, state, tol, scene, deadline, counter)
-        except IncrementFailed as failure:
-            state = saved
-            if failure.status is Status.TIMEOUT:
-                return stop(Status.TIMEOUT, failure.reason)
-            cuts += 1
-            step = (target - level) / 2.0
-            if cuts > scene.limits.max_cutbacks or step < MIN_INCREMENT / n:
-                return stop(failure.status, failure.reason)
-            continue
+            return _solve_increment(run, self.term, u, level, guess, target, self.state)
+        except IncrementFailed:
+            self.state = self.saved
+            raise
+
+    def review(self, run, u, u_new, level, target, step):
+        """Widen the broad phase, locate a contact onset, or catch a disc passing through."""
+        system, term, saved = run.system, self.term, self.saved
         t1 = time.perf_counter()
         if term.outside_bound(u_new):
             # The broad phase assumed less motion than happened: take every pair, redo.
-            state, where = term.widen(saved)
-            multipliers = [_moved(lam, where, term.npairs) for lam in multipliers]
+            self.state, where = term.widen(saved)
+            self.multipliers = [_moved(lam, where, term.npairs) for lam in self.multipliers]
             _charge(system, time.perf_counter() - t1)
-            continue
-        record = term.level_record(state)
-        touched = record.active & ~history[-1].active
-        swept = term.swept(u, u_new, level, target, record.active)
+            return step
+        self.record = term.level_record(self.state)
+        self.touched = touched = self.record.active & ~self.history[-1].active
+        swept = term.swept(u, u_new, level, target, self.record.active)
         tunnelled = np.isfinite(swept)
-        long_step = target - level > onset_step * (1.0 + 1e-9)
+        long_step = target - level > self.onset_step * (1.0 + 1e-9)
         if tunnelled.any() and not long_step:
             # The sweep met a disc within an onset-sized step that the end state hides.
-            state = saved
+            self.state = saved
             _charge(system, time.perf_counter() - t1)
-            cuts += 1
-            step = (target - level) / 2.0
-            if cuts > scene.limits.max_cutbacks or step < MIN_INCREMENT / n:
-                return stop(Status.CONTACT_NOT_CONVERGED, "a disc passed through the boundary")
-            continue
+            raise IncrementFailed(Status.CONTACT_NOT_CONVERGED, "a disc passed through the boundary")
         if (touched.any() or tunnelled.any()) and long_step:
             # Contact starts inside this increment: redo it up to (about) the touch.
             fraction = 1.0
@@ -156,36 +122,33 @@ def step_loads_with_contact(system, scene, deadline):
             # Safeguard: a retry that touches again shrinks [level, onset_hi] by >= 20 %;
             # one that does not advances the level by at least an onset step.
             fraction = min(fraction, ONSET_SAFEGUARD)
-            onset_hi, onset_discs = target, touched | tunnelled
-            state = saved
-            step = max(fraction * (target - level), onset_step)
+            self.onset_hi, self.onset_discs = target, touched | tunnelled
+            self.state = saved
             _charge(system, time.perf_counter() - t1)
-            continue
+            return max(fraction * (target - level), self.onset_step)
         _charge(system, time.perf_counter() - t1)
-        located = touched.any() and onset_hi is not None
-        if touched.any() or (onset_hi is not None and target >= onset_hi):
-            onset_hi = None  # the onset is located (or passed without a new contact)
-        term.commit(state)
-        level = target
-        u = u_new
-        factors.append(level)
-        displacements.append(u.copy())
-        history.append(record)
-        multipliers = [multipliers[-1], state.lam_n.copy()]
-        cuts = 0
+        return None
+
+    def accept(self, run, u, level, step):
+        located = self.touched.any() and self.onset_hi is not None
+        if self.touched.any() or (self.onset_hi is not None and level >= self.onset_hi):
+            self.onset_hi = None  # the onset is located (or passed without a new contact)
+        self.term.commit(self.state)
+        self.history.append(self.record)
+        self.multipliers = [self.multipliers[-1], self.state.lam_n.copy()]
         if located:  # the short step was for the kink only: resume nominal steps
-            step = 1.0 / n
-        elif onset_hi is not None:  # still open below a known touch: aim at it again
+            return 1.0 / run.n
+        if self.onset_hi is not None:  # still open below a known touch: aim at it again
             t2 = time.perf_counter()
-            fraction = _onset_fraction(system, term, u, level, onset_hi, state.copy(), onset_discs)
-            step = max(min(fraction, ONSET_SAFEGUARD) * (onset_hi - level), onset_step)
-            _charge(system, time.perf_counter() - t2)
-        else:
-            step = min(2.0 * step, 1.0 / n)
-    return factors, displacements, Status.CONVERGED, "", counter[0], history
+            fraction = _onset_fraction(
+                run.system, self.term, u, level, self.onset_hi, self.state.copy(), self.onset_discs
+            )
+            _charge(run.system, time.perf_counter() - t2)
+            return max(min(fraction, ONSET_SAFEGUARD) * (self.onset_hi - level), self.onset_step)
+        return min(2.0 * step, 1.0 / run.n)
 
 
-def _solve_increment(system, term, u, level, guess, target, state, tol, scene, deadline, counter):
+def _solve_increment(run, term, u, level, guess, target, state):
     """Augmentation loop of one increment from ``u`` at ``level`` (Newton starts at ``guess``).
 
     Returns the converged displacement.
@@ -195,18 +158,15 @@ def _solve_increment(system, term, u, level, guess, target, state, tol, scene, d
     IncrementFailed
         From Newton, or with ``contact_not_converged`` / ``contact_chattering``.
     """
-    settings = scene.contact
+    settings = run.scene.contact
     start, rechecks, report = guess, 0, None
     for _ in range(settings.max_augmentations):
         term.prepare(state, target)
-        u_new = newton(
-            system, start, target, state, tol, scene.fidelity.max_newton_iterations, deadline, counter,
-            fallback=u,
-        )[0]
+        u_new = run.newton(start, target, state, fallback=u)
         t0 = time.perf_counter()
         flips = term.recheck(u_new, state)
         if flips:
-            _charge(system, time.perf_counter() - t0)
+            _charge(run.system, time.perf_counter() - t0)
             rechecks += 1
             if rechecks > MAX_RECHECKS:
                 raise IncrementFailed(
@@ -215,12 +175,12 @@ def _solve_increment(system, term, u, level, guess, target, state, tol, scene, d
                 )
             start = u_new
             continue
-        report = term.augment(u_new, state, tol, start=(u, level))
-        _charge(system, time.perf_counter() - t0)
+        report = term.augment(u_new, state, run.tol, start=(u, level))
+        _charge(run.system, time.perf_counter() - t0)
         if report.converged:
             return u_new
         start = u_new
-        if time.monotonic() > deadline:
+        if time.monotonic() > run.deadline:
             raise IncrementFailed(Status.TIMEOUT, "the analysis deadline passed")
     detail = "" if report is None else (
         f" (penetration {report.penetration:.3g} mm, multiplier change {report.change:.3g})"

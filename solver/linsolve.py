@@ -24,8 +24,8 @@ class SingularSystem(Exception):
 class Factor:
     """A factorised tangent; :meth:`solve` may be called many times."""
 
-    def __init__(self, lu, matrix):
-        self._lu, self._matrix = lu, matrix
+    def __init__(self, lu):
+        self._lu = lu
 
     def solve(self, rhs):
         x = self._lu.solve(rhs, trans="T")
@@ -41,22 +41,8 @@ def factorize(matrix, symmetric=True):
     ------
     SingularSystem
     """
-    # The CSR arrays read as CSC are the transpose: factor that (no conversion cost)
-    # and solve with trans="T", which is right for unsymmetric tangents as well.
-    transposed = csc_matrix((matrix.data, matrix.indices, matrix.indptr), shape=matrix.shape)
-    attempts = [("MMD_AT_PLUS_A", {"SymmetricMode": True})] if symmetric else []
-    attempts.append(("COLAMD", {}))
-    probe = matrix @ np.ones(matrix.shape[0])
-    scale = np.linalg.norm(probe) + 1e-300
-    for permc, options in attempts:
-        try:
-            lu = splu(transposed, permc_spec=permc, options=options)
-            x = lu.solve(probe, trans="T")
-        except (RuntimeError, ValueError):
-            continue
-        if np.all(np.isfinite(x)) and np.linalg.norm(matrix @ x - probe) <= 1e-6 * scale:
-            return Factor(lu, matrix)
-    raise SingularSystem("the tangent stiffness is singular (a mechanism, or a limit point)")
+    lu, _ = _checked_factor(matrix, matrix @ np.ones(matrix.shape[0]), symmetric)
+    return Factor(lu)
 
 
 def solve(matrix, rhs, symmetric=True):
@@ -73,6 +59,14 @@ def solve(matrix, rhs, symmetric=True):
     ------
     SingularSystem
     """
+    return _checked_factor(matrix, rhs, symmetric)[1]
+
+
+def _checked_factor(matrix, rhs, symmetric):
+    """First factorisation of ``matrix`` (CSR) that solves ``rhs`` to 1e-6: (lu, x).
+
+    The symmetric mode is tried first when ``symmetric``, then COLAMD with partial pivoting.
+    """
     # The CSR arrays read as CSC are the transpose: factor that (no conversion cost)
     # and solve with trans="T", which is right for unsymmetric tangents as well.
     transposed = csc_matrix((matrix.data, matrix.indices, matrix.indptr), shape=matrix.shape)
@@ -81,9 +75,10 @@ def solve(matrix, rhs, symmetric=True):
     scale = np.linalg.norm(rhs) + 1e-300
     for permc, options in attempts:
         try:
-            x = splu(transposed, permc_spec=permc, options=options).solve(rhs, trans="T")
+            lu = splu(transposed, permc_spec=permc, options=options)
+            x = lu.solve(rhs, trans="T")
         except (RuntimeError, ValueError):
             continue
         if np.all(np.isfinite(x)) and np.linalg.norm(matrix @ x - rhs) <= 1e-6 * scale:
-            return x
+            return lu, x
     raise SingularSystem("the tangent stiffness is singular (a mechanism, or a limit point)")

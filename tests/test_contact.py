@@ -16,7 +16,8 @@ from solver import Design, Scene, Status, analyze
 from solver.analysis import PHASES
 from solver.assembly import assemble, dof_layout
 from solver.contact import DiscMotion, boundary_edges, contact_term
-from solver.contact_stepping import step_loads_with_contact
+from solver.contact_stepping import ContactStepping
+from solver.stepping import step_loads
 from solver.continuum import build_continuum
 from solver.elements import build_element_geometry
 from solver.material import lame
@@ -498,8 +499,9 @@ def test_hertz_line_contact_half_width_and_peak_pressure():
     scene = scene.with_changes(obstacles=(Obstacle(centre, radius),))
     motion = DiscMotion(np.array([0.0, 1.0]), np.array([[[0.0, 0.0]], [[0.0, -depth]]]))
     system, continuum = build_system(scene, Design(NO_MASKS, 0.0), motion)
-    factors, displacements, status, reason, _, history = step_loads_with_contact(system, scene, time.monotonic() + 60)
-    assert status is Status.CONVERGED, reason
+    stepped = step_loads(system, scene, time.monotonic() + 60, ContactStepping())
+    assert stepped.status is Status.CONVERGED, stepped.reason
+    displacements, history = stepped.displacements, stepped.history
     # Nodal contact forces from equilibrium (free top nodes: f_contact = -f_int), not from the term.
     force = internal_forces(system, displacements[-1]).reshape(-1, 2)[top]
     order = np.argsort(x[top, 0])
@@ -650,11 +652,10 @@ def test_nested_uzawa_agrees_with_monolithic_alart_curnier():
         scene = scene.with_changes(contact={"onset_tol": 1.0})  # the same (nominal) levels for both
         uzawa, _ = build_system(scene, design)
         t0 = time.perf_counter()
-        factors, displacements, status, reason, iterations, _ = step_loads_with_contact(
-            uzawa, scene, time.monotonic() + 60
-        )
+        stepped = step_loads(uzawa, scene, time.monotonic() + 60, ContactStepping())
         t_uzawa = time.perf_counter() - t0
-        assert status is Status.CONVERGED, reason
+        assert stepped.status is Status.CONVERGED, stepped.reason
+        displacements, iterations = stepped.displacements, stepped.iterations
         reference, _ = build_system(scene, design)
         t0 = time.perf_counter()
         u_ac, factorizations = _monolithic_alart_curnier(reference, scene)

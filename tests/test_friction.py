@@ -9,7 +9,8 @@ import solver._contact_kernels as kernels
 import solver.contact as contact_module
 from solver import Design, Scene, Status, analyze
 from solver.contact import DiscMotion, friction_contact_numpy, normal_contact_numpy
-from solver.contact_stepping import step_loads_with_contact
+from solver.contact_stepping import ContactStepping
+from solver.stepping import step_loads
 from solver.continuum import build_continuum
 from solver.scene import Obstacle
 from test_contact import TIP, NO_MASKS, _lever_setup, _perturbed_contact, _tangent_error, build_system, cantilever
@@ -110,11 +111,9 @@ def _block(nx, ny, mu, steps, radius, obstacle_x, motion_points):
     knots, offsets = zip(*motion_points)
     motion = DiscMotion(np.array(knots), np.array(offsets, dtype=float)[:, None, :])
     system, continuum = build_system(scene, Design(NO_MASKS, 0.0), motion)
-    factors, displacements, status, reason, _, history = step_loads_with_contact(
-        system, scene, time.monotonic() + 120
-    )
-    assert status is Status.CONVERGED, reason
-    return np.array(factors), displacements, history, continuum
+    stepped = step_loads(system, scene, time.monotonic() + 120, ContactStepping())
+    assert stepped.status is Status.CONVERGED, stepped.reason
+    return np.array(stepped.factors), stepped.displacements, stepped.history, continuum
 
 
 @pytest.mark.parametrize("mu", [0.3, 0.0])
