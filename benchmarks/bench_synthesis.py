@@ -61,7 +61,7 @@ def mode_config(mode, targets, replicas, steps, directory):
         "mutation": sweep.get("mutation", "scaled"),
         "evaluation": {"deadline_s": sweep.get("evaluation", {}).get("deadline_s", 30.0)},
         "progress": {"mode": "quiet"},
-        "store": {"checkpoint_interval_s": 1e6},
+        "store": {"checkpoint_interval_s": 86400.0},
     }
     if mode == "defaults":
         data["objective"] = sweep.get("objective", {})
@@ -205,7 +205,7 @@ def figures(results, out):
                             b.tolist()
                     g, med, lo, hi, _, _ = _band(curves, key="relative_objective")
                 elif x == "cpu":
-                    top = max(c["cpu_s"][-1] for c in results["modes"][m]["chains"] for m in MODES
+                    top = max(c["cpu_s"][-1] for m in MODES for c in results["modes"][m]["chains"]
                               if c["target"] == target)
                     g, med, lo, hi, _, _ = _band(curves, np.linspace(0, top, 200), x="cpu")
                 else:
@@ -270,6 +270,7 @@ def main(argv=None):
     p.add_argument("--replicas", type=int, default=2, help="replicas per target (default 2)")
     p.add_argument("--targets", nargs="+", help="target names (default: every file in configs/targets)")
     p.add_argument("--full", action="store_true", help="the full budget: 300 steps x 3 replicas")
+    p.add_argument("--replot", action="store_true", help="only redraw the figures from --out/synthesis.json")
     p.add_argument("--out", default=os.path.join(tempfile.gettempdir(), "bench_synthesis"),
                    help="directory for synthesis.json and the figures")
     args = p.parse_args(argv)
@@ -279,11 +280,15 @@ def main(argv=None):
                                      if f.endswith(".yaml"))
     os.makedirs(args.out, exist_ok=True)
     sys.path.insert(0, ROOT)
-    results = measure(targets, args.replicas, args.steps, args.out)
-    from campaign.report.summary import jsonable
+    if args.replot:
+        with open(os.path.join(args.out, "synthesis.json")) as fh:
+            results = json.load(fh)
+    else:
+        results = measure(targets, args.replicas, args.steps, args.out)
+        from campaign.report.summary import jsonable
 
-    with open(os.path.join(args.out, "synthesis.json"), "w") as fh:
-        json.dump(jsonable(results), fh)
+        with open(os.path.join(args.out, "synthesis.json"), "w") as fh:
+            json.dump(jsonable(results), fh)
     for path in figures(results, args.out):
         print("wrote", path)
     print("\n".join(summary_lines(results)))

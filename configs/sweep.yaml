@@ -2,9 +2,14 @@
 #
 #   mpirun -n 2 ccm-campaign configs/sweep.yaml
 #
-# 2 targets x 3 replicas = 6 independent hill-climber chains on the paper2016
-# scene at its standard fidelity (preset standard: 12-point quadrature, 5 load steps), each run to
-# its own step budget (300 steps). About 5 minutes with `-n 2` on a 2-core machine; the run
+# 2 targets x 3 replicas = 6 hill-climber chains on the paper2016 scene at its
+# standard fidelity (preset standard: 12-point quadrature, 5 load steps), each run to
+# its own step budget (300 steps), with the user-facing defaults of docs/synthesis.md:
+# the designer objective (the paper's terms plus the path's position and a calibrated
+# orientation weight), a disc that meets the material at rest dropped from that
+# analysis instead of voiding the design, and a portfolio that moves the worst chain
+# of each target to that target's best design every 100 steps. The paper's own
+# settings are configs/paper2016-example*.yaml. About 5 minutes with `-n 2` on a 2-core machine; the run
 # ends by printing how to inspect the store:
 #
 #   ccm-campaign report results/sweep.h5
@@ -21,7 +26,8 @@ chains:
   replicas: 3
 stopping: {steps: 300}
 mutation: scaled
-objective: {}            # the paper's weights (30, 30, 1, 0.1, 15; V* = 0.30)
-evaluation: {deadline_s: 30.0}
+objective: {preset: designer}   # paper weights + lambda_position 30, lambda_orientation 1.0
+portfolio: {every: 100, replace: 1}
+evaluation: {deadline_s: 120.0, rest_overlap: drop}
 store: {checkpoint_interval_s: 20.0}
 progress: {mode: auto, log_interval_s: 15.0}

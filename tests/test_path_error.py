@@ -150,3 +150,22 @@ def test_bad_input_is_a_value_error():
 def test_point_polyline_distance_against_hand_values():
     d = point_polyline_distance(np.array([[1, 1], [-1, 0], [3, 0], [2, -2]]), np.array([[0, 0], [2, 0], [2, 2]]))
     assert d == pytest.approx([1, 1, 1, 2])
+
+
+def test_report_table_prints_the_numbers_and_the_median():
+    import io
+
+    from rich.console import Console
+
+    from campaign.cli.report import bar_text, path_error_table
+
+    rows = []
+    for i, end in enumerate(([3.0, 0.0], [1.5, 0.0], [0.0, 3.0])):  # H/L 0, 0.5, 1.0 against (0,0)-(3,0)
+        e = path_error([[0, 0], end], [[0, 0], [3, 0]])
+        rows.append({"id": i, "target": "line", "path_error": {**e.as_dict(), "meets": e.meets()}})
+    out = io.StringIO()
+    Console(file=out, width=200).print(path_error_table(rows))
+    text = out.getvalue()
+    assert "median" in text and " 0.5 " in text  # the median of 0, 0.5 and 1.0
+    assert bar_text(rows[0]["path_error"]["meets"]) == "✓"
+    assert bar_text(rows[2]["path_error"]["meets"]) == "✗ H dir"  # same length, 90° off

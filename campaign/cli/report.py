@@ -401,7 +401,9 @@ def chain_renderable(s, d, store_path=None):
         ("chain", f"{d['id']}: scene {d['scene']}, target {d['target']}, replica {d['replica']}, "
                   f"seed {d['seed']} (stream keyed by seed, chain, step)"),
         ("steps", steps),
-        ("accepted", f"{d['accepted']} ({_num(100 * d['acceptance_rate'], 3)} % of steps), restarts {d['restarts']}"),
+        ("accepted", f"{d['accepted']} ({_num(100 * d['acceptance_rate'], 3)} % of steps), restarts {d['restarts']}"
+                     + "".join(f", from chain {m['donor']}'s best at step {m['checkpoint']}"
+                               for m in d.get("migrations", []))),
         ("objective", f"initial {_num(d['initial_objective'])} → best {_num(d['best_objective'])} "
                       f"at step {d['best_step']} (epoch {d['best_epoch']}, {_duration(d['best_wall_time_s'])} "
                       f"into the campaign)"),

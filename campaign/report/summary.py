@@ -413,7 +413,8 @@ def chain_details(state, chain_id, store_path=None):
         (start, end displacement and length of the best path, mm),
         ``target_length`` (mm), ``contact_events`` (per disc the first level
         where it touches), ``max_penetration`` (mm), ``failure_messages``
-        (most common message per status) and ``accepted_steps``.
+        (most common message per status), ``accepted_steps`` and ``migrations``
+        (portfolio checkpoints where the chain continued from another chain's best).
     """
     rec = find_chain(state, chain_id)
     context = ChainContext(state)
@@ -429,6 +430,8 @@ def chain_details(state, chain_id, store_path=None):
     pen = np.asarray(rec.detail["contact_max_penetration"], dtype=float) if out["detail"] == "current" else []
     out["max_penetration"] = float(np.max(pen)) if len(pen) else math.nan
     out["failure_messages"] = failure_messages(state, rec.chain_id)
+    moves = np.asarray((rec.state or {}).get("migrations", np.zeros((0, 2))), dtype=np.int64).reshape(-1, 2)
+    out["migrations"] = [{"checkpoint": int(c), "donor": int(d)} for c, d in moves]
     out["accepted_steps"] = [{"step": a["step"], "objective": a["objective"], "load": a["load"]}
                              for a in rec.accepted]
     return out
