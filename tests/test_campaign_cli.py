@@ -10,6 +10,7 @@ import subprocess
 import sys
 import time
 
+import pytest
 import yaml
 
 from campaign.cli import report as cli_report
@@ -154,6 +155,24 @@ def test_sigterm_checkpoints_and_exits_resumable(tmp_path, capsys):
     assert HDF5Store(out).read().status == "complete"
 
 
+@pytest.mark.parametrize("gap_s", [0.0, 0.003])
+def test_a_second_sigint_stops_at_once_and_leaves_a_store_that_resumes_to_the_same_digest(tmp_path, capsys,
+                                                                                           gap_s):
+    cfg, out = write_config(tmp_path, steps=40, cost=0.01, replicas=1)
+    reference = str(tmp_path / "ref.h5")
+    assert cli_run.main([cfg, "--output", reference]) == 0
+    proc = subprocess.Popen(["ccm-campaign", cfg], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    assert wait_for(lambda: steps_in(out) >= 5)
+    proc.send_signal(signal.SIGINT)
+    time.sleep(gap_s)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=TIMEOUT)
+    assert proc.returncode == 3, err
+    assert "Traceback" not in err and HDF5Store(out).read().status == "interrupted"
+    assert cli_run.main([cfg, "--resume"]) == 0
+    assert digest_of(out, capsys) == digest_of(reference, capsys)
+
+
 def test_serial_and_single_rank_runs_never_import_mpi(tmp_path):
     cfg, out = write_config(tmp_path, steps=3)
     probe = (
@@ -204,3 +223,72 @@ def test_circuit_breaker_verdict_is_the_same_serial_and_on_a_process_pool(tmp_pa
     assert min(steps) < 40 == max(steps)  # some chains tripped, others ran to their budget
     assert cli_run.main([cfg, "--resume"]) == 4  # the verdict is in the store: resume gives it again
     assert digest_of(out, capsys) == digest_of(pool, capsys)
+
+
+def test_a_killed_worker_process_is_replaced_and_the_campaign_completes_unchanged(tmp_path, capsys):
+    cfg, out = write_config(tmp_path, steps=40, cost=0.06, replicas=1)
+    reference = str(tmp_path / "ref.h5")
+    assert cli_run.main([cfg, "--output", reference]) == 0
+    proc = subprocess.Popen(["ccm-campaign", cfg, "--processes", "2"], stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE, text=True)
+    try:
+        assert wait_for(lambda: steps_in(out) >= 3)
+        os.kill(pool_worker_pids(proc.pid)[0], signal.SIGKILL)
+        _, err = proc.communicate(timeout=TIMEOUT)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, err
+    assert "died (exit code -9); starting a new one" in err
+    assert digest_of(out, capsys) == digest_of(reference, capsys)
+
+
+def pool_worker_pids(master):
+    """Pids of the spawned pool workers of process ``master``."""
+    pids = []
+    for pid in filter(str.isdigit, os.listdir("/proc")):
+        try:
+            with open(f"/proc/{pid}/stat") as fh:
+                ppid = int(fh.read().rsplit(")", 1)[1].split()[1])
+            with open(f"/proc/{pid}/cmdline", "rb") as fh:
+                cmd = fh.read()
+        except (OSError, ValueError, IndexError):
+            continue
+        if ppid == master and b"spawn_main" in cmd:
+            pids.append(int(pid))
+    return sorted(pids)
+
+
+def one_chain(tmp_path, fault, **sections):
+    """One chain of 8 steps whose step 3 is a faulty candidate (fraction 0.04 of this seed)."""
+    return write_config(tmp_path, steps=8, synthetic={"fault": fault, "fault_fraction": 0.04, "fault_sleep_s": 600.0},
+                        chains={"scenes": [config_path("scenes", "small.yaml")],
+                                "targets": [config_path("targets", "kink1_mid_45.yaml")], "replicas": 1}, **sections)
+
+
+def test_a_candidate_that_kills_its_worker_is_quarantined(tmp_path, capsys):
+    """A synthetic candidate that ends its process (like a segfault): the pool replaces the
+    worker, tries the candidate once more, then consumes it as `crashed` and goes on."""
+    cfg, out = one_chain(tmp_path, "exit")
+    run = ccm(cfg, "--processes", "2")
+    assert run.returncode == 0, run.stderr
+    assert "died (exit code 77); starting a new one" in run.stderr
+    state = HDF5Store(out).read()
+    assert list(state.chains[0].history["status"]).index("crashed") == 3 and state.chains[0].steps == 8
+    cols = state.evaluations.columns
+    assert [s for s, step in zip(cols["status"], cols["step"]) if step == 3] == ["crashed", "crashed"]
+    assert state.meta["strikes"] == {} and state.meta["reproducible"] is True  # no clock involved
+
+
+@pytest.mark.slow  # ~50 s on a loaded 2-core machine: two worker processes restarted
+def test_a_hung_evaluation_is_killed_tried_again_and_consumed_as_hung(tmp_path, capsys):
+    cfg, out = one_chain(tmp_path, "hang", evaluation={"kill_after_s": 1.0})
+    run = ccm(cfg, "--processes", "2")
+    assert run.returncode == 0, run.stderr
+    assert "evaluation ran past evaluation.kill_after_s = 1 s" in run.stderr
+    state = HDF5Store(out).read()
+    assert list(state.chains[0].history["status"]).index("hung") == 3 and state.chains[0].steps == 8
+    assert state.meta["reproducible"] is False  # the wall clock decided a step
+    capsys.readouterr()
+    assert cli_report.main([out]) == 0
+    assert "not reproducible" in capsys.readouterr().out

@@ -95,6 +95,46 @@ def test_kill_9_of_the_master_then_resume(tmp_path, capsys):
     assert digest_of(out, capsys) == digest_of(reference, capsys)
 
 
+def rank_pid(rank, marker):
+    """Pid of the ccm-campaign process of MPI rank ``rank`` whose command line holds ``marker``."""
+    for pid in filter(str.isdigit, os.listdir("/proc")):
+        try:
+            with open(f"/proc/{pid}/environ", "rb") as fh:
+                env = fh.read().split(b"\0")
+            with open(f"/proc/{pid}/cmdline", "rb") as fh:
+                cmd = fh.read()
+        except OSError:
+            continue
+        if f"PMI_RANK={rank}".encode() in env and marker.encode() in cmd and b"ccm-campaign" in cmd:
+            return int(pid)
+    return None
+
+
+def test_a_silent_worker_rank_ends_the_run_with_a_checkpoint_and_exit_5(tmp_path, capsys):
+    """A frozen rank (SIGSTOP: no results, no heartbeats), as a dead rank looks under a launcher
+    that does not tear the job down: the master checkpoints and ends the job instead of waiting."""
+    cfg, out = write_config(tmp_path, steps=60, cost=0.02, replicas=1, parallel={"heartbeat_timeout_s": 3.0})
+    reference = str(tmp_path / "ref.h5")
+    assert cli_run.main([cfg, "--output", reference]) == 0
+    proc = popen(3, cfg)
+    try:
+        assert wait_for(lambda: steps_in(out) >= 5)
+        os.kill(rank_pid(2, cfg), signal.SIGSTOP)
+        t0 = time.monotonic()
+        _, err = proc.communicate(timeout=TIMEOUT)
+        assert time.monotonic() - t0 < 60
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == cli_run.EXIT_WORKER_LOST == 5, err
+    assert "worker rank 2 is dead: nothing heard for parallel.heartbeat_timeout_s = 3 s" in err
+    state = HDF5Store(out).read()
+    assert state.status == "worker_lost" and 5 <= steps_in(out) < 120
+    run = mpirun(2, cfg, "--resume")
+    assert run.returncode == 0, run.stderr
+    assert digest_of(out, capsys) == digest_of(reference, capsys)
+
+
 def test_sigterm_to_mpirun_exits_resumable(tmp_path):
     cfg, out = write_config(tmp_path, steps=60, cost=0.02, replicas=1)
     proc = popen(3, cfg)

@@ -278,3 +278,54 @@ def test_progress_views_show_chains_workers_and_eta(tmp_path):
     live.close()
     text = live.console.file.getvalue()
     assert "chains" in text and "workers" in text and "idle" in text and "1.5 s" in text
+
+
+class DyingWorkerTransport(ShuffledTransport):
+    """A worker that a faulty candidate kills: reported ``crashed``; with ``replace=False`` the
+    worker is gone for good (an MPI rank), so the scheduler must stop."""
+
+    def __init__(self, evaluator, n, seed=0, replace=True):
+        super().__init__(evaluator, n, seed)
+        self.replace, self.lost = replace, []
+
+    def poll(self, timeout):
+        from campaign.service.evaluator import failed_evaluation
+
+        out = []
+        for w, ev in super().poll(timeout):
+            if ev.status == "error":  # the synthetic "raise" fault stands for a crash here
+                ev = failed_evaluation(self.last_task(ev), "crashed", "worker died", w)
+                if not self.replace:
+                    self.lost.append(f"worker {w} died")
+            out.append((w, ev))
+        return out
+
+    def send(self, worker, task):
+        super().send(worker, task)
+        self.tasks = getattr(self, "tasks", {})
+        self.tasks[task.eval_id] = task
+
+    def last_task(self, ev):
+        return self.tasks[ev.extra["eval_id"]]
+
+
+def test_a_candidate_that_kills_workers_is_consumed_as_crashed_and_resume_moves_past_it(tmp_path):
+    config = campaign(tmp_path, synthetic={"fault": "raise", "fault_fraction": 0.1}, stopping={"steps": 20})
+    ev = SyntheticEvaluator.from_config(config.data["synthetic"])
+    outcome, store, _ = run_campaign(config, DyingWorkerTransport(ev, 3, seed=1))
+    assert outcome == COMPLETE
+    reference = store.read()
+    crashed = sum(list(rec.history["status"]).count("crashed") for rec in reference.chains)
+    assert crashed > 1 and list(reference.evaluations.columns["status"]).count("crashed") >= 2 * crashed
+    # Workers that are not replaced: every crash stops the run (a checkpoint, the strike kept);
+    # each resume gets further, and the end is the same campaign.
+    store, state, runs = MemoryStore(), None, 0
+    while True:
+        runs += 1
+        outcome, store, _ = run_campaign(config, DyingWorkerTransport(ev, 2, seed=runs, replace=False),
+                                         store=store, state=state)
+        state = store.read()
+        if outcome == COMPLETE:
+            break
+        assert outcome == "worker_lost" and runs <= 4 * crashed + 2
+    assert runs > 1 and digest(state) == digest(reference)

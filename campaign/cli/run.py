@@ -10,7 +10,9 @@ Modes (all give identical stores, compare ``ccm-campaign report STORE --digest``
 
 Exit codes: 0 complete (or nothing to do), 1 internal error, 2 bad config or
 usage, 3 interrupted by SIGTERM/SIGINT with a checkpoint written (resumable:
-run again with ``--resume``), 4 stopped by the circuit breaker.
+run again with ``--resume``), 4 stopped by the circuit breaker, 5 a worker
+(MPI rank or process) died, hung or failed and could not be replaced, with a
+checkpoint written (resumable).
 """
 
 from __future__ import annotations
@@ -29,7 +31,11 @@ import time  # noqa: E402
 import traceback  # noqa: E402
 from dataclasses import dataclass  # noqa: E402
 
-EXIT_OK, EXIT_ERROR, EXIT_USAGE, EXIT_INTERRUPTED, EXIT_BROKEN = 0, 1, 2, 3, 4
+EXIT_OK, EXIT_ERROR, EXIT_USAGE, EXIT_INTERRUPTED, EXIT_BROKEN, EXIT_WORKER_LOST = 0, 1, 2, 3, 4, 5
+
+#: Seconds the master waits for workers to stop after the run (a second
+#: interrupt: none, the workers are killed or the MPI job aborted).
+CLOSE_GRACE_S, URGENT_GRACE_S = 10.0, 0.5
 
 #: Environment variables by which MPI launchers announce the job size.
 #: (MPICH/Intel MPI hydra and PMI-2 srun, Open MPI, MVAPICH.) Job scripts pass
@@ -173,7 +179,8 @@ def _main_local(args):
         evaluator = build_evaluator(config)
         evaluator.warm_up()  # in the master first, so the numba cache is written once
         if args.processes is not None:
-            transport = PoolTransport(config, args.processes, deadline, prefetch(config, "processes"))
+            transport = PoolTransport(config, args.processes, deadline, prefetch(config, "processes"),
+                                      config.data["evaluation"]["kill_after_s"])
         else:
             transport = SerialTransport(evaluator, deadline)
     except BaseException:
@@ -247,16 +254,17 @@ def _warm_up_in_turn(comm, evaluator):
 
 def _mpi_worker(comm, config):
     from campaign.service.evaluator import build_evaluator
-    from campaign.service.transport import ignore_stop_signals, mpi_worker
+    from campaign.service.transport import ignore_stop_signals, mpi_worker, start_heartbeat
 
     ignore_stop_signals()
+    beat = start_heartbeat(comm, config.data["parallel"]["heartbeat_timeout_s"])  # the warm-up may take long
     try:
         evaluator = build_evaluator(config)
         _warm_up_in_turn(comm, evaluator)
     except BaseException:
         traceback.print_exc()
         comm.Abort(EXIT_ERROR)
-    mpi_worker(comm, evaluator, config.data["evaluation"]["deadline_s"])
+    mpi_worker(comm, evaluator, config.data["evaluation"]["deadline_s"], beat)
     return EXIT_OK
 
 
@@ -273,7 +281,8 @@ def _mpi_master(comm, prep, args):
         evaluator = build_evaluator(config)
         _warm_up_in_turn(comm, evaluator)
         transport = MPITransport(comm, evaluator, config.data["evaluation"]["deadline_s"], master_evaluates,
-                                 prefetch(config, "mpi"))
+                                 prefetch(config, "mpi"), config.data["evaluation"]["kill_after_s"],
+                                 par["heartbeat_timeout_s"])
         return run_master(prep, transport, args)
     except BaseException:
         traceback.print_exc()
@@ -283,13 +292,22 @@ def _mpi_master(comm, prep, args):
 
 # -- the master -----------------------------------------------------------------
 class StopFlag:
-    """Set by SIGTERM/SIGINT; a second SIGINT interrupts at once."""
+    """Set by SIGTERM/SIGINT; only sets flags, so no state is ever torn by a signal.
+
+    The scheduler polls it between results. A second SIGINT makes the stop
+    urgent: if the scheduler is waiting for results (or evaluating in-process)
+    it raises :class:`~campaign.service.scheduler.UrgentStop` there, where the
+    state is consistent, and workers get no grace period to finish.
+    """
 
     def __init__(self):
         self.reason = None
+        self.urgent = False
+        self.scheduler = None
         self.previous = {}
 
-    def install(self):
+    def install(self, scheduler=None):
+        self.scheduler = scheduler
         for sig in (signal.SIGTERM, signal.SIGINT):
             self.previous[sig] = signal.signal(sig, self._handle)
 
@@ -298,9 +316,14 @@ class StopFlag:
             signal.signal(sig, handler)
 
     def _handle(self, signum, frame):
+        from campaign.service.scheduler import UrgentStop
+
         if self.reason is not None and signum == signal.SIGINT:
-            raise KeyboardInterrupt
-        self.reason = f"stopped by {signal.Signals(signum).name}"
+            self.urgent = True
+            if self.scheduler is not None and self.scheduler.waiting:
+                raise UrgentStop(f"{self.reason}, then by a second SIGINT")
+            return
+        self.reason = self.reason or f"stopped by {signal.Signals(signum).name}"
 
     def __call__(self):
         return self.reason
@@ -321,7 +344,7 @@ def run_master(prep, transport, args):
                           config.data["store"]["checkpoint_interval_s"], progress,
                           elapsed_before=float(state.meta.get("elapsed_s", 0.0)))
     stop = StopFlag()
-    stop.install()
+    stop.install(scheduler)
     clean = False
     try:
         outcome = scheduler.run(stop)
@@ -331,13 +354,14 @@ def run_master(prep, transport, args):
     finally:
         stop.restore()
         progress.close()
-        clean = transport.close()
+        clean = transport.close(URGENT_GRACE_S if stop.urgent else CLOSE_GRACE_S)
         prep.lock.release()
     code = _report_outcome(outcome, scheduler, prep, _resume_command(prep, transport, args))
     if not clean and transport.kind == "mpi":
-        # A worker is stuck in an evaluation past the grace period: the
+        # A worker is stuck in an evaluation past the grace period, or gone: the
         # checkpoint is written, so end the job now rather than wait in Finalize.
-        print("ccm-campaign: a worker did not stop in time; aborting the MPI job", file=sys.stderr, flush=True)
+        print("ccm-campaign: a worker was lost or did not stop in time; aborting the MPI job", file=sys.stderr,
+              flush=True)
         sys.stdout.flush()
         mpi_abort(code)
     return code
@@ -349,6 +373,15 @@ def _note_run(state, transport, resumed):
 
 
 def _checkpoint_after_failure(scheduler, err):
+    """Checkpoint status ``aborted`` after an unexpected error, if the state is consistent.
+
+    An error in the middle of telling a result leaves the chains and the
+    records disagreeing; then the last good checkpoint is kept as it is.
+    """
+    if not scheduler.consistent:
+        print("ccm-campaign: the error interrupted a half-recorded result; the store keeps its last "
+              "checkpoint", file=sys.stderr)
+        return
     scheduler.message = f"aborted: {type(err).__name__}: {err}"
     try:
         scheduler.checkpoint("aborted")
@@ -365,7 +398,7 @@ def _resume_command(prep, transport, args):
 
 
 def _report_outcome(outcome, scheduler, prep, resume_command):
-    from campaign.service.scheduler import BROKEN, COMPLETE
+    from campaign.service.scheduler import BROKEN, COMPLETE, WORKER_LOST
 
     store = prep.store.path
     if outcome == COMPLETE:
@@ -380,6 +413,10 @@ def _report_outcome(outcome, scheduler, prep, resume_command):
     if outcome == BROKEN:
         print(f"ccm-campaign: {scheduler.message}\nThe store {store} holds everything up to now.", file=sys.stderr)
         return EXIT_BROKEN
+    if outcome == WORKER_LOST:
+        print(f"ccm-campaign: {scheduler.message}; checkpoint written to {store}.\n"
+              f"Resume with:  {resume_command}", file=sys.stderr)
+        return EXIT_WORKER_LOST
     print(f"ccm-campaign: {scheduler.message}; checkpoint written to {store}.\n"
           f"Resume with:  {resume_command}", file=sys.stderr)
     return EXIT_INTERRUPTED

@@ -28,7 +28,7 @@ from campaign.search.path_error import kink_vertices
 from campaign.service.evaluator import OK
 
 #: Store statuses after which no writer will touch the store again (until a --resume).
-FINAL_STATUSES = ("complete", "interrupted", "circuit_breaker", "aborted")
+FINAL_STATUSES = ("complete", "interrupted", "circuit_breaker", "aborted", "worker_lost")
 
 #: The objective's terms, in the order of :class:`campaign.search.objective.ObjectiveTerms`.
 TERMS = ("shape_a", "shape_b", "length", "orientation", "volume", "position")
@@ -96,6 +96,7 @@ def run_state(status, writer):
         "interrupted": "not finished: stopped before every chain reached its budget",
         "circuit_breaker": "stopped by the circuit breaker: almost every step of a chain failed",
         "aborted": "stopped by an internal error",
+        "worker_lost": "not finished: a worker died or hung and could not be replaced (resume with --resume)",
         "new": "no checkpoint with results yet",
     }
     return status, notes.get(status, "")

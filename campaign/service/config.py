@@ -35,9 +35,9 @@ SECTIONS = {
         "circuit_breaker", "store", "progress",
     },
     "chains": {"scenes", "targets", "replicas"},
-    "evaluation": {"deadline_s", "rest_overlap"},
+    "evaluation": {"deadline_s", "rest_overlap", "kill_after_s"},
     "synthetic": {"cost_s", "jitter", "work", "fault", "fault_fraction", "fault_sleep_s"},
-    "parallel": {"speculation", "master_evaluates", "prefetch"},
+    "parallel": {"speculation", "master_evaluates", "prefetch", "heartbeat_timeout_s"},
     "circuit_breaker": {"enabled", "window", "max_failure_fraction"},
     "store": {"checkpoint_interval_s"},
     "progress": {"mode", "log_interval_s"},
@@ -60,7 +60,7 @@ REST_OVERLAP = ("scene", "void", "drop")
 
 EVALUATORS = ("solver", "synthetic")
 SYNTHETIC_WORK = ("spin", "sleep")
-SYNTHETIC_FAULTS = ("none", "raise", "nan", "sleep")
+SYNTHETIC_FAULTS = ("none", "raise", "nan", "sleep", "exit", "hang")
 PROGRESS_MODES = ("auto", "live", "log", "quiet")
 
 
@@ -306,6 +306,7 @@ def _evaluation(r):
     return {
         "deadline_s": _optional_number(r, "deadline_s", low=0.0, high=86_400.0, low_open=True),
         "rest_overlap": r.choice("rest_overlap", REST_OVERLAP, "scene"),
+        "kill_after_s": r.number("kill_after_s", 900.0, low=0.0, high=86_400.0, low_open=True),
     }
 
 
@@ -345,7 +346,8 @@ def _parallel(r):
     prefetch = r.raw("prefetch", "auto")
     if prefetch != "auto":
         prefetch = r.integer("prefetch", low=1, high=64)
-    return {"speculation": speculation, "master_evaluates": master, "prefetch": prefetch}
+    return {"speculation": speculation, "master_evaluates": master, "prefetch": prefetch,
+            "heartbeat_timeout_s": r.number("heartbeat_timeout_s", 30.0, low=1.0, high=86_400.0)}
 
 
 def _breaker(r):

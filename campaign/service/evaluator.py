@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import hashlib
 import math
+import os
 import time
 from dataclasses import dataclass
 
@@ -33,12 +34,18 @@ from campaign.search.chain import Evaluation
 OK = "converged"
 #: Statuses added by this module on top of the solver's and objective's.
 ERROR, NON_FINITE, TIMEOUT = "error", "non_finite", "timeout"
+#: Statuses a transport gives a task whose worker died (``crashed``: it was
+#: evaluating it; ``lost``: it only held it in its queue) or was killed past
+#: ``evaluation.kill_after_s`` (``hung``).
+CRASHED, HUNG, LOST = "crashed", "hung", "lost"
 
 #: Longest failure message kept per evaluation (characters).
 MESSAGE_CHARS = 200
 
 #: Deadline of a synthetic evaluation when the config sets none (s).
 SYNTHETIC_DEADLINE_S = 60.0
+#: Exit code of a process ended by the synthetic ``exit`` fault.
+SYNTHETIC_EXIT_CODE = 77
 
 
 @dataclass
@@ -94,6 +101,13 @@ def evaluate(evaluator, task, deadline_s):
     ev.extra["message"] = str(ev.extra["message"])[:MESSAGE_CHARS]
     ev.extra["t_start"], ev.extra["t_end"] = t_start, time.time()
     return ev
+
+
+def failed_evaluation(task, status, message, worker):
+    """The outcome a transport reports for a task its worker could not finish (e.g. ``crashed``)."""
+    now = time.time()
+    return _failed(task, status, message, {"worker": worker, "eval_id": task.eval_id, "t_start": math.nan,
+                                           "t_end": now})
 
 
 def _failed(task, status, message, extra=None):
@@ -195,9 +209,11 @@ class SyntheticEvaluator:
     work : {"spin", "sleep"}
         ``spin`` burns CPU holding the GIL like real Python/numba code does;
         ``sleep`` idles (useful to oversubscribe cores in scaling studies).
-    fault : {"none", "raise", "nan", "sleep"}
-        What a faulty candidate does: raise an exception, return NaN, or sleep
-        ``fault_sleep_s`` (cooperatively, so it ends as a timeout).
+    fault : {"none", "raise", "nan", "sleep", "exit", "hang"}
+        What a faulty candidate does: raise an exception, return NaN, sleep
+        ``fault_sleep_s`` (cooperatively, so it ends as a timeout), end the
+        process at once (``os._exit``, like a segfault) or sleep
+        ``fault_sleep_s`` ignoring the deadline (like a hung native call).
     fault_fraction : float
         Fraction of candidates that are faulty (chosen by design hash).
     fault_sleep_s : float
@@ -217,6 +233,10 @@ class SyntheticEvaluator:
         faulty = u_fault < self.fault_fraction
         if faulty and self.fault == "raise":
             raise RuntimeError(f"synthetic fault in chain {task.chain_id} step {task.step}")
+        if faulty and self.fault == "exit":
+            os._exit(SYNTHETIC_EXIT_CODE)
+        if faulty and self.fault == "hang":
+            time.sleep(self.fault_sleep_s)
         if faulty and self.fault == "sleep":
             if _wait(self.fault_sleep_s, deadline, "sleep"):
                 return _failed(task, TIMEOUT, f"deadline of {deadline_s} s passed (synthetic sleep)")

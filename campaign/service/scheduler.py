@@ -20,6 +20,7 @@ stops chains in which almost every evaluation fails.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from collections import deque
@@ -27,11 +28,29 @@ from collections import deque
 import numpy as np
 
 from campaign.search.stopping import StoppingRule
-from campaign.service.evaluator import OK, Task
+from campaign.service.evaluator import CRASHED, HUNG, LOST, OK, TIMEOUT, Task
 from campaign.service.store import fill_value, plain_scalar
 
 #: Outcomes of :meth:`Scheduler.run`.
-COMPLETE, INTERRUPTED, BROKEN = "complete", "interrupted", "circuit_breaker"
+COMPLETE, INTERRUPTED, BROKEN, WORKER_LOST = "complete", "interrupted", "circuit_breaker", "worker_lost"
+
+#: Outcomes decided by the wall clock or by a dying worker rather than by the
+#: candidate's counted work: evaluated once more before the outcome is consumed.
+RETRIED = (TIMEOUT, CRASHED, HUNG)
+#: Of those, the ones decided by the wall clock: a store that consumed one is
+#: not reproducible.
+WALL_CLOCK = (TIMEOUT, HUNG)
+#: Attempts of a candidate before a RETRIED outcome is consumed as a rejection.
+ATTEMPTS = 2
+
+
+class UrgentStop(BaseException):
+    """Raised by a second interrupt while the scheduler waits for results.
+
+    A BaseException so that :func:`~campaign.service.evaluator.evaluate` does
+    not turn it into a status when the wait is an in-process evaluation. The
+    scheduler's state is consistent whenever it waits, so it checkpoints.
+    """
 
 #: Start of the stop reason of a chain the circuit breaker stopped.
 BREAKER_REASON = "circuit breaker"
@@ -188,6 +207,11 @@ class ChainDriver:
         )
 
 
+def strike_key(task):
+    """Identity of a candidate across runs: kind, chain, step and the proposal's parent."""
+    return f"{'detail' if task.detail else 'step'}:{task.chain_id}:{task.step}:{task.parent}"
+
+
 def _design_entry(cand, ev, terms=None):
     entry = {
         "step": int(cand.step),
@@ -284,6 +308,10 @@ class Scheduler:
         self.finished_this_run = 0
         self.steps_at_start = sum(d.chain.step for d in drivers)
         self.message = ""
+        self.retry = deque()  # (driver, task) to evaluate once more, first in line
+        self.waiting = False  # in transport.poll (where a second interrupt may raise UrgentStop)
+        self.consistent = True  # False while a result is half told (never checkpointed then)
+        state.meta.setdefault("strikes", {})
 
     # -- the loop ---------------------------------------------------------
     def run(self, stop_requested=lambda: None):
@@ -309,14 +337,27 @@ class Scheduler:
             if reason:
                 self.message, outcome = reason, INTERRUPTED
                 break
+            if self.transport_lost():
+                self.message, outcome = "; ".join(self.transport.lost), WORKER_LOST
+                break
             self._fill()
             if self._finished():
                 outcome = BROKEN if tripped(self.drivers.values()) else COMPLETE
                 if outcome == BROKEN:
                     self.message = breaker_message(list(self.drivers.values()))
                 break
-            for worker, ev in self.transport.poll(0.05):
+            try:
+                self.waiting = True
+                results = self.transport.poll(0.05)
+            except UrgentStop as stop:
+                self.message, outcome = str(stop), INTERRUPTED
+                break
+            finally:
+                self.waiting = False
+            for worker, ev in results:
+                self.consistent = False  # an exception before the end of _handle leaves torn state
                 self._handle(worker, ev)
+                self.consistent = True
             now = time.monotonic()
             if now >= next_checkpoint:
                 self.checkpoint("running")
@@ -324,10 +365,14 @@ class Scheduler:
             if self.progress is not None and now >= next_view:
                 self.progress.update(self.view())
                 next_view = now + 0.25
-        self.checkpoint(outcome)  # the store status: complete, interrupted or circuit_breaker
+        self.checkpoint(outcome)  # the store status: complete, interrupted, circuit_breaker or worker_lost
         if self.progress is not None:
             self.progress.update(self.view())
         return outcome
+
+    def transport_lost(self):
+        """Messages of workers the transport lost and could not replace."""
+        return list(getattr(self.transport, "lost", ()))
 
     def _finished(self):
         return not self.inflight_live() and all(d.chain.done and not d.needs_detail() and not d.detail_pending
@@ -347,6 +392,10 @@ class Scheduler:
                 self._send(worker, *picked)
 
     def _next_task(self):
+        while self.retry:
+            d, task = self.retry.popleft()
+            if task.detail or task.eval_id in d.live:  # still wanted
+                return d, self._renumber(d, task)
         for d in self.drivers.values():
             if d.needs_detail():
                 d.detail_pending = True
@@ -377,6 +426,14 @@ class Scheduler:
         self.next_eval_id += 1
         return task
 
+    def _renumber(self, d, task):
+        """The same task under a new evaluation id (one id per attempt in the log)."""
+        again = dataclasses.replace(task, eval_id=self.next_eval_id)
+        if not task.detail:
+            d.live[again.eval_id] = d.live.pop(task.eval_id)
+        self.next_eval_id += 1
+        return again
+
     def _send(self, worker, d, task):
         self.inflight[task.eval_id] = (d, task, worker, time.time(), time.monotonic())
         self.load[worker] += 1
@@ -390,6 +447,8 @@ class Scheduler:
         self.load[worker] -= 1
         self.finished_this_run += 1
         row = self._log(ev, task, worker, t_submit)
+        if self._again(d, task, ev):
+            return
         if task.detail:
             d.detail_pending = False
             detail = dict(ev.extra.get("detail") or {})
@@ -402,6 +461,30 @@ class Scheduler:
             d.portfolio.advance()  # portfolio checkpoints: decided on consumed outcomes only
         if d.chain.done:
             d.queue.clear()
+
+    def _again(self, d, task, ev):
+        """Queue ``task`` for another attempt if its outcome is not final; True if queued.
+
+        A task a dead worker only held (``lost``) is sent again at no cost. A
+        ``timeout``, ``crashed`` or ``hung`` outcome counts a strike against the
+        candidate (kept in the store, so that a run stopped by a lost MPI rank
+        remembers it) and is consumed only at the second strike: a passing
+        overload or a worker killed for another reason does not decide a step,
+        and a candidate that deterministically kills its worker is consumed as
+        a rejection, so a resume moves past it.
+        """
+        if ev.status == LOST:
+            self.retry.append((d, task))
+            return True
+        if ev.status not in RETRIED:
+            return False
+        strikes = self.state.meta["strikes"]
+        key = strike_key(task)
+        strikes[key] = strikes.get(key, 0) + 1
+        if strikes[key] >= ATTEMPTS:
+            return False
+        self.retry.append((d, task))
+        return True
 
     def _log(self, ev, task, worker, t_submit):
         log = self.state.evaluations
@@ -429,7 +512,8 @@ class Scheduler:
         meta["updated"] = time.time()
         meta["n_evaluations"] = len(self.state.evaluations)
         meta["message"] = self.message
-        meta["reproducible"] = meta.get("reproducible", True) and not self._timeouts_used()
+        meta["reproducible"] = meta.get("reproducible", True) and not self._wall_clock_used()
+        meta["strikes"] = {k: n for k, n in meta["strikes"].items() if not self._strike_settled(k)}
         if meta.get("runs"):  # this run's cost on the master (for docs/scaling.md)
             meta["runs"][-1].update(
                 wall_s=time.monotonic() - self.t0, master_cpu_s=time.process_time() - self.cpu0,
@@ -437,9 +521,22 @@ class Scheduler:
             )
         self.store.write(self.state)
 
-    def _timeouts_used(self):
+    def _wall_clock_used(self):
+        """Did the wall clock decide a consumed outcome or a best design's re-analysis?"""
         cols = self.state.evaluations.columns
-        return any(u and s == "timeout" for u, s in zip(cols["used"], cols["status"]))
+        if any(u and s in WALL_CLOCK for u, s in zip(cols["used"], cols["status"])):
+            return True
+        return any(d.record.detail is not None and d.record.detail.get("status") in WALL_CLOCK
+                   for d in self.drivers.values())
+
+    def _strike_settled(self, key):
+        kind, chain_id, step, _ = key.split(":")
+        d = self.drivers.get(int(chain_id))
+        if d is None:
+            return True
+        if kind == "detail":
+            return not d.detail_pending and d.record.detail is not None and d.record.detail.get("step") == int(step)
+        return int(step) < d.chain.step
 
     def view(self):
         """A plain snapshot for the progress display."""

@@ -31,7 +31,7 @@ import time
 import traceback
 
 #: MPI message tags of the master/worker protocol.
-TAG_TASK, TAG_RESULT, TAG_STOP, TAG_BYE = 11, 12, 13, 14
+TAG_TASK, TAG_RESULT, TAG_STOP, TAG_BYE, TAG_START, TAG_HEARTBEAT, TAG_FATAL = 11, 12, 13, 14, 15, 16, 17
 
 #: Environment variables that pin numba and BLAS to one thread per rank.
 THREAD_VARS = ("NUMBA_NUM_THREADS", "OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
@@ -114,6 +114,7 @@ class ThreadWorker:
 
     def __init__(self, evaluator, deadline_s, worker, results):
         self.worker, self.results = worker, results
+        self.current = None  # (eval_id, monotonic start) of the task being evaluated
         self.tasks = queue.Queue()
         self.thread = threading.Thread(
             target=self._loop, args=(evaluator, deadline_s), name=f"evaluator-{worker}", daemon=True
@@ -122,7 +123,10 @@ class ThreadWorker:
 
     def _loop(self, evaluator, deadline_s):
         while (task := self.tasks.get()) is not None:
-            self.results.put((self.worker, run_task(evaluator, task, deadline_s, self.worker)))
+            self.current = (task.eval_id, time.monotonic())
+            ev = run_task(evaluator, task, deadline_s, self.worker)
+            self.current = None
+            self.results.put((self.worker, ev))
 
     def send(self, task):
         self.tasks.put(task)
@@ -135,62 +139,124 @@ class ThreadWorker:
 
 # -- local process pool -----------------------------------------------------
 class PoolTransport:
-    """``n`` spawned worker processes, each with its own task queue.
+    """``n`` spawned worker processes, each on its own pipe, watched and replaced.
 
     Spawn (not fork) keeps the workers free of the master's state and safe to
     use alongside MPI or threads. The master warms the solver first so that
     the numba cache is written once, before any worker starts.
+
+    A worker announces each task it starts, so the master knows which task a
+    worker was evaluating and for how long. A worker that dies is replaced (its
+    running task comes back as ``crashed``, the others it held as ``lost``); one
+    whose evaluation runs past ``kill_after_s`` is killed and replaced (the task
+    comes back as ``hung``). One pipe per worker means a killed worker cannot
+    leave a shared queue locked. After ``max_fruitless`` replacements in a row
+    with no result in between (workers that cannot even start) the transport
+    stops replacing and reports the worker in :attr:`lost`.
     """
 
     kind = "processes"
 
-    def __init__(self, config, n, deadline_s, capacity=1):
+    def __init__(self, config, n, deadline_s, capacity=1, kill_after_s=900.0, max_fruitless=None):
         import multiprocessing as mp
 
-        ctx = mp.get_context("spawn")
-        self.capacity = capacity
+        self.ctx = mp.get_context("spawn")
+        self.config, self.deadline_s, self.capacity, self.kill_after_s = config, deadline_s, capacity, kill_after_s
+        self.max_fruitless = 2 * n + 2 if max_fruitless is None else max_fruitless
+        self.fruitless = 0  # replacements since the last result
+        self.replacements = 0
         self.workers = list(range(1, n + 1))
-        self.results = ctx.Queue()
-        self.tasks = {w: ctx.Queue() for w in self.workers}
-        self.procs = {
-            w: ctx.Process(target=_pool_worker, args=(config, w, deadline_s, self.tasks[w], self.results),
-                           name=f"ccm-worker-{w}", daemon=True)
-            for w in self.workers
-        }
-        for proc in self.procs.values():
-            proc.start()
+        self.lost = []  # why workers were given up (the scheduler stops on any)
+        self.procs, self.conns, self.held, self.running = {}, {}, {}, {}
+        for w in self.workers:
+            self._start(w)
+
+    def _start(self, w):
+        here, there = self.ctx.Pipe()
+        self.procs[w] = self.ctx.Process(target=_pool_worker, args=(self.config, w, self.deadline_s, there),
+                                         name=f"ccm-worker-{w}", daemon=True)
+        self.procs[w].start()
+        there.close()
+        self.conns[w] = here
+        self.held[w] = {}  # eval_id -> Task sent and not answered
+        self.running[w] = None  # (eval_id, monotonic start) of the task being evaluated
 
     def send(self, worker, task):
-        self.tasks[worker].put(task)
+        self.held[worker][task.eval_id] = task
+        try:
+            self.conns[worker].send(task)
+        except OSError:  # the worker is dead; poll() finds out and reports the task
+            pass
 
     def poll(self, timeout):
+        from multiprocessing.connection import wait
+
         out = []
-        try:
-            out.append(self.results.get(timeout=max(timeout, 1e-4)))
-            while True:
-                out.append(self.results.get_nowait())
-        except queue.Empty:
-            pass
-        if not out:
-            self._check_alive()
+        by_conn = {self.conns[w]: w for w in self.workers}
+        for conn in wait(list(by_conn), max(timeout, 1e-4)):
+            w = by_conn[conn]
+            try:
+                while conn.poll():
+                    self._receive(w, conn.recv(), out)
+            except (EOFError, OSError):
+                pass  # died: found below
+        self._watch(out)
         return out
 
-    def _check_alive(self):
-        dead = [w for w, p in self.procs.items() if p.exitcode is not None]
-        if dead:
-            w = dead[0]
-            raise RuntimeError(f"worker process {w} died (exit code {self.procs[w].exitcode})")
+    def _receive(self, w, message, out):
+        kind, payload = message
+        if kind == "start":
+            self.running[w] = (payload, time.monotonic())
+            return
+        self.running[w] = None
+        self.fruitless = 0
+        self.held[w].pop(payload.extra.get("eval_id"), None)
+        out.append((w, payload))
+
+    def _watch(self, out):
+        """Replace dead workers and kill those evaluating past ``kill_after_s``."""
+        from campaign.service.evaluator import CRASHED, HUNG
+
+        now = time.monotonic()
+        for w in list(self.workers):
+            proc, running = self.procs[w], self.running[w]
+            if proc.exitcode is not None:
+                self._replace(w, CRASHED, f"worker process {w} died (exit code {proc.exitcode})", out)
+            elif running is not None and now - running[1] > self.kill_after_s:
+                proc.kill()
+                proc.join(5.0)
+                self._replace(w, HUNG, f"worker process {w} killed: evaluation ran past "
+                                       f"evaluation.kill_after_s = {self.kill_after_s:g} s", out)
+
+    def _replace(self, w, status, message, out):
+        from campaign.service.evaluator import LOST, failed_evaluation
+
+        running = self.running[w][0] if self.running[w] is not None else None
+        for eval_id, task in self.held[w].items():
+            out.append((w, failed_evaluation(task, status if eval_id == running else LOST, message, w)))
+        self.conns[w].close()
+        if self.fruitless >= self.max_fruitless:
+            self.workers.remove(w)
+            self.lost.append(f"{message}; {self.fruitless} replacements in a row without a result, giving up")
+            return
+        self.replacements += 1
+        self.fruitless += 1
+        print(f"ccm-campaign: {message}; starting a new one", file=sys.stderr, flush=True)
+        self._start(w)
 
     def close(self, grace_s=10.0):
         for w in self.workers:
-            if self.procs[w].exitcode is None:
-                self.tasks[w].put(None)
+            try:
+                self.conns[w].send(None)
+            except OSError:
+                pass
         end = time.monotonic() + grace_s
         clean = True
         for proc in self.procs.values():
             proc.join(max(0.0, end - time.monotonic()))
             if proc.is_alive():
                 proc.kill()
+                proc.join(5.0)
                 clean = False
         return clean
 
@@ -198,7 +264,7 @@ class PoolTransport:
         return {"transport": self.kind, "workers": len(self.workers)}
 
 
-def _pool_worker(config, worker, deadline_s, tasks, results):
+def _pool_worker(config, worker, deadline_s, conn):
     """Body of one pool process."""
     ignore_stop_signals()  # the master decides when to stop
     pin_threads()
@@ -206,21 +272,17 @@ def _pool_worker(config, worker, deadline_s, tasks, results):
 
     evaluator = build_evaluator(config)
     evaluator.warm_up()
-    while (task := _next_pool_task(tasks)) is not None:
-        results.put((worker, run_task(evaluator, task, deadline_s, worker)))
+    while (task := _next_pool_task(conn)) is not None:
+        conn.send(("start", task.eval_id))
+        conn.send(("done", run_task(evaluator, task, deadline_s, worker)))
 
 
-def _next_pool_task(tasks):
+def _next_pool_task(conn):
     """The next task, or None on STOP or once the master is gone (e.g. after kill -9)."""
-    import multiprocessing as mp
-
-    while True:
-        try:
-            return tasks.get(timeout=1.0)
-        except queue.Empty:
-            parent = mp.parent_process()
-            if parent is not None and not parent.is_alive():
-                return None
+    try:
+        return conn.recv()
+    except (EOFError, OSError):
+        return None
 
 
 # -- MPI --------------------------------------------------------------------
@@ -245,12 +307,24 @@ class MPITransport:
     ``master_evaluates``. Sends are non-blocking and polling uses
     ``Iprobe`` with an exponential backoff, so the master never blocks in a
     receive and never spins a core.
+
+    Liveness: a worker rank announces each task it starts and sends a
+    heartbeat every ``heartbeat_timeout_s / 6`` from a thread. A rank silent
+    for ``heartbeat_timeout_s`` is taken for dead, one evaluating a task for
+    longer than ``kill_after_s`` (or the master's own evaluating thread) for
+    hung, and one that reports an internal error for failed. MPI cannot
+    replace a rank, so the worker goes to :attr:`lost`, its running task comes
+    back as ``crashed``/``hung`` and the others as ``lost``, and the scheduler
+    checkpoints and stops; :meth:`close` then returns False so that the job is
+    aborted rather than left waiting in ``MPI_Finalize``.
     """
 
     kind = "mpi"
 
-    def __init__(self, comm, evaluator, deadline_s, master_evaluates, capacity=1):
+    def __init__(self, comm, evaluator, deadline_s, master_evaluates, capacity=1, kill_after_s=900.0,
+                 heartbeat_timeout_s=30.0):
         self.comm, self.capacity = comm, capacity
+        self.kill_after_s, self.heartbeat_timeout_s = kill_after_s, heartbeat_timeout_s
         self.remote = list(range(1, comm.Get_size()))
         self._local_results = queue.Queue()
         self.local = ThreadWorker(evaluator, deadline_s, 0, self._local_results) if master_evaluates else None
@@ -260,10 +334,16 @@ class MPITransport:
             # their next task promptly.
             sys.setswitchinterval(1e-3)
         self.workers = ([0] if self.local else []) + self.remote
+        self.lost, self.gone = [], set()
+        now = time.monotonic()
+        self.last_seen = dict.fromkeys(self.remote, now)
+        self.held = {w: {} for w in self.workers}
+        self.running = dict.fromkeys(self.workers)
         self._sends = []
         self._backoff = Backoff()
 
     def send(self, worker, task):
+        self.held[worker][task.eval_id] = task
         if worker == 0:
             self.local.send(task)
             return
@@ -279,12 +359,15 @@ class MPITransport:
             out = []
             while True:
                 try:
-                    out.append(self._local_results.get_nowait())
+                    self._done(*self._local_results.get_nowait(), out)
                 except queue.Empty:
                     break
-            while self.comm.Iprobe(source=MPI.ANY_SOURCE, tag=TAG_RESULT, status=status):
-                source = status.Get_source()
-                out.append((source, self.comm.recv(source=source, tag=TAG_RESULT)))
+            if self.local is not None and self.local.current is not None:
+                self.running[0] = self.local.current
+            while self.comm.Iprobe(source=MPI.ANY_SOURCE, tag=MPI.ANY_TAG, status=status):
+                source, tag = status.Get_source(), status.Get_tag()
+                self._receive(source, tag, self.comm.recv(source=source, tag=tag), out)
+            self._watch(out)
             if out:
                 self._backoff.reset()
                 return out
@@ -293,14 +376,57 @@ class MPITransport:
                 return []
             self._backoff.sleep(left)
 
+    def _receive(self, source, tag, message, out):
+        self.last_seen[source] = time.monotonic()
+        if tag == TAG_RESULT:
+            self._done(source, message, out)
+        elif tag == TAG_START:
+            self.running[source] = (message, time.monotonic())
+        elif tag == TAG_FATAL:
+            self._lose(source, CRASHED_STATUS, f"worker rank {source} failed: {message}", out)
+
+    def _done(self, worker, ev, out):
+        if worker in self.gone:
+            return
+        self.running[worker] = None
+        self.held[worker].pop(ev.extra.get("eval_id"), None)
+        out.append((worker, ev))
+
+    def _watch(self, out):
+        now = time.monotonic()
+        for w in list(self.workers):
+            running = self.running[w]
+            if running is not None and now - running[1] > self.kill_after_s:
+                who = "the master's evaluating thread" if w == 0 else f"worker rank {w}"
+                self._lose(w, HUNG_STATUS, f"{who} hung: evaluation ran past evaluation.kill_after_s = "
+                                           f"{self.kill_after_s:g} s", out)
+            elif w != 0 and now - self.last_seen[w] > self.heartbeat_timeout_s:
+                self._lose(w, CRASHED_STATUS, f"worker rank {w} is dead: nothing heard for "
+                                              f"parallel.heartbeat_timeout_s = {self.heartbeat_timeout_s:g} s", out)
+
+    def _lose(self, w, status, message, out):
+        from campaign.service.evaluator import LOST, failed_evaluation
+
+        running = self.running[w][0] if self.running[w] is not None else None
+        for eval_id, task in self.held[w].items():
+            out.append((w, failed_evaluation(task, status if eval_id == running else LOST, message, w)))
+        self.held[w] = {}
+        self.workers.remove(w)
+        self.gone.add(w)
+        self.lost.append(message)
+
     def close(self, grace_s=10.0):
-        """Tell every worker to stop and wait for its goodbye (late results are dropped)."""
+        """Tell every worker to stop and wait for its goodbye (late results are dropped).
+
+        False if a worker did not answer in time or was lost.
+        """
         from mpi4py import MPI
 
-        for rank in self.remote:
+        alive = [r for r in self.remote if r not in self.gone]
+        for rank in alive:
             self._sends.append(self.comm.isend(None, dest=rank, tag=TAG_STOP))
-        clean = self.local.stop(grace_s) if self.local else True
-        waiting, end = set(self.remote), time.monotonic() + grace_s
+        clean = self.local.stop(grace_s) if self.local and 0 not in self.gone else not self.local
+        waiting, end = set(alive), time.monotonic() + grace_s
         status, backoff = MPI.Status(), Backoff()
         while waiting and time.monotonic() < end:
             if self.comm.Iprobe(source=MPI.ANY_SOURCE, tag=MPI.ANY_TAG, status=status):
@@ -310,32 +436,66 @@ class MPITransport:
                 backoff.reset()
             else:
                 backoff.sleep()
-        if not waiting:  # every worker has received its STOP, so the sends are complete
+        if not waiting and not self.gone:  # every worker has received its STOP, so the sends are complete
             MPI.Request.Waitall(self._sends)
-        return clean and not waiting
+        return clean and not waiting and not self.gone
 
     def describe(self):
-        from mpi4py import MPI
-
         return {
             "transport": self.kind,
             "workers": len(self.workers),
             "mpi_size": self.comm.Get_size(),
             "master_evaluates": self.local is not None,
-            "mpi_library": MPI.Get_library_version().strip().splitlines()[0],
+            **mpi_library(),
         }
 
 
-def mpi_worker(comm, evaluator, deadline_s):
+def mpi_library():
+    """Which MPI library mpi4py runs on, and the launcher, as plain strings."""
+    from mpi4py import MPI
+
+    return {"mpi_library": MPI.Get_library_version().strip().splitlines()[0], "launcher": launcher_name()}
+
+
+def launcher_name():
+    """The launcher that started this process, from its environment (``""`` if none)."""
+    env = os.environ
+    if "SLURM_STEP_ID" in env or ("SLURM_JOB_ID" in env and "PMI_SIZE" in env):
+        return "srun (Slurm)"
+    if "OMPI_COMM_WORLD_SIZE" in env:
+        return "mpirun (Open MPI)"
+    if "HYDRA_CONTROL_FD" in env or "PMI_FD" in env or "PMI_PORT" in env:
+        return "mpiexec (Hydra: MPICH / Intel MPI)"
+    if "PMI_SIZE" in env or "PMIX_RANK" in env:
+        return "a PMI launcher"
+    return ""
+
+
+#: Statuses used on the master side (strings, so this module needs no numpy).
+CRASHED_STATUS, HUNG_STATUS = "crashed", "hung"
+
+
+def start_heartbeat(comm, heartbeat_timeout_s):
+    """A :class:`Heartbeat` every ``heartbeat_timeout_s / 6`` s, or None without
+    ``MPI_THREAD_MULTIPLE`` (then the master relies on ``evaluation.kill_after_s``)."""
+    from mpi4py import MPI
+
+    return Heartbeat(comm, heartbeat_timeout_s / 6.0) if MPI.Query_thread() == MPI.THREAD_MULTIPLE else None
+
+
+def mpi_worker(comm, evaluator, deadline_s, beat=None):
     """Worker rank loop: evaluate tasks from rank 0 until told to stop.
 
-    Evaluation errors come back as statuses (see :func:`run_task`); anything
-    else that goes wrong here is a bug, reported and turned into an Abort so
-    that no rank is left waiting.
+    Announces every task it starts; ``beat`` (see :func:`start_heartbeat`,
+    started before the warm-up) tells the master it is alive. Evaluation errors come back as
+    statuses (see :func:`run_task`); anything else that goes wrong here is a
+    bug: it is reported to the master (which checkpoints and stops the run)
+    and this rank then only waits for the STOP.
     """
     from mpi4py import MPI
 
     rank, status, backoff = comm.Get_rank(), MPI.Status(), Backoff()
+    failed = False
     try:
         while True:
             if not comm.Iprobe(source=0, tag=MPI.ANY_TAG, status=status):
@@ -344,10 +504,38 @@ def mpi_worker(comm, evaluator, deadline_s):
             backoff.reset()
             message = comm.recv(source=0, tag=status.Get_tag())
             if status.Get_tag() == TAG_STOP:
+                if beat:
+                    beat.stop()
                 comm.send(None, dest=0, tag=TAG_BYE)
                 return
-            comm.send(run_task(evaluator, message, deadline_s, rank), dest=0, tag=TAG_RESULT)
-    except Exception:  # noqa: BLE001 - report, then take the job down instead of hanging
-        traceback.print_exc()
-        sys.stderr.flush()
-        comm.Abort(1)
+            if failed:
+                continue
+            try:
+                comm.send(message.eval_id, dest=0, tag=TAG_START)
+                comm.send(run_task(evaluator, message, deadline_s, rank), dest=0, tag=TAG_RESULT)
+            except Exception:  # noqa: BLE001 - tell the master, which checkpoints, instead of hanging
+                traceback.print_exc()
+                sys.stderr.flush()
+                failed = True
+                comm.send(traceback.format_exc(limit=1).strip().splitlines()[-1], dest=0, tag=TAG_FATAL)
+    finally:
+        if beat:
+            beat.stop()
+
+
+class Heartbeat:
+    """A daemon thread sending an empty TAG_HEARTBEAT message to rank 0 every ``interval_s``."""
+
+    def __init__(self, comm, interval_s):
+        self.comm, self.interval_s = comm, interval_s
+        self.stopped = threading.Event()
+        self.thread = threading.Thread(target=self._loop, name="heartbeat", daemon=True)
+        self.thread.start()
+
+    def _loop(self):
+        while not self.stopped.wait(self.interval_s):
+            self.comm.send(None, dest=0, tag=TAG_HEARTBEAT)
+
+    def stop(self):
+        self.stopped.set()
+        self.thread.join(self.interval_s + 1.0)
