@@ -29,6 +29,7 @@ for attempt in $(seq 0 "$RETRIES"); do
   code=$?
   case $code in
     0|2|3|4) exit $code ;;           # done, bad input, interrupted on purpose, circuit breaker
+    # anything else (5: a rank died or hung, checkpointed) is resumed below
   esac
   echo "ccm-campaign exited with $code (attempt $attempt); resuming from the last checkpoint" >&2
 done

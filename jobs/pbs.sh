@@ -25,7 +25,10 @@ source "$VENV/bin/activate"
 export NUMBA_NUM_THREADS=1 OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 MKL_NUM_THREADS=1
 NP=$(wc -l < "$PBS_NODEFILE")
 
-mpirun -n "$NP" -f "$PBS_NODEFILE" ccm-campaign "$CONFIG" --resume --mpi   # MPICH; Open MPI: --hostfile
+mpirun -n 1 ccm-campaign mpi-info   # which MPI library and launcher are in use
+# MPICH; Open MPI: --hostfile. --force-unlock: a lock left by this job's previous submission
+# on a failed node is stale (submit one job per store at a time).
+mpirun -n "$NP" -f "$PBS_NODEFILE" ccm-campaign "$CONFIG" --resume --mpi --force-unlock
 code=$?
-[ $code -eq 3 ] && echo "interrupted and checkpointed: resubmit to continue"
+[ $code -eq 3 ] || [ $code -eq 5 ] && echo "interrupted (3) or a rank lost (5), checkpointed: resubmit to continue"
 exit $code

@@ -19,6 +19,7 @@
 #SBATCH --time=12:00:00
 #SBATCH --signal=TERM@120             # SIGTERM 2 minutes before the limit
 #SBATCH --output=ccm-campaign-%j.log
+#SBATCH --dependency=singleton        # never two jobs of this name at once: a lock left by an earlier one is stale
 CONFIG=configs/paper2016-example1.yaml
 VENV=$HOME/ccm-campaign/venv          # where `pip install -e .` was run
 WORKDIR=$HOME/ccm-campaign            # the checkout; the store lands in results/
@@ -30,13 +31,19 @@ source "$VENV/bin/activate"
 # One compute thread per rank (ccm-campaign also sets these itself).
 export NUMBA_NUM_THREADS=1 OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 MKL_NUM_THREADS=1
 
+# Which MPI library and launcher the ranks use (should be the site's, see docs/scaling.md).
+srun --ntasks=1 ccm-campaign mpi-info
 # srun starts the ranks; use `mpirun -n "$SLURM_NTASKS"` instead if your site's MPI wants it.
-srun ccm-campaign "$CONFIG" --resume --mpi   # --mpi: do not rely on launcher detection
+# --mpi: do not rely on launcher detection. --force-unlock: after a node failure the
+# store's run lock names a process on another node; the singleton dependency above
+# guarantees that run is gone (docs/store.md, "Run lock").
+srun ccm-campaign "$CONFIG" --resume --mpi --force-unlock
 code=$?
 case $code in
   0) echo "campaign complete: ccm-campaign report <store>" ;;
   3) echo "interrupted and checkpointed: resubmit this script to continue" ;;
-  4) echo "circuit breaker: almost every evaluation failed; check the scene and targets" ;;
+  4) echo "circuit breaker: almost every step of a chain failed; check the scene and targets" ;;
+  5) echo "a worker rank died or hung; checkpointed: resubmit this script to continue" ;;
   *) echo "ccm-campaign failed with exit code $code" ;;
 esac
 exit $code

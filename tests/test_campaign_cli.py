@@ -139,6 +139,31 @@ def test_kill_9_then_resume_gives_the_uninterrupted_digest(tmp_path, capsys):
     assert again.returncode == 0 and "nothing to do" in again.stdout
 
 
+@pytest.mark.slow  # 45-290 s here, depending on the machine's load (21 process start-ups)
+def test_kill_9_at_20_random_moments_then_resume_gives_the_uninterrupted_digest(tmp_path, capsys):
+    """Each run is killed at a random moment (during start-up, evaluation or a checkpoint
+    write), the next resumes the store and is killed in turn; the last one completes."""
+    import random
+
+    cfg, out = write_config(tmp_path, steps=150, cost=0.01, replicas=1, store={"checkpoint_interval_s": 0.05})
+    reference = str(tmp_path / "ref.h5")
+    assert cli_run.main([cfg, "--output", reference]) == 0
+    rng = random.Random(20)
+    progress = []
+    for moment in range(20):
+        args = ["ccm-campaign", cfg, "--serial"] + (["--resume"] if os.path.exists(out) else [])
+        proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        wait_for(lambda: steps_in(out) > (progress[-1] if progress else 0), timeout=20)  # started evaluating
+        time.sleep(rng.uniform(0.0, 0.4))
+        proc.kill()
+        proc.wait(TIMEOUT)
+        progress.append(steps_in(out))
+    assert progress[-1] < 300, progress  # every kill interrupted the campaign
+    final = ccm(cfg, "--serial", *(["--resume"] if os.path.exists(out) else []))
+    assert final.returncode == 0, final.stderr
+    assert digest_of(out, capsys) == digest_of(reference, capsys)
+
+
 def test_sigterm_checkpoints_and_exits_resumable(tmp_path, capsys):
     cfg, out = write_config(tmp_path, steps=60, cost=0.02, replicas=1)
     proc = subprocess.Popen(["ccm-campaign", cfg], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
@@ -292,3 +317,58 @@ def test_a_hung_evaluation_is_killed_tried_again_and_consumed_as_hung(tmp_path, 
     capsys.readouterr()
     assert cli_report.main([out]) == 0
     assert "not reproducible" in capsys.readouterr().out
+
+
+def test_resume_warns_when_versions_changed_and_records_them_per_run(tmp_path, capsys):
+    import h5py
+    import json as _json
+
+    cfg, out = write_config(tmp_path, steps=12)
+    assert cli_run.main([cfg, "--steps", "4"]) == 0
+    assert "code_sha256" in HDF5Store(out).read().meta["runs"][-1]["versions"]
+    with h5py.File(out, "r+") as f:  # as if an older numpy had written it
+        meta = _json.loads(f.attrs["meta_json"])
+        meta["versions"]["numpy"] = "1.0.0"
+        f.attrs["meta_json"] = _json.dumps(meta)
+    capsys.readouterr()
+    assert cli_run.main([cfg, "--resume"]) == 0
+    err = capsys.readouterr().err
+    assert "warning: resuming with other versions" in err and "numpy: 1.0.0 -> " in err
+    assert cli_run.main([cfg, "--resume"]) == 0  # now recorded: no warning
+    assert "warning" not in capsys.readouterr().err
+
+
+def test_a_lock_of_another_host_is_taken_over_only_with_force_unlock(tmp_path, capsys):
+    import json as _json
+
+    cfg, out = write_config(tmp_path, steps=4)
+    with open(out + ".lock", "w") as fh:
+        _json.dump({"host": "node-that-failed", "pid": 4242, "started": 0.0}, fh)
+    assert cli_run.main([cfg]) == 2
+    assert "pid 4242 on host node-that-failed" in capsys.readouterr().err and not os.path.exists(out)
+    assert cli_run.main([cfg, "--force-unlock"]) == 0
+    assert "took over the run lock of pid 4242 on node-that-failed" in capsys.readouterr().err
+    assert not os.path.exists(out + ".lock")
+
+
+def test_a_timeout_is_tried_again_and_digest_warns_once_it_decided_a_step(tmp_path, capsys):
+    cfg, out = one_chain(tmp_path, "sleep", evaluation={"deadline_s": 0.05})
+    assert cli_run.main([cfg]) == 0
+    state = HDF5Store(out).read()
+    cols = state.evaluations.columns
+    assert [s for s, step in zip(cols["status"], cols["step"]) if step == 3] == ["timeout", "timeout"]
+    assert state.chains[0].history["status"][3] == "timeout" and state.meta["reproducible"] is False
+    capsys.readouterr()
+    assert cli_report.main([out, "--digest"]) == 0
+    captured = capsys.readouterr()
+    assert len(captured.out.strip()) == 64 and "not reproducible" in captured.err
+
+
+def test_mpi_info_names_the_library_and_the_launcher(tmp_path):
+    run = ccm("mpi-info", "--json")
+    assert run.returncode == 0, run.stderr
+    import json as _json
+
+    facts = _json.loads(run.stdout)
+    assert facts["world_size"] == 1 and facts["launcher"] == "none (singleton)"
+    assert facts["mpi_library"] and all(os.path.exists(p) for p in facts["library_files"])

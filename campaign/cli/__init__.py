@@ -19,6 +19,7 @@ SUBCOMMANDS = {
     "accuracy": "accuracy",
     "stress": "stress",
     "export": "export",
+    "mpi-info": "mpi_info",
 }
 
 USAGE = (

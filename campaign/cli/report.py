@@ -98,6 +98,10 @@ def show(state, args):
         from campaign.service.digest import digest
 
         print(digest(state))
+        if not state.meta.get("reproducible", True):
+            print("ccm-campaign report: warning: this store is not reproducible: the wall clock decided at least "
+                  "one outcome (a timeout or a hung evaluation), so another run may give another digest",
+                  file=sys.stderr)
         return 0
     try:
         data = chain_details(state, args.chain, args.store) if args.chain is not None else None

@@ -53,6 +53,9 @@ def build_parser():
     p.add_argument("--steps", type=int, metavar="N", help="override every chain's step budget")
     p.add_argument("--resume", action="store_true", help="continue the campaign in the store to its budgets")
     p.add_argument("--overwrite", action="store_true", help="replace an existing store")
+    p.add_argument("--force-unlock", action="store_true",
+                   help="take over the store's run lock even if it names a live process or another host "
+                        "(only when that run is known to be dead)")
     p.add_argument("--output", metavar="STORE", help="store path (default: the config's 'output')")
     p.add_argument("--progress", choices=("auto", "live", "log", "quiet"), help="override progress.mode")
     return p
@@ -113,8 +116,12 @@ def prepare(args):
     if args.output:
         config = config.with_output(args.output)
     store = HDF5Store(config.output)
-    lock = RunLock(store.path)
+    lock = RunLock(store.path, force=args.force_unlock)
     lock.acquire()
+    if lock.taken_from:
+        owner = lock.taken_from
+        print(f"ccm-campaign: --force-unlock: took over the run lock of pid {owner.get('pid')} on "
+              f"{owner.get('host')}", file=sys.stderr)
     try:
         return _prepare_locked(config, store, lock, args)
     except BaseException:
@@ -138,12 +145,23 @@ def _prepare_locked(config, store, lock, args):
     if resumed:
         state = store.read()
         check_resumable(state, config)
+        warn_on_version_change(state)
         update_for_resume(state, config)
     else:
         state = new_state(config)
     drivers = build_drivers(config, state)
     nothing = resumed and state.status == "complete" and all(d.chain.done and not d.needs_detail() for d in drivers)
     return Prepared(config, store, lock, state, drivers, resumed, nothing)
+
+
+def warn_on_version_change(state):
+    """Say so when the code or library versions differ from those of the store's last run."""
+    from campaign.service.store import package_versions, version_changes
+
+    changed = version_changes(state.meta.get("versions", {}), package_versions())
+    if changed:
+        print("ccm-campaign: warning: resuming with other versions than the store's last run ("
+              + ", ".join(changed) + "); results may differ from an uninterrupted run", file=sys.stderr)
 
 
 def check_resumable(state, config):
@@ -368,8 +386,11 @@ def run_master(prep, transport, args):
 
 
 def _note_run(state, transport, resumed):
+    from campaign.service.store import package_versions
+
     runs = state.meta.setdefault("runs", [])
-    runs.append({"started": time.time(), "resumed": resumed, "host": os.uname().nodename, **transport.describe()})
+    runs.append({"started": time.time(), "resumed": resumed, "host": os.uname().nodename,
+                 "versions": package_versions(), **transport.describe()})
 
 
 def _checkpoint_after_failure(scheduler, err):

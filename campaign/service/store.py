@@ -230,14 +230,18 @@ def _fsync_dir(directory):
 class RunLock:
     """``STORE.lock`` naming the writer (host, pid); stale locks are taken over.
 
-    A lock whose process is dead on this host is replaced silently; a lock of
-    a live process, or of another host, is refused with a message saying how
-    to clear it. Never waits.
+    Stale rule: a lock whose process is dead on this host is replaced
+    silently. A lock of a live process, or of another host (whose processes
+    cannot be checked from here, e.g. a node that failed under a batch
+    scheduler), is refused with a message, unless ``force`` (``--force-unlock``):
+    then it is taken over, after saying whose it was. Never waits.
     """
 
-    def __init__(self, store_path):
+    def __init__(self, store_path, force=False):
         self.path = os.fspath(store_path) + ".lock"
+        self.force = force
         self.held = False
+        self.taken_from = None  # the owner of a lock taken over with force
 
     def acquire(self):
         info = {"host": socket.gethostname(), "pid": os.getpid(), "started": time.time()}
@@ -264,9 +268,14 @@ class RunLock:
         if host == socket.gethostname() and isinstance(pid, int) and not _alive(pid):
             os.remove(self.path)
             return
+        if self.force and not (host == socket.gethostname() and pid == os.getpid()):
+            self.taken_from = owner
+            os.remove(self.path)
+            return
+        where = "this host" if host == socket.gethostname() else f"host {host}"
         raise StoreError(
-            f"{self.path}: another run (pid {pid} on {host}) is writing this store; "
-            "if that run is dead, delete the lock file"
+            f"{self.path}: another run (pid {pid} on {where}) holds the run lock of this store; "
+            "if that run is dead (e.g. its node failed), run again with --force-unlock"
         )
 
     def release(self):
@@ -547,11 +556,16 @@ def update_for_resume(state, config):
     )
 
 
+def version_changes(recorded, current):
+    """``name: old -> new`` for every package whose version differs (empty if none)."""
+    return [f"{k}: {recorded.get(k) or '-'} -> {current.get(k) or '-'}"
+            for k in sorted(set(recorded) | set(current)) if recorded.get(k) != current.get(k)]
+
+
 def package_versions():
     """Versions of the packages that decide the numbers (for the store's metadata)."""
     import importlib.metadata
     import platform
-    import sys
 
     out = {"python": platform.python_version()}
     for name in ("ccm-campaign", "numpy", "scipy", "numba", "h5py", "mpi4py"):
@@ -559,10 +573,27 @@ def package_versions():
             out[name] = importlib.metadata.version(name)
         except importlib.metadata.PackageNotFoundError:
             out[name] = ""
-    h5py = sys.modules.get("h5py")
-    if h5py is not None:
-        out["hdf5"] = h5py.version.hdf5_version
+    import h5py
+
+    out["hdf5"] = h5py.version.hdf5_version
+    out["code_sha256"] = code_sha256()
     return out
+
+
+def code_sha256():
+    """Hash of the source of the ``solver`` and ``campaign`` packages (catches edits of an editable install)."""
+    import hashlib
+    import pathlib
+
+    import campaign
+    import solver
+
+    h = hashlib.sha256()
+    for package in (solver, campaign):
+        root = pathlib.Path(package.__file__).parent
+        for path in sorted(root.rglob("*.py")):
+            h.update(str(path.relative_to(root.parent)).encode() + b"\0" + path.read_bytes())
+    return h.hexdigest()
 
 
 def _sha256_text(text):
