@@ -1,6 +1,6 @@
 """Scaling of the campaign service with the synthetic evaluator.
 
-Three measurements (numbers go to docs/scaling.md):
+Four measurements (numbers go to docs/scaling.md):
 
 1. ``throughput``: evaluations per second of ``--serial`` and of
    ``mpirun -n 2`` (master evaluates in a thread beside a worker rank) for
@@ -10,7 +10,10 @@ Three measurements (numbers go to docs/scaling.md):
    a small machine without the workers competing for cores). From it: the
    rank count at which one master saturates with 0.1 s evaluations,
    N_sat ~ 0.1 s / (master CPU per evaluation).
-3. ``store``: time of one atomic checkpoint (rewrite of the whole store) for
+3. ``useful``: consumed (useful) vs discarded speculative evaluations of 4
+   chains on 1-7 workers, with the speculation cap (``parallel.min_useful_share``
+   0.8, the default) and without it (0).
+4. ``store``: time of one atomic checkpoint (rewrite of the whole store) for
    growing numbers of logged evaluations.
 
 Usage::
@@ -35,7 +38,8 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 TARGETS = ["kink1_mid_45.yaml", "kink1_late_60.yaml", "kink2_hook.yaml", "kink2_jog.yaml"]
 
 
-def write_config(directory, name, chains, steps, cost, work, master_evaluates="auto", jitter=0.0, prefetch="auto"):
+def write_config(directory, name, chains, steps, cost, work, master_evaluates="auto", jitter=0.0, prefetch="auto",
+                 min_useful_share=0.8):
     """A synthetic campaign of ``chains`` chains (targets x replicas) on the small scene."""
     import yaml
 
@@ -48,7 +52,8 @@ def write_config(directory, name, chains, steps, cost, work, master_evaluates="a
                    "replicas": max(1, chains // len(targets))},
         "stopping": {"steps": steps},
         "synthetic": {"cost_s": cost, "jitter": jitter, "work": work},
-        "parallel": {"master_evaluates": master_evaluates, "prefetch": prefetch},
+        "parallel": {"master_evaluates": master_evaluates, "prefetch": prefetch,
+                     "min_useful_share": min_useful_share},
         "store": {"checkpoint_interval_s": 30.0},
         "progress": {"mode": "quiet"},
     }
@@ -152,9 +157,38 @@ def store_writes(sizes=(10_000, 100_000, 1_000_000)):
     return rows
 
 
+def useful(ranks, cost=0.02, chains=4, steps=60):
+    """Useful (consumed) vs discarded evaluations with few chains, speculation capped and not.
+
+    Sleeping workers, so that up to 8 ranks fit on a small machine; 4 chains,
+    so that with more than 4 workers chains must speculate to keep them busy.
+    """
+    sys.path.insert(0, ROOT)
+    from campaign.service.store import HDF5Store
+
+    rows = []
+    with tempfile.TemporaryDirectory() as d:
+        for n in ranks:
+            for share in (0.8, 0.0):  # capped (the default) and uncapped
+                cfg, store = write_config(d, f"u{n}_{share}", chains, steps, cost, "sleep", master_evaluates=False,
+                                          prefetch=1, min_useful_share=share)
+                run(["mpirun", "-n", str(n), "ccm-campaign", cfg, "--overwrite"])
+                state = HDF5Store(store).read()
+                cols = state.evaluations.columns
+                used = int(sum(cols["used"]))
+                spent = sum(1 for det in cols["detail"] if not det)
+                accepted = sum(int(sum(c.history["accepted"])) for c in state.chains)
+                wall = state.meta["runs"][-1]["wall_s"]
+                rows.append({"ranks": n, "workers": n - 1, "min_useful_share": share, "evaluations": spent,
+                             "useful": used, "discarded": spent - used, "useful_share": used / spent,
+                             "acceptance": accepted / sum(c.steps for c in state.chains),
+                             "useful_per_s": used / wall, "evals_per_s": spent / wall})
+    return rows
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("what", nargs="*", default=["throughput", "overhead", "store"])
+    p.add_argument("what", nargs="*", default=["throughput", "overhead", "useful", "store"])
     p.add_argument("--evals", type=int, default=160, help="evaluations of the throughput runs")
     p.add_argument("--prefetch", type=lambda v: v if v == "auto" else int(v), default="auto",
                    help="parallel.prefetch of the throughput runs (auto or N)")
@@ -177,6 +211,13 @@ def main(argv=None):
             print(f"{r['ranks']:5d}  {r['workers']:7d}  {r['evals_per_s']:7.1f}  {r['ideal_evals_per_s']:5.0f}  "
                   f"{r['efficiency']:10.2f}  {r['master_cpu_per_eval_ms']:20.3f}  {r['saturation_ranks_at_0.1s']:10.0f}",
                   flush=True)
+    if "useful" in args.what:
+        results["useful"] = useful(args.ranks)
+        print("ranks  workers  cap   evaluations  useful  discarded  useful share  acceptance  useful/s  all/s")
+        for r in results["useful"]:
+            print(f"{r['ranks']:5d}  {r['workers']:7d}  {r['min_useful_share']:3.1f}  {r['evaluations']:11d}  "
+                  f"{r['useful']:6d}  {r['discarded']:9d}  {r['useful_share']:12.2f}  {r['acceptance']:10.2f}  "
+                  f"{r['useful_per_s']:8.1f}  {r['evals_per_s']:5.1f}", flush=True)
     if "store" in args.what:
         results["store"] = store_writes()
         for r in results["store"]:

@@ -25,9 +25,9 @@ if MPIRUN is None:  # pragma: no cover
     pytest.skip("mpirun not found (pip install mpich)", allow_module_level=True)
 
 
-def mpirun(n, *args, **kw):
+def mpirun(n, *args, timeout=TIMEOUT, **kw):
     return subprocess.run([MPIRUN, "-n", str(n), "ccm-campaign", *args], capture_output=True, text=True,
-                          timeout=TIMEOUT, **kw)
+                          timeout=timeout, **kw)
 
 
 def popen(n, *args):
@@ -176,3 +176,19 @@ def test_main_job_command_at_reduced_budget(tmp_path):
     state = HDF5Store(store).read()
     assert [c.steps for c in state.chains] == [2] * 6
     assert cli_report.main([store]) == 0
+
+
+@pytest.mark.slow  # about 3-4 min here: three runs of the real solver
+def test_real_solver_gives_the_same_digest_serial_n2_and_n3(tmp_path, capsys):
+    """The README's campaign (configs/sweep.yaml) with the real solver, a few steps per chain."""
+    config = os.path.join(ROOT, "configs", "sweep.yaml")
+    serial = str(tmp_path / "serial.h5")
+    assert cli_run.main([config, "--serial", "--steps", "3", "--output", serial, "--progress", "quiet"]) == 0
+    digests = {"serial": digest_of(serial, capsys)}
+    for n in (2, 3):
+        store = str(tmp_path / f"n{n}.h5")
+        run = mpirun(n, config, "--steps", "3", "--output", store, "--progress", "quiet", timeout=600)
+        assert run.returncode == 0, run.stderr
+        digests[f"-n {n}"] = digest_of(store, capsys)
+    assert HDF5Store(serial).read().meta["reproducible"] is True
+    assert len(set(digests.values())) == 1, digests

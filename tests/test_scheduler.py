@@ -329,3 +329,24 @@ def test_a_candidate_that_kills_workers_is_consumed_as_crashed_and_resume_moves_
             break
         assert outcome == "worker_lost" and runs <= 4 * crashed + 2
     assert runs > 1 and digest(state) == digest(reference)
+
+
+def useful_share_of(state):
+    cols = state.evaluations.columns
+    used = sum(cols["used"])
+    spent = sum(1 for u, d in zip(cols["used"], cols["detail"]) if not d)
+    return used / spent
+
+
+def test_speculation_is_capped_so_that_at_least_80_percent_of_evaluations_are_used(tmp_path):
+    from campaign.service.scheduler import useful_depth, useful_share
+
+    assert useful_share(1, 0.5) == 1.0 and useful_share(2, 0.4) == pytest.approx(0.8)
+    assert [useful_depth(p, 0.8) for p in (0.05, 0.1, 0.2, 0.39, 0.41)] == [10, 5, 3, 2, 1]
+    config = campaign(tmp_path, stopping={"steps": 60})  # 4 chains on 16 workers
+    ev = SyntheticEvaluator()
+    _, capped, _ = run_campaign(config, ShuffledTransport(ev, 16, seed=3))
+    fixed = campaign(tmp_path, stopping={"steps": 60}, parallel={"speculation": 4})
+    _, uncapped, _ = run_campaign(fixed, ShuffledTransport(ev, 16, seed=3))
+    assert digest(capped.read()) == digest(uncapped.read())  # speculation never changes results
+    assert useful_share_of(capped.read()) >= 0.8 > useful_share_of(uncapped.read())

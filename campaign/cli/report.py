@@ -269,10 +269,13 @@ def summary_renderable(s, store_path=None):
         f"physics {s['physics_sha256'][:12]}",
         f"  {s['runs']} run(s); last: {run.get('transport', '?')}, {s['ranks']} rank(s), "
         f"{run.get('workers', '?')} worker(s) on {run.get('host', '?')}"
-        + ("" if s["reproducible"] else " · [yellow]not reproducible (a consumed evaluation timed out)[/]"),
+        + ("" if s["reproducible"] else " · [yellow]not reproducible (the wall clock decided an outcome: "
+                                         "a timeout or a hung evaluation)[/]"),
         f"  {s['evaluations']} evaluations ({s['evaluations_consumed']} consumed, {s['evaluations_discarded']} "
-        f"discarded speculative, {s['evaluations_detail']} detail) in {_duration(s['wall_time_s'])} = "
-        f"{s['evaluations_per_s']:.2f} evaluations/s",
+        f"discarded speculative or retried, {s['evaluations_detail']} detail) in {_duration(s['wall_time_s'])} = "
+        f"{s['evaluations_per_s']:.2f} evaluations/s, of them useful (consumed) "
+        f"{s['evaluations_per_s'] * s['evaluations_consumed'] / max(1, s['evaluations']):.2f}/s, useful share "
+        f"{s['evaluations_consumed'] / max(1, s['evaluations_consumed'] + s['evaluations_discarded']):.2f}",
         f"  statuses: {counts or '-'}",
     ]
     parts = [*head, chain_table(s), TABLE_KEY]

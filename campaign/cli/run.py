@@ -360,7 +360,8 @@ def run_master(prep, transport, args):
                              config.data["evaluation"]["deadline_s"])
     scheduler = Scheduler(prep.drivers, transport, state, prep.store, config.data["parallel"]["speculation"],
                           config.data["store"]["checkpoint_interval_s"], progress,
-                          elapsed_before=float(state.meta.get("elapsed_s", 0.0)))
+                          elapsed_before=float(state.meta.get("elapsed_s", 0.0)),
+                          min_useful_share=config.data["parallel"]["min_useful_share"])
     stop = StopFlag()
     stop.install(scheduler)
     clean = False

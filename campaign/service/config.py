@@ -37,7 +37,7 @@ SECTIONS = {
     "chains": {"scenes", "targets", "replicas"},
     "evaluation": {"deadline_s", "rest_overlap", "kill_after_s"},
     "synthetic": {"cost_s", "jitter", "work", "fault", "fault_fraction", "fault_sleep_s"},
-    "parallel": {"speculation", "master_evaluates", "prefetch", "heartbeat_timeout_s"},
+    "parallel": {"speculation", "master_evaluates", "prefetch", "heartbeat_timeout_s", "min_useful_share"},
     "circuit_breaker": {"enabled", "window", "max_failure_fraction"},
     "store": {"checkpoint_interval_s"},
     "progress": {"mode", "log_interval_s"},
@@ -347,7 +347,8 @@ def _parallel(r):
     if prefetch != "auto":
         prefetch = r.integer("prefetch", low=1, high=64)
     return {"speculation": speculation, "master_evaluates": master, "prefetch": prefetch,
-            "heartbeat_timeout_s": r.number("heartbeat_timeout_s", 30.0, low=1.0, high=86_400.0)}
+            "heartbeat_timeout_s": r.number("heartbeat_timeout_s", 30.0, low=1.0, high=86_400.0),
+            "min_useful_share": r.number("min_useful_share", 0.8, low=0.0, high=1.0)}
 
 
 def _breaker(r):

@@ -147,6 +147,11 @@ class ChainDriver:
         return len(self.queue) + len(self.live)
 
     @property
+    def accept_estimate(self):
+        """Acceptance probability of the next step, from this run's steps (prior 1/3 when few)."""
+        return (self.changes + 1.0) / (self.chain.step - self.steps_at_start + 3.0)
+
+    @property
     def accept_rate(self):
         """Accepted mutations per consumed step in this run."""
         return self.changes / max(1, self.chain.step - self.steps_at_start)
@@ -205,6 +210,25 @@ class ChainDriver:
             self.chain.done and best is not None and not self.detail_pending
             and (self.record.detail is None or self.record.detail.get("step") != best["step"])
         )
+
+
+def useful_share(depth, accept):
+    """Expected consumed share of ``depth`` candidates in flight from one parent.
+
+    Step j of them (j = 0 .. depth-1) is consumed only if none of the j before
+    it was accepted, with probability (1 - accept)**j; the share is the mean.
+    """
+    if accept <= 0.0:
+        return 1.0
+    return (1.0 - (1.0 - accept) ** depth) / (depth * accept)
+
+
+def useful_depth(accept, min_share, cap=64):
+    """Largest speculation depth (>= 1) whose :func:`useful_share` is at least ``min_share``."""
+    depth = 1
+    while depth < cap and useful_share(depth + 1, accept) >= min_share:
+        depth += 1
+    return depth
 
 
 def strike_key(task):
@@ -283,7 +307,8 @@ class Scheduler:
         ``write(state)``; see :mod:`campaign.service.store`.
     speculation : "auto" or int
         Most candidates of one chain in flight at once. ``auto``: the number
-        of worker slots divided by the number of unfinished chains, rounded up.
+        of worker slots divided by the number of unfinished chains, rounded up,
+        and at most :func:`useful_depth` of the chain's acceptance rate.
     checkpoint_interval_s : float
         Seconds between checkpoints (stretched to 20 store writes' time when
         writes get slow, so a big store does not eat the run).
@@ -291,13 +316,17 @@ class Scheduler:
         ``update(view)`` is called about 4 times a second; ``close()`` at the end.
     elapsed_before : float
         Campaign seconds spent in earlier runs (for the history's wall time).
+    min_useful_share : float
+        With ``speculation: auto``, the expected share of a chain's in-flight
+        evaluations that will be consumed (not discarded) is kept at least this.
     """
 
     def __init__(self, drivers, transport, state, store, speculation="auto",
-                 checkpoint_interval_s=30.0, progress=None, elapsed_before=0.0):
+                 checkpoint_interval_s=30.0, progress=None, elapsed_before=0.0, min_useful_share=0.8):
         self.drivers = {d.chain_id: d for d in drivers}
         self.transport, self.state, self.store = transport, state, store
         self.speculation, self.progress = speculation, progress
+        self.min_useful_share = min_useful_share
         self.checkpoint_interval_s = checkpoint_interval_s
         self.load = dict.fromkeys(transport.workers, 0)
         self.inflight = {}  # eval_id -> (driver, task, worker, t_submit wall, t_submit monotonic)
@@ -406,12 +435,16 @@ class Scheduler:
         for d in sorted(active, key=lambda d: (d.in_flight, d.chain.step, d.chain_id)):
             if d.in_flight >= limit:
                 break
+            if self.speculation == "auto" and d.in_flight >= useful_depth(d.accept_estimate, self.min_useful_share):
+                continue
             cand = d.next_candidate()
             if cand is not None:
                 return d, self._task(d, cand.step, cand.design.masks, cand.design.load, cand.parent, cand=cand)
         return None
 
     def _speculation_limit(self, n_active):
+        """Most candidates of one chain in flight: ``speculation``, or with ``auto`` the free
+        slots per unfinished chain (each chain further capped by :func:`useful_depth`)."""
         if self.speculation != "auto":
             return int(self.speculation)
         slots = len(self.transport.workers) * self.transport.capacity
