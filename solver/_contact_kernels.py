@@ -37,7 +37,7 @@ FREE, FROZEN_ON, FROZEN_OFF = 0, 1, 2
 INTERIOR, VERTEX, OWNED_BY_NEXT = 0, 1, 2
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _scatter_block(f4, k44, dofs, slots, force, data):
     """Add a pair's force (4,) and tangent (4, 4) to the edge's dofs and CSR slots."""
     for i in range(4):
@@ -48,7 +48,7 @@ def _scatter_block(f4, k44, dofs, slots, force, data):
                 data[slot] += k44[i, j]
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _closest(ax, ay, bx, by, cx, cy):
     """Closest point parameter and regime of segment a -> b to c."""
     ex, ey = bx - ax, by - ay
@@ -61,7 +61,7 @@ def _closest(ax, ay, bx, by, cx, cy):
     return t, INTERIOR
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def normal_contact(
     x, discs, edges, edge_dofs, edge_slots, pair_edge, pair_disc, pair_eps, w, lam, mode,
     force, data, gap, pressure, normal, dist, xi, regime, active,
@@ -164,7 +164,7 @@ def normal_contact(
     return energy
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def friction_contact(
     x, discs, edges, edge_dofs, edge_slots, pair_edge, pair_disc, pair_eps, w,
     active, pressure, normal, dist, xi, regime, gap,
@@ -287,7 +287,7 @@ def friction_contact(
         _scatter_block(f4, k44, edge_dofs[e], edge_slots[e], force, data)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def centres_inside(x, edges, discs, disc_ids, inside):
     """Crossing-number test of disc centres against the closed boundary loops.
 

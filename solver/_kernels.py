@@ -13,7 +13,7 @@ import numpy as np
 from numba import njit
 
 
-@njit(cache=True, fastmath=False)
+@njit(cache=True, nogil=True, fastmath=False)
 def element_forces(u_e, dNdX, weights, mu, lam, nonlinear, with_tangent=True):
     """Energy, residual and tangent of every cell.
 
@@ -136,7 +136,7 @@ def element_forces(u_e, dNdX, weights, mu, lam, nonlinear, with_tangent=True):
     return energy, r, k, bad
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def scatter_add(target, index, values):
     """``target[index[i]] += values[i]`` for every ``index[i] >= 0`` (flattened inputs)."""
     for i in range(index.size):

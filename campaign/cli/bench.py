@@ -1,8 +1,16 @@
-"""``ccm-campaign bench [SCENE] [--json]``: time the solver on random feasible designs.
+"""``ccm-campaign bench [SCENE] [--json]``: time the solver.
 
-For each quadrature setting it reports the median and p90 time per analysis, the
-Newton iterations, the split into phases and the ratio of a Newton iteration's time
-to its linear solve; it also times one Newton iteration on the fully solid region.
+Without a mix option it times random feasible designs: for each quadrature setting
+the median and p90 time per analysis, the Newton iterations, the split into phases
+and the ratio of a Newton iteration's time to its linear solve; it also times one
+Newton iteration on the fully solid region.
+
+The campaign mix (``--from-store STORE``, ``--campaign CONFIG`` or ``--mix FILE``)
+times the designs a real campaign evaluated instead: per status the count, median,
+p90 and mean time, the phases, the counted work per analysis, evaluations per
+CPU-second and the estimated time of one of the paper's 40,000-step chains on one
+core. ``--save-mix FILE`` keeps the designs, so that another build of the solver can
+be timed on the same ones (``benchmarks/bench_release_mix.py``).
 """
 
 from __future__ import annotations
@@ -29,6 +37,16 @@ def build_parser():
     parser.add_argument("--designs", type=int, default=20, help="feasible random designs (default 20)")
     parser.add_argument("--seed", type=int, default=2016, help="seed of the random designs")
     parser.add_argument("--json", action="store_true", help="print JSON instead of a table")
+    mix = parser.add_mutually_exclusive_group()
+    mix.add_argument("--from-store", metavar="STORE", help="campaign mix: replay the chains of this store")
+    mix.add_argument("--campaign", metavar="CONFIG",
+                     help="campaign mix: run this campaign serially (--steps per chain), then replay it")
+    mix.add_argument("--mix", metavar="FILE", help="campaign mix: a file written by --save-mix")
+    parser.add_argument("--steps", type=int, default=60, help="steps per chain with --campaign (default 60)")
+    parser.add_argument("--sample", type=int, help="time at most this many designs, evenly spaced over the mix")
+    parser.add_argument("--save-mix", metavar="FILE", help="write the (sampled) mix of designs to FILE")
+    parser.add_argument("--twins", action="store_true",
+                        help="also time every design whose contact activates with contact off")
     return parser
 
 
@@ -157,6 +175,8 @@ def main(argv=None):
     args, code = parse(parser, argv)
     if args is None:
         return code
+    if args.from_store or args.campaign or args.mix:
+        return mix_main(args)
     try:
         scene = Scene.from_yaml(args.scene)
     except InputError as err:
@@ -221,3 +241,96 @@ def _print_table(report):
                   f"{report['solid_newton_iteration_ms']:.2f} ms per Newton iteration "
                   f"({report['solid_newton_iterations']} iterations, "
                   f"{report['solid_factorizations']} factorisations, 10 load steps)")
+
+
+# -- the campaign mix ----------------------------------------------------------------
+def load_mix(args):
+    """The mix named by the arguments; raises InputError/ValueError/OSError with a message."""
+    from campaign.studies.campaign_mix import Mix, replay
+
+    if args.mix:
+        return Mix.load(args.mix)
+    if args.campaign:
+        import tempfile
+
+        from campaign.cli import run
+
+        if not 1 <= args.steps <= 100_000:
+            raise InputError("--steps", "must be between 1 and 100000")
+        with tempfile.TemporaryDirectory() as tmp:
+            store = os.path.join(tmp, "mix.h5")
+            code = run.main([args.campaign, "--serial", "--steps", str(args.steps), "--output", store,
+                             "--progress", "quiet"])
+            if code != 0:
+                raise InputError("--campaign", f"the campaign run ended with exit code {code}")
+            return replay(*store_histories(store))
+    return replay(*store_histories(args.from_store))
+
+
+def store_histories(path):
+    """The campaign config and the chains' recorded histories of a store."""
+    import json as _json
+
+    from campaign.service.config import CampaignConfig
+    from campaign.service.store import HDF5Store
+
+    if not os.path.exists(path):
+        raise InputError("--from-store", f"{path}: no such store")
+    state = HDF5Store(path).read()
+    files = dict(state.inputs["scenes"]) | dict(state.inputs["targets"]) | dict(state.inputs["files"])
+    config = CampaignConfig(state.meta["config_source"], state.meta["config_text"],
+                            _json.loads(state.meta["config_json"]), files)
+    histories = [{"status": rec.history.get("status", []), "objective": rec.history.get("objective", []),
+                  "accepted": [(a["step"], a["masks"], a["load"]) for a in rec.accepted]}
+                 for rec in state.chains]
+    return config, histories
+
+
+def mix_main(args):
+    from campaign.studies.campaign_mix import summarize, time_mix
+
+    if args.sample is not None and args.sample < 1:
+        print("ccm-campaign bench: --sample: must be >= 1", file=sys.stderr)
+        return 2
+    try:
+        mix = load_mix(args).subset(args.sample)
+    except (InputError, ValueError, OSError, KeyError) as err:
+        print(f"ccm-campaign bench: {err}", file=sys.stderr)
+        return 2
+    if args.save_mix:
+        mix.save(args.save_mix)
+    scenes = mix.scene_objects()
+    for scene in scenes:  # compile the kernels outside the timings
+        analyze(scene, Design(np.zeros((0, 5)), 1.0))
+    rows = time_mix(mix, twins=args.twins)
+    report = {"mix": summarize(rows), "mix_wall": summarize(rows, clock="wall_s")}
+    if args.json:
+        print(json.dumps(report, indent=1))
+    else:
+        _print_mix(report["mix"])
+    return 0
+
+
+def _print_mix(s):
+    from rich.console import Console
+    from rich.table import Table
+
+    console = Console() if sys.stdout.isatty() else Console(width=150)
+    table = Table(title=f"campaign mix: {s['designs']} evaluated designs, one core, CPU time")
+    for column in ("status", "n", "median s", "p90 s", "mean s", "share"):
+        table.add_column(column, justify="right")
+    for status, row in s["by_status"].items():
+        table.add_row(status, str(row["n"]), f"{row['median_s']:.3f}", f"{row['p90_s']:.3f}",
+                      f"{row['mean_s']:.3f}", f"{100 * row['share']:.1f} %")
+    console.print(table)
+    phases = ", ".join(f"{k} {v:.1f} s" for k, v in s["phases_s"].items() if k != "total")
+    console.print(f"phases (summed): {phases}")
+    work = ", ".join(f"{k.replace('_', ' ')} {v:.1f}" for k, v in s["per_analysis"].items())
+    console.print(f"per analysis with FE work: {work}")
+    console.print(f"failed analyses: {100 * s['failed_share']:.1f} % of the time; converged "
+                  f"{100 * s['converged_fraction']:.1f} % of the designs")
+    if "contact_to_free_ratio_median" in s:
+        console.print(f"contact / contact-free twin: median {s['contact_to_free_ratio_median']:.2f} over "
+                      f"{s['contact_twins']} designs whose contact activates")
+    console.print(f"{s['evaluations_per_cpu_s']:.2f} evaluations per CPU-second: one of the paper's "
+                  f"40,000-step chains takes about {s['paper_chain_hours']:.2f} h of one core")

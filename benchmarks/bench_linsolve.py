@@ -1,0 +1,188 @@
+"""Sparse direct solvers on the tangents a campaign really factorises.
+
+    python benchmarks/bench_linsolve.py MIX.json [--matrices 40] [--friction 0.3] [--repeat 3]
+
+Tangents are recorded from the analyses of the mix (``ccm-campaign bench --save-mix``):
+every factorised tangent of the first converged designs that reach contact and of
+those that do not, symmetric (frictionless, the paper scene) and, with ``--friction``,
+unsymmetric (the same designs with Coulomb friction). Each candidate solver factorises
+and solves every matrix, the candidates interleaved matrix by matrix so that the load
+of a shared machine falls on all of them alike; the table gives the median time per
+factorisation plus one solve and the relative residual.
+
+Candidates: SuperLU as used today (MMD on A^T + A, symmetric mode), SuperLU with
+COLAMD, SuperLU on a matrix pre-permuted by the ordering of the design's first
+factorisation (``permc_spec="NATURAL"``: the ordering is computed once per design,
+as the pattern of a design's tangent never changes), a banded LU after reverse
+Cuthill-McKee, and MKL PARDISO through ``pypardiso`` when it is installed (fresh
+analysis every time, and re-using its symbolic analysis with numeric-only phases).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+
+import numpy as np
+import scipy.linalg
+from scipy.sparse import csc_matrix
+from scipy.sparse.csgraph import reverse_cuthill_mckee
+from scipy.sparse.linalg import splu
+
+
+def record_tangents(mix, friction, count):
+    """Factorised tangents (CSR) grouped by design: list of (label, symmetric, [matrices])."""
+    import solver.newton as newton
+    from solver import analyze
+
+    scenes = mix.scene_objects()
+    if friction:
+        scenes = [s.with_changes(effects={"friction": friction}) for s in scenes]
+    seen, original = [], newton.factorize
+
+    def recording(matrix, symmetric=True):
+        seen.append((matrix.copy(), symmetric))
+        return original(matrix, symmetric)
+
+    groups = []
+    newton.factorize = recording
+    try:
+        for d in mix.designs:
+            if d.status != "converged":
+                continue
+            seen.clear()
+            result = analyze(scenes[d.scene], d.design)
+            if result.ok and seen:
+                active = bool(result.contact) and any(level.active.any() for level in result.contact)
+                groups.append((f"chain {d.chain} step {d.step}{' contact' if active else ''}",
+                               seen[0][1], [m for m, _ in seen]))
+            if sum(len(g[2]) for g in groups) >= count:
+                break
+    finally:
+        newton.factorize = original
+    return groups
+
+
+def _transposed(matrix):
+    return csc_matrix((matrix.data, matrix.indices, matrix.indptr), shape=matrix.shape)
+
+
+def superlu_today(matrix, rhs, state):
+    lu = splu(_transposed(matrix), permc_spec="MMD_AT_PLUS_A", options={"SymmetricMode": True})
+    return lu.solve(rhs, trans="T")
+
+
+def superlu_colamd(matrix, rhs, state):
+    return splu(_transposed(matrix), permc_spec="COLAMD").solve(rhs, trans="T")
+
+
+def superlu_reordered(matrix, rhs, state):
+    """Ordering of the design's first tangent, then NATURAL on the permuted matrix."""
+    if "perm" not in state:
+        lu = splu(_transposed(matrix), permc_spec="MMD_AT_PLUS_A", options={"SymmetricMode": True})
+        state["perm"] = lu.perm_c.copy()
+    p = state["perm"]
+    permuted = matrix[p][:, p].tocsr()
+    lu = splu(_transposed(permuted), permc_spec="NATURAL", options={"SymmetricMode": True})
+    x = np.empty_like(rhs)
+    x[p] = lu.solve(rhs[p], trans="T")
+    return x
+
+
+def banded_rcm(matrix, rhs, state):
+    if "perm" not in state:
+        state["perm"] = reverse_cuthill_mckee(matrix, symmetric_mode=True)
+    p = state["perm"]
+    a = matrix[p][:, p].tocoo()
+    lower = int(np.max(a.row - a.col))
+    upper = int(np.max(a.col - a.row))
+    ab = np.zeros((lower + upper + 1, a.shape[0]))
+    ab[upper + a.row - a.col, a.col] = a.data
+    x = np.empty_like(rhs)
+    x[p] = scipy.linalg.solve_banded((lower, upper), ab, rhs[p], check_finite=False)
+    return x
+
+
+def pardiso_fresh(matrix, rhs, state):
+    import pypardiso
+
+    solver = pypardiso.PyPardisoSolver(mtype=11)
+    solver.set_iparm(1, 1)
+    x = solver.solve(matrix, rhs)
+    solver.free_memory(everything=True)
+    return x
+
+
+def pardiso_reuse(matrix, rhs, state):
+    """One PARDISO object per design: analysis once, then numeric factorisation + solve."""
+    import pypardiso
+
+    if "solver" not in state:
+        state["solver"] = pypardiso.PyPardisoSolver(mtype=11)
+        state["solver"].set_phase(11)
+        state["solver"]._call_pardiso(matrix, np.zeros_like(rhs))
+    solver = state["solver"]
+    solver.set_phase(22)
+    solver._call_pardiso(matrix, np.zeros_like(rhs))
+    solver.set_phase(33)
+    return solver._call_pardiso(matrix, rhs)
+
+
+CANDIDATES = {
+    "SuperLU MMD(A^T+A) symmetric mode (today)": superlu_today,
+    "SuperLU COLAMD": superlu_colamd,
+    "SuperLU, ordering once per design + NATURAL": superlu_reordered,
+    "banded LU after RCM (LAPACK gbsv)": banded_rcm,
+    "PARDISO (pypardiso), fresh solver": pardiso_fresh,
+    "PARDISO (pypardiso), analysis once per design": pardiso_reuse,
+}
+
+
+def run(groups, repeat):
+    try:
+        import pypardiso  # noqa: F401
+    except ImportError:
+        names = [k for k in CANDIDATES if "PARDISO" not in k]
+    else:
+        names = list(CANDIDATES)
+    times = {k: [] for k in names}
+    errors = {k: [] for k in names}
+    for _ in range(repeat):
+        for _, _, matrices in groups:
+            states = {k: {} for k in names}
+            for m in matrices:
+                rhs = m @ np.ones(m.shape[0])
+                for k in names:
+                    t0 = time.process_time()
+                    x = CANDIDATES[k](m, rhs, states[k])
+                    times[k].append(time.process_time() - t0)
+                    errors[k].append(np.linalg.norm(m @ x - rhs) / np.linalg.norm(rhs))
+    return {k: (float(np.median(times[k])), float(np.max(errors[k]))) for k in names}
+
+
+def main(argv=None):
+    from campaign.studies.campaign_mix import Mix
+
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("mix")
+    p.add_argument("--matrices", type=int, default=40)
+    p.add_argument("--friction", type=float, default=0.3)
+    p.add_argument("--repeat", type=int, default=2)
+    args = p.parse_args(argv)
+    mix = Mix.load(args.mix)
+    for friction in (0.0, args.friction):
+        groups = record_tangents(mix, friction, args.matrices)
+        n = sum(len(g[2]) for g in groups)
+        size = int(np.median([m.shape[0] for g in groups for m in g[2]]))
+        nnz = int(np.median([m.nnz for g in groups for m in g[2]]))
+        kind = "symmetric (frictionless)" if friction == 0.0 else f"unsymmetric (friction {friction})"
+        print(f"{kind}: {n} tangents of {len(groups)} designs, median {size} unknowns, {nnz} non-zeros; "
+              f"CPU ms per factorisation + solve (median), largest relative residual")
+        for name, (t, err) in run(groups, args.repeat).items():
+            print(f"  {name:48s} {1e3 * t:8.2f} ms   {err:.1e}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,222 @@
+"""The campaign mix: the designs a real chain evaluates, replayed and timed.
+
+A chain's candidates are a pure function of the campaign seed, the chain id, the
+step and the outcomes told back (accepted or not). :func:`replay` therefore rebuilds
+every candidate of every chain from the chain histories of a finished campaign (a
+store) without solving anything, and checks itself against the accepted designs the
+store kept. :func:`time_mix` analyses a mix one design at a time and records, per
+design, the status, wall and CPU time, the phases and the counted work;
+:func:`summarize` turns those rows into the benchmark's tables.
+
+A mix is saved as JSON (floats round-trip exactly), so that two builds of the solver
+can be timed on the same designs (``benchmarks/bench_release_mix.py``).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from solver import Design, Scene, analyze
+from solver.yamlio import parse_yaml_text
+
+from campaign.search.chain import Evaluation, HillClimberChain
+
+#: Statuses counted as failed analyses (FE work done, no path).
+FAILED = ("not_converged", "contact_chattering", "contact_not_converged", "inverted_element",
+          "singular_system", "non_finite", "timeout", "internal_error")
+#: Steps of one of the paper's chains (Kumar, Sauer and Saxena 2016).
+PAPER_CHAIN_STEPS = 40_000
+#: Mix file format tag.
+MIX_FORMAT = "ccm-campaign-mix-1"
+
+
+@dataclass(frozen=True)
+class MixDesign:
+    """One evaluated candidate: which chain and step, its scene, the design and its recorded status."""
+
+    chain: int
+    step: int
+    scene: int
+    design: Design
+    status: str
+
+
+@dataclass(frozen=True)
+class Mix:
+    """Designs of a campaign with the scene texts they are analysed in."""
+
+    scenes: list  # of (source, YAML text)
+    designs: list  # of MixDesign
+
+    def scene_objects(self):
+        return [Scene.from_mapping(parse_yaml_text(text, source), source=source) for source, text in self.scenes]
+
+    def subset(self, count):
+        """At most ``count`` designs, evenly spaced over the mix (keeps the order)."""
+        if count is None or count >= len(self.designs):
+            return self
+        index = np.unique(np.linspace(0, len(self.designs) - 1, count).round().astype(int))
+        return Mix(self.scenes, [self.designs[i] for i in index])
+
+    def save(self, path):
+        rows = [{"chain": d.chain, "step": d.step, "scene": d.scene, "status": d.status,
+                 "load": float(d.design.load), "masks": np.asarray(d.design.masks, float).tolist()}
+                for d in self.designs]
+        with open(path, "w", encoding="utf-8") as fh:
+            json.dump({"format": MIX_FORMAT, "scenes": [list(s) for s in self.scenes], "designs": rows}, fh)
+
+    @classmethod
+    def load(cls, path):
+        with open(path, encoding="utf-8") as fh:
+            data = json.load(fh)
+        if data.get("format") != MIX_FORMAT:
+            raise ValueError(f"{path}: not a campaign mix file (format {data.get('format')!r})")
+        designs = [MixDesign(r["chain"], r["step"], r["scene"],
+                             Design(np.asarray(r["masks"], float).reshape(-1, 5), float(r["load"])), r["status"])
+                   for r in data["designs"]]
+        return cls([tuple(s) for s in data["scenes"]], designs)
+
+
+def replay(config, histories):
+    """Every candidate the chains of ``config`` evaluated, rebuilt from their histories.
+
+    Parameters
+    ----------
+    config : campaign.service.config.CampaignConfig
+    histories : list of dict
+        Per chain (in chain-id order): ``status`` and ``objective`` per consumed
+        step, and ``accepted``: the accepted designs as (step, masks, load).
+
+    Returns
+    -------
+    Mix
+
+    Raises
+    ------
+    ValueError
+        If a rebuilt accepted design differs from the recorded one (the store was
+        written by an incompatible chain or mutation).
+    """
+    from campaign.service.config import chain_settings
+
+    settings = chain_settings(config)
+    scene_paths = config.data["chains"]["scenes"]
+    designs = []
+    for spec, history in zip(config.chain_specs(), histories):
+        chain = HillClimberChain(spec.chain_id, config.seed, settings.spaces[spec.scene], settings.mutation,
+                                 settings.initial[spec.scene], settings.stopping, settings.restart)
+        chain.stopping = None  # the recorded history decides how far to go
+        recorded = {int(step): (masks, load) for step, masks, load in history["accepted"]}
+        for status, objective in zip(history["status"], history["objective"]):
+            (cand,) = chain.propose(1)
+            designs.append(MixDesign(spec.chain_id, cand.step, spec.scene, cand.design, str(status)))
+            value = None if objective is None or not math.isfinite(objective) else float(objective)
+            chain.tell([Evaluation(spec.chain_id, cand.step, str(status), value, None, {}, cand.parent)])
+            if cand.step in recorded:
+                masks, load = recorded[cand.step]
+                if not (np.array_equal(np.asarray(masks).reshape(-1, 5), cand.design.masks)
+                        and float(load) == float(cand.design.load)):
+                    raise ValueError(f"chain {spec.chain_id} step {cand.step}: the replayed design differs "
+                                     "from the accepted one in the store")
+    scenes = [(p, config.files[p]) for p in scene_paths]
+    return Mix(scenes, designs)
+
+
+def analyse_one(scene, design):
+    """Analyse one design; a row of wall and CPU time, phases and counted work."""
+    wall, cpu = time.perf_counter(), time.process_time()
+    result = analyze(scene, design)
+    cpu = time.process_time() - cpu
+    wall = time.perf_counter() - wall
+    active = bool(result.contact) and bool(np.any([level.active.any() for level in result.contact]))
+    return {
+        "status": result.status.value, "wall_s": wall, "cpu_s": cpu,
+        "phases": {k: float(v) for k, v in result.timings.items()},
+        "newton_iterations": int(result.newton_iterations), "factorizations": int(result.factorizations),
+        "work": dict(getattr(result, "work", {}) or {}),
+        "contact_active": active, "path": np.asarray(result.path, float),
+    }
+
+
+def time_mix(mix, twins=False):
+    """Analyse every design of ``mix``; one row per design (see :func:`analyse_one`).
+
+    With ``twins`` every design whose contact became active is analysed again with
+    contact off, and its row gains ``twin_wall_s`` and ``twin_cpu_s``.
+    """
+    scenes = mix.scene_objects()
+    free = [s.with_changes(effects={"contact": "off"}) for s in scenes]
+    rows = []
+    for d in mix.designs:
+        row = analyse_one(scenes[d.scene], d.design)
+        row.update(chain=d.chain, step=d.step, recorded_status=d.status)
+        if twins and row["contact_active"]:
+            twin = analyse_one(free[d.scene], d.design)
+            row.update(twin_wall_s=twin["wall_s"], twin_cpu_s=twin["cpu_s"], twin_status=twin["status"])
+        rows.append(row)
+    return rows
+
+
+def _stats(values):
+    v = np.asarray(values, float)
+    if not len(v):
+        return {"n": 0, "median_s": None, "p90_s": None, "mean_s": None, "total_s": 0.0}
+    return {"n": int(len(v)), "median_s": float(np.median(v)), "p90_s": float(np.percentile(v, 90)),
+            "mean_s": float(v.mean()), "total_s": float(v.sum())}
+
+
+def summarize(rows, clock="cpu_s"):
+    """Tables of a timed mix.
+
+    Returns
+    -------
+    dict
+        ``by_status`` (count, median, p90, mean, total and share of the time),
+        ``phases_s`` (summed over the mix), ``per_analysis`` (median Newton
+        iterations and factorisations of analyses that did FE work), the failed
+        share, evaluations per CPU-second, the estimated time of a paper chain and,
+        when twins were run, the median contact / contact-free time ratio.
+    """
+    total = sum(r[clock] for r in rows)
+    by_status = {}
+    for status in sorted({r["status"] for r in rows}):
+        s = _stats([r[clock] for r in rows if r["status"] == status])
+        s["share"] = s["total_s"] / total if total > 0 else 0.0
+        by_status[status] = s
+    phases = {}
+    for r in rows:
+        for k, v in r["phases"].items():
+            phases[k] = phases.get(k, 0.0) + v
+    fe = [r for r in rows if r["status"] != "infeasible"]
+    work = {}
+    for r in fe:
+        for k, v in r["work"].items():
+            work.setdefault(k, []).append(v)
+    failed = sum(r[clock] for r in rows if r["status"] in FAILED)
+    per_eval = total / max(len(rows), 1)
+    out = {
+        "designs": len(rows), "clock": clock, "total_s": total, "by_status": by_status, "phases_s": phases,
+        "per_analysis": {
+            "newton_iterations_median": float(np.median([r["newton_iterations"] for r in fe])) if fe else 0.0,
+            "newton_iterations_mean": float(np.mean([r["newton_iterations"] for r in fe])) if fe else 0.0,
+            "factorizations_median": float(np.median([r["factorizations"] for r in fe])) if fe else 0.0,
+            "factorizations_mean": float(np.mean([r["factorizations"] for r in fe])) if fe else 0.0,
+            **{f"{k}_mean": float(np.mean(v)) for k, v in work.items()},
+        },
+        "failed_share": failed / total if total > 0 else 0.0,
+        "converged_fraction": sum(r["status"] == "converged" for r in rows) / max(len(rows), 1),
+        "evaluations_per_cpu_s": len(rows) / total if total > 0 else float("inf"),
+        "paper_chain_hours": PAPER_CHAIN_STEPS * per_eval / 3600.0,
+    }
+    key = "twin_" + clock
+    ratios = [r[clock] / r[key] for r in rows if key in r and r[key] > 0 and r["status"] == "converged"
+              and r.get("twin_status") == "converged"]
+    if ratios:
+        out["contact_to_free_ratio_median"] = float(np.median(ratios))
+        out["contact_twins"] = len(ratios)
+    return out
