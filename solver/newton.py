@@ -63,6 +63,7 @@ class System:
     contact: object
     timings: dict
     factor: object = None  #: the last factorised tangent, reused while it still converges
+    ordering: object = None  #: fill-reducing ordering of the tangent's pattern (solver.linsolve.Ordering)
     factorizations: int = 0  #: tangent factorisations so far
 
 
@@ -196,7 +197,9 @@ def _factorize(system, data, symmetric):
     system.factorizations += 1
     t0 = time.perf_counter()
     try:
-        return factorize(system.layout.matrix(data), symmetric)
+        factor = factorize(system.layout.matrix(data), symmetric, system.ordering)
+        system.ordering = factor.ordering or system.ordering
+        return factor
     except SingularSystem as err:
         raise IncrementFailed(Status.SINGULAR_SYSTEM, str(err)) from None
     finally:
