@@ -75,6 +75,10 @@ class Limits:
     max_cutbacks: int = 8  #: consecutive halvings of one increment
     max_increments: int = 400  #: increments beyond the nominal load steps (retries, cut halves)
     deadline: float = 30.0  #: wall-clock seconds for one analysis (cooperative)
+    #: Failed increment solves (each one cut back) allowed per analysis; 0: no budget.
+    max_failed_increments: int = 16
+    #: Newton iterations allowed per analysis, per nominal load step; 0: no budget.
+    newton_budget_per_step: int = 120
 
 
 @dataclass(frozen=True)
@@ -212,6 +216,8 @@ LIMIT_RULES = {
     "max_cutbacks": ("int", 0, 40),
     "max_increments": ("int", 1, 100_000),
     "deadline": ("num", 0.0, 86_400.0),
+    "max_failed_increments": ("int", 0, 100_000),
+    "newton_budget_per_step": ("int", 0, 100_000),
 }
 
 

@@ -29,6 +29,13 @@ from .result import Status
 MIN_INCREMENT = 1e-6
 
 
+class BudgetSpent(IncrementFailed):
+    """The analysis used up a counted work budget (``scene.limits``): it fails as ``not_converged``."""
+
+    def __init__(self, reason):
+        super().__init__(Status.NOT_CONVERGED, reason)
+
+
 @dataclass
 class LoadRun:
     """What every increment of one analysis shares.
@@ -57,7 +64,13 @@ class LoadRun:
         return self.scene.fidelity.load_steps
 
     def newton(self, start, target, contact_state, fallback):
-        """Converged displacement (ndof,) at load factor ``target``; raises IncrementFailed."""
+        """Converged displacement (ndof,) at load factor ``target``; raises IncrementFailed.
+
+        Raises :class:`BudgetSpent` once the analysis has used its Newton budget.
+        """
+        budget = self.scene.limits.newton_budget_per_step * self.n
+        if budget and self.counter[0] >= budget:
+            raise BudgetSpent(f"the work budget of {budget} Newton iterations is spent")
         return newton(
             self.system, start, target, contact_state, self.tol, self.scene.fidelity.max_newton_iterations,
             self.deadline, self.counter, fallback=fallback,
@@ -151,7 +164,7 @@ def step_loads(system, scene, deadline, strategy):
     def stop(status, why):
         return LoadPath(factors, displacements, status, _stopped(level, why), run.counter[0], list(strategy.history))
 
-    step, cuts, increments, level = 1.0 / n, 0, 0, 0.0
+    step, cuts, increments, level, failed = 1.0 / n, 0, 0, 0.0, 0
     while level < 1.0 - 1e-12:
         increments += 1
         if increments > n + scene.limits.max_increments:
@@ -162,8 +175,12 @@ def step_loads(system, scene, deadline, strategy):
             u_new = strategy.solve(run, u, level, guess, target, factors)
             retry = strategy.review(run, u, u_new, level, target, step)
         except IncrementFailed as failure:
-            if failure.status is Status.TIMEOUT:
-                return stop(Status.TIMEOUT, failure.reason)
+            if failure.status is Status.TIMEOUT or isinstance(failure, BudgetSpent):
+                return stop(failure.status, failure.reason)
+            failed += 1
+            budget = scene.limits.max_failed_increments
+            if budget and failed >= budget:
+                return stop(failure.status, f"{failure.reason}; {failed} failed increments, the budget")
             cuts += 1
             step = (target - level) / 2.0
             if cuts > scene.limits.max_cutbacks or step < MIN_INCREMENT / n:
