@@ -127,12 +127,17 @@ def element_forces(u_e, dNdX, weights, mu, lam, nonlinear, with_tangent=True):
                             T[2 * a + i, kk, L] = w * (A[i, 0, kk, L] * gx + A[i, 1, kk, L] * gy)
             if not with_tangent:
                 continue
+            # The tangent is symmetric (A_iJkL = A_kLiJ for a hyperelastic law): the upper
+            # triangle only, mirrored once per cell below.
             for row in range(12):
-                for b in range(6):
-                    gx = dNdX[c, q, b, 0]
-                    gy = dNdX[c, q, b, 1]
-                    for kk in range(2):
-                        k[c, row * 12 + 2 * b + kk] += T[row, kk, 0] * gx + T[row, kk, 1] * gy
+                for col in range(row, 12):
+                    b = col // 2
+                    kk = col - 2 * b
+                    k[c, row * 12 + col] += T[row, kk, 0] * dNdX[c, q, b, 0] + T[row, kk, 1] * dNdX[c, q, b, 1]
+        if with_tangent:
+            for row in range(12):
+                for col in range(row + 1, 12):
+                    k[c, col * 12 + row] = k[c, row * 12 + col]
     return energy, r, k, bad
 
 

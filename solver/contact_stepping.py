@@ -208,7 +208,7 @@ def _onset_fraction(system, term, u0, level, target, saved, touched):
     if not current.admissible:
         return 0.5
     try:
-        du_free = solve(system.layout.matrix(current.data), -current.residual, term.symmetric)
+        du_free = solve(system.layout.matrix(current.data), -current.residual, term.symmetric, system.ordering)
     except SingularSystem:
         return 0.5
     du = np.zeros_like(u0)

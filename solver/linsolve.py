@@ -107,7 +107,7 @@ def factorize(matrix, symmetric=True, ordering=None):
     return _checked_factor(matrix, matrix @ np.ones(matrix.shape[0]), symmetric, ordering)[0]
 
 
-def solve(matrix, rhs, symmetric=True):
+def solve(matrix, rhs, symmetric=True, ordering=None):
     """Solve ``matrix @ x = rhs``.
 
     Parameters
@@ -116,12 +116,14 @@ def solve(matrix, rhs, symmetric=True):
     rhs : ndarray, shape (f,)
     symmetric : bool
         The matrix is (structurally and numerically) symmetric: try the symmetric mode first.
+    ordering : Ordering, optional
+        As for :func:`factorize`.
 
     Raises
     ------
     SingularSystem
     """
-    return _checked_factor(matrix, rhs, symmetric)[1]
+    return _checked_factor(matrix, rhs, symmetric, ordering)[1]
 
 
 def _checked_factor(matrix, rhs, symmetric, ordering=None):

@@ -208,3 +208,30 @@ def test_small_strain_mode_runs_one_linear_solve():
     nonlinear = analyze(scene, Design(np.zeros((0, 5)), 0.5))
     # at a small load the two agree to first order
     np.testing.assert_allclose(result.path[-1], nonlinear.path[-1], atol=2e-3 * np.ptp(nonlinear.path) + 1e-9)
+
+
+# --- counted work budgets (scene.limits) --------------------------------------------
+
+
+def test_newton_budget_stops_the_analysis_by_counted_work(small_scene):
+    design = Design(np.zeros((0, 5)), 50.0)
+    free = analyze(small_scene.with_changes(limits={"newton_budget_per_step": 0}), design)
+    assert free.status is Status.CONVERGED
+    n = small_scene.fidelity.load_steps
+    per_step = max(1, free.newton_iterations // (2 * n))  # half of what the design needs
+    tight = analyze(small_scene.with_changes(limits={"newton_budget_per_step": per_step}), design)
+    assert tight.status is Status.NOT_CONVERGED and "work budget" in tight.reason
+    # The budget is checked before every Newton solve, so it overruns by at most one solve.
+    assert tight.newton_iterations <= per_step * n + small_scene.fidelity.max_newton_iterations
+    assert tight.newton_iterations < free.newton_iterations
+
+
+def test_failed_increment_budget_counts_every_failed_solve(small_scene):
+    # One Newton iteration per increment cannot meet the tolerance: every solve fails.
+    scene = small_scene.with_changes(fidelity={"max_newton_iterations": 1},
+                                     limits={"max_failed_increments": 3, "max_cutbacks": 40})
+    result = analyze(scene, Design(np.zeros((0, 5)), 50.0))
+    assert result.status is Status.NOT_CONVERGED and "3 failed increments" in result.reason
+    assert result.newton_iterations == 3
+    unlimited = analyze(scene.with_changes(limits={"max_failed_increments": 0}), Design(np.zeros((0, 5)), 50.0))
+    assert unlimited.newton_iterations > 3  # without the budget the cut-back cap decides
