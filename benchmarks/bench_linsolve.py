@@ -10,7 +10,7 @@ and solves every matrix, the candidates interleaved matrix by matrix so that the
 of a shared machine falls on all of them alike; the table gives the median time per
 factorisation plus one solve and the relative residual.
 
-Candidates: SuperLU as used today (MMD on A^T + A, symmetric mode), SuperLU with
+Candidates: SuperLU as used before (MMD on A^T + A, symmetric mode), SuperLU with
 COLAMD, SuperLU on a matrix pre-permuted by the ordering of the design's first
 factorisation (``permc_spec="NATURAL"``: the ordering is computed once per design,
 as the pattern of a design's tangent never changes), a banded LU after reverse
@@ -41,9 +41,9 @@ def record_tangents(mix, friction, count):
         scenes = [s.with_changes(effects={"friction": friction}) for s in scenes]
     seen, original = [], newton.factorize
 
-    def recording(matrix, symmetric=True):
+    def recording(matrix, symmetric=True, *rest):
         seen.append((matrix.copy(), symmetric))
-        return original(matrix, symmetric)
+        return original(matrix, symmetric, *rest)
 
     groups = []
     newton.factorize = recording
@@ -78,16 +78,20 @@ def superlu_colamd(matrix, rhs, state):
 
 
 def superlu_reordered(matrix, rhs, state):
-    """Ordering of the design's first tangent, then NATURAL on the permuted matrix."""
-    if "perm" not in state:
-        lu = splu(_transposed(matrix), permc_spec="MMD_AT_PLUS_A", options={"SymmetricMode": True})
-        state["perm"] = lu.perm_c.copy()
-    p = state["perm"]
-    permuted = matrix[p][:, p].tocsr()
-    lu = splu(_transposed(permuted), permc_spec="NATURAL", options={"SymmetricMode": True})
-    x = np.empty_like(rhs)
-    x[p] = lu.solve(rhs[p], trans="T")
-    return x
+    """``solver.linsolve.factorize`` as adopted: the ordering of the design's first tangent
+    re-used (NATURAL on the pre-permuted values), with its probe check."""
+    from solver.linsolve import factorize
+
+    factor = factorize(matrix, True, state.get("ordering"))
+    state["ordering"] = factor.ordering
+    return factor.solve(rhs)
+
+
+def superlu_checked(matrix, rhs, state):
+    """``solver.linsolve.factorize`` without an ordering (MMD every time, probe check)."""
+    from solver.linsolve import factorize
+
+    return factorize(matrix, True).solve(rhs)
 
 
 def banded_rcm(matrix, rhs, state):
@@ -130,9 +134,10 @@ def pardiso_reuse(matrix, rhs, state):
 
 
 CANDIDATES = {
-    "SuperLU MMD(A^T+A) symmetric mode (today)": superlu_today,
+    "SuperLU MMD(A^T+A) symmetric mode (bare splu)": superlu_today,
     "SuperLU COLAMD": superlu_colamd,
     "SuperLU, ordering once per design + NATURAL": superlu_reordered,
+    "  the same without ordering re-use (solver before)": superlu_checked,
     "banded LU after RCM (LAPACK gbsv)": banded_rcm,
     "PARDISO (pypardiso), fresh solver": pardiso_fresh,
     "PARDISO (pypardiso), analysis once per design": pardiso_reuse,
@@ -173,6 +178,9 @@ def main(argv=None):
     mix = Mix.load(args.mix)
     for friction in (0.0, args.friction):
         groups = record_tangents(mix, friction, args.matrices)
+        if not groups:
+            print(f"friction {friction}: no converged design of the mix to record tangents from")
+            continue
         n = sum(len(g[2]) for g in groups)
         size = int(np.median([m.shape[0] for g in groups for m in g[2]]))
         nnz = int(np.median([m.nnz for g in groups for m in g[2]]))

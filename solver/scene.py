@@ -77,8 +77,9 @@ class Limits:
     deadline: float = 30.0  #: wall-clock seconds for one analysis (cooperative)
     #: Failed increment solves (each one cut back) allowed per analysis; 0: no budget.
     max_failed_increments: int = 16
-    #: Newton iterations allowed per analysis, per nominal load step; 0: no budget.
-    newton_budget_per_step: int = 120
+    #: Newton iterations allowed per analysis, per nominal load step (at least 10 steps'
+    #: worth); 0: no budget.
+    newton_budget_per_step: int = 100
 
 
 @dataclass(frozen=True)

@@ -29,6 +29,11 @@ from .result import Status
 MIN_INCREMENT = 1e-6
 
 
+#: The Newton budget of a coarser stepping is that of this many load steps (a coarse step
+#: is cut back into several increments, each of which needs its iterations).
+BUDGET_MIN_STEPS = 10
+
+
 class BudgetSpent(IncrementFailed):
     """The analysis used up a counted work budget (``scene.limits``): it fails as ``not_converged``."""
 
@@ -68,7 +73,7 @@ class LoadRun:
 
         Raises :class:`BudgetSpent` once the analysis has used its Newton budget.
         """
-        budget = self.scene.limits.newton_budget_per_step * self.n
+        budget = self.scene.limits.newton_budget_per_step * max(self.n, BUDGET_MIN_STEPS)
         if budget and self.counter[0] >= budget:
             raise BudgetSpent(f"the work budget of {budget} Newton iterations is spent")
         return newton(

@@ -217,7 +217,9 @@ def test_newton_budget_stops_the_analysis_by_counted_work(small_scene):
     design = Design(np.zeros((0, 5)), 50.0)
     free = analyze(small_scene.with_changes(limits={"newton_budget_per_step": 0}), design)
     assert free.status is Status.CONVERGED
-    n = small_scene.fidelity.load_steps
+    from solver.stepping import BUDGET_MIN_STEPS
+
+    n = max(small_scene.fidelity.load_steps, BUDGET_MIN_STEPS)
     per_step = max(1, free.newton_iterations // (2 * n))  # half of what the design needs
     tight = analyze(small_scene.with_changes(limits={"newton_budget_per_step": per_step}), design)
     assert tight.status is Status.NOT_CONVERGED and "work budget" in tight.reason
