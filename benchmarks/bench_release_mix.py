@@ -107,6 +107,7 @@ def main(argv=None):
     p.add_argument("--python", action="append", default=[], metavar="NAME=EXE")
     p.add_argument("--limit", type=int, help="first N designs only")
     p.add_argument("--json", metavar="OUT", help="write every row and the summary to OUT")
+    p.add_argument("--rows", metavar="FILE", help="append every row to FILE as it is measured (JSON lines)")
     args = p.parse_args(argv)
     trees = dict(t.split("=", 1) for t in args.tree)
     if len(trees) != 2:
@@ -122,6 +123,9 @@ def main(argv=None):
         order = names if i % 2 == 0 else names[::-1]
         for k in order:
             rows[k].append(ask(procs[k], i))
+            if args.rows:
+                with open(args.rows, "a", encoding="utf-8") as fh:
+                    fh.write(json.dumps({"build": k, **rows[k][-1]}) + "\n")
     for proc in procs.values():
         proc.stdin.close()
         proc.wait()
