@@ -110,6 +110,7 @@ def _analyze(scene, design, deadline, timings):
         displacements=np.array([d.reshape(-1, 2) for d in displacements]),
         effects=effects, newton_iterations=stepped.iterations, factorizations=system.factorizations,
         load_reached=factors[-1],
+        work={"failed_increments": system.failed_increments, "augmentations": system.augmentations},
         discs=discs, contact=stepped.history, **base,
     )
 

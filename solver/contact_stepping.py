@@ -176,6 +176,7 @@ def _solve_increment(run, term, u, level, guess, target, state):
             start = u_new
             continue
         report = term.augment(u_new, state, run.tol, start=(u, level))
+        run.system.augmentations += 1
         _charge(run.system, time.perf_counter() - t0)
         if report.converged:
             return u_new

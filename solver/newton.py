@@ -65,6 +65,8 @@ class System:
     factor: object = None  #: the last factorised tangent, reused while it still converges
     ordering: object = None  #: fill-reducing ordering of the tangent's pattern (solver.linsolve.Ordering)
     factorizations: int = 0  #: tangent factorisations so far
+    failed_increments: int = 0  #: increment solves that failed (each one cut back)
+    augmentations: int = 0  #: contact multiplier updates
 
 
 @dataclass

@@ -90,6 +90,10 @@ class Result:
     dropped_discs : ndarray of int
         Indices into ``discs`` of design discs left out of the contact problem because
         they met the material at rest (``contact.rest_overlap: drop``); never active.
+    work : dict
+        Further counted work: ``failed_increments`` (failed increment solves, each cut
+        back; see ``limits.max_failed_increments``) and ``augmentations`` (contact
+        multiplier updates).
     """
 
     status: Status
@@ -108,6 +112,7 @@ class Result:
     factorizations: int = 0
     load_reached: float = 0.0
     dropped_discs: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    work: dict = field(default_factory=dict)
 
     @property
     def ok(self):

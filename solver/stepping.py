@@ -169,7 +169,7 @@ def step_loads(system, scene, deadline, strategy):
     def stop(status, why):
         return LoadPath(factors, displacements, status, _stopped(level, why), run.counter[0], list(strategy.history))
 
-    step, cuts, increments, level, failed = 1.0 / n, 0, 0, 0.0, 0
+    step, cuts, increments, level = 1.0 / n, 0, 0, 0.0
     while level < 1.0 - 1e-12:
         increments += 1
         if increments > n + scene.limits.max_increments:
@@ -182,10 +182,10 @@ def step_loads(system, scene, deadline, strategy):
         except IncrementFailed as failure:
             if failure.status is Status.TIMEOUT or isinstance(failure, BudgetSpent):
                 return stop(failure.status, failure.reason)
-            failed += 1
+            system.failed_increments += 1
             budget = scene.limits.max_failed_increments
-            if budget and failed >= budget:
-                return stop(failure.status, f"{failure.reason}; {failed} failed increments, the budget")
+            if budget and system.failed_increments >= budget:
+                return stop(failure.status, f"{failure.reason}; {budget} failed increments, the budget")
             cuts += 1
             step = (target - level) / 2.0
             if cuts > scene.limits.max_cutbacks or step < MIN_INCREMENT / n:

@@ -234,6 +234,6 @@ def test_failed_increment_budget_counts_every_failed_solve(small_scene):
                                      limits={"max_failed_increments": 3, "max_cutbacks": 40})
     result = analyze(scene, Design(np.zeros((0, 5)), 50.0))
     assert result.status is Status.NOT_CONVERGED and "3 failed increments" in result.reason
-    assert result.newton_iterations == 3
+    assert result.newton_iterations == 3 and result.work["failed_increments"] == 3
     unlimited = analyze(scene.with_changes(limits={"max_failed_increments": 0}), Design(np.zeros((0, 5)), 50.0))
     assert unlimited.newton_iterations > 3  # without the budget the cut-back cap decides
