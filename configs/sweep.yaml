@@ -9,7 +9,8 @@
 # orientation weight), a disc that meets the material at rest dropped from that
 # analysis instead of voiding the design, and a portfolio that moves the worst chain
 # of each target to that target's best design every 100 steps. The paper's own
-# settings are configs/paper2016-example*.yaml. About 5 minutes with `-n 2` on a 2-core machine; the run
+# settings are configs/paper2016-example*.yaml. Nearly every step is a full analysis: tens of minutes with
+# `-n 2` on a 2-core machine (docs/synthesis.md section 10); the run
 # ends by printing how to inspect the store:
 #
 #   ccm-campaign report results/sweep.h5

@@ -136,6 +136,9 @@ def test_short_straight_path_does_not_turn_and_misses_the_kink_by_its_distance()
     (k,) = e.kinks
     assert k.traced_turn == pytest.approx(0, abs=1e-9) and k.turn_error == pytest.approx(-90)
     assert k.distance == pytest.approx(2.0) and not e.meets()["kink_turn"]
+    # A port that barely moves but happens to turn by the target's angle has not turned at the kink.
+    tiny = path_error([[0, 0], [0.03, 0], [0.03, 0.01]], [[0, 0], [3, 0], [3, 1]])
+    assert tiny.kinks[0].turn_error == pytest.approx(0, abs=1e-9) and not tiny.meets()["kink_turn"]
 
 
 def test_bad_input_is_a_value_error():

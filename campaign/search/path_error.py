@@ -147,12 +147,16 @@ class PathError:
         -------
         dict
             ``hausdorff``, ``direction``, ``length``, ``kink_turn`` (every kink
-            turned within the tolerance), ``kink_at_contact`` (every kink within
+            turned within the tolerance, by a traced path that passes within the
+            Hausdorff tolerance of it), ``kink_at_contact`` (every kink within
             tolerance *and* at a contact onset; False when onsets are unknown)
             and ``all`` (the first four).
         """
         b = dict(BAR if bar is None else bar)
-        ok_turn = all(abs(k.turn_error) <= b["turn_deg"] for k in self.kinks)
+        # A turn counts only where the traced path actually passes the kink (within the
+        # Hausdorff tolerance of it): a port that moves by micrometres "turns" by noise.
+        near = b["hausdorff_rel"] * self.target_length
+        ok_turn = all(abs(k.turn_error) <= b["turn_deg"] and k.distance <= near for k in self.kinks)
         out = {
             "hausdorff": self.hausdorff_rel <= b["hausdorff_rel"],
             "direction": abs(self.direction_error) <= b["direction_deg"],
