@@ -88,7 +88,8 @@ def _analyze(scene, design, deadline, timings):
         layout, geometry.dNdX, geometry.weights * scene.thickness, mu, lam,
         scene.effects.geometric_nonlinearity, f_ext, continuum.nodes, None, timings,
     )
-    effects = {"geometric_nonlinearity": system.nonlinear, "contact": False, "friction": False}
+    effects = {"geometric_nonlinearity": system.nonlinear, "contact": False, "friction": False,
+               "self_contact": False}
     discs = np.vstack([scene.obstacle_array, design.discs])
     if scene.effects.contact != "off" and len(discs):
         from .contact import contact_term, drop_resting_discs
@@ -101,27 +102,71 @@ def _analyze(scene, design, deadline, timings):
         if reason:
             return Result(Status.INFEASIBLE, reason, discs=discs, **base)
         system.contact = term
-    stepped = _step(system, scene, deadline, effects)
+    discs_built = system.contact is not None
+    system.self_contact = _self_contact_term(scene, continuum, timings)
+    if system.self_contact is not None and system.contact is None:
+        from .contact import idle_contact_term
+
+        system.contact = idle_contact_term(scene, continuum, discs)  # the contact stepping runs it
+    stepped = _step(system, scene, deadline, effects, discs_built)
+    history = stepped.history if discs_built or scene.effects.contact != "off" else []
     factors, displacements = stepped.factors, stepped.displacements
     out = continuum.output_node
     path = continuum.nodes[out] + np.array([d.reshape(-1, 2)[out] for d in displacements])
+    displacements = np.array([d.reshape(-1, 2) for d in displacements])
+    self_history = system.self_contact.history[: len(factors)] if system.self_contact is not None else []
+    checked = system.self_contact.crossing_history if system.self_contact is not None else []
+    if len(checked) == len(factors):  # the stepping checked every accepted level already
+        crossings = np.array(checked, dtype=np.int64)
+    else:
+        crossings = _crossings(scene, continuum, displacements, timings)
     return Result(
         stepped.status, stepped.reason, path=path, load_factors=np.array(factors),
-        displacements=np.array([d.reshape(-1, 2) for d in displacements]),
+        displacements=displacements,
         effects=effects, newton_iterations=stepped.iterations, factorizations=system.factorizations,
         load_reached=factors[-1],
         work={"failed_increments": system.failed_increments, "augmentations": system.augmentations},
-        discs=discs, contact=stepped.history, **base,
+        discs=discs, contact=history, self_contact=self_history, crossings=crossings, **base,
     )
 
 
-def _step(system, scene, deadline, effects):
+def _self_contact_term(scene, continuum, timings):
+    """The self-contact term, or None ('off', or 'auto' and no parts can meet)."""
+    if scene.effects.self_contact == "off":
+        return None
+    from .self_contact import self_contact_term
+
+    t0 = time.perf_counter()
+    term = self_contact_term(scene, continuum)
+    timings["self_contact"] = timings.get("self_contact", 0.0) + time.perf_counter() - t0
+    return term
+
+
+def _crossings(scene, continuum, displacements, timings):
+    """Boundary-edge pairs that cross at every converged level (docs/contact.md, "Crossings")."""
+    from .self_contact import CROSSING_TOL_FACTOR, crossing_counts
+
+    t0 = time.perf_counter()
+    tol = CROSSING_TOL_FACTOR * scene.contact.penetration_tol * scene.cell_radius
+    counts = crossing_counts(continuum.nodes, continuum.cells, displacements, tol)
+    timings["crossing_check"] = time.perf_counter() - t0
+    return counts
+
+
+def _step(system, scene, deadline, effects, discs_built=True):
     """Load stepping with the strategy the system calls for; records the effects that ran."""
     if system.contact is not None:
         from .contact_stepping import ContactStepping
 
         stepped = step_loads(system, scene, deadline, ContactStepping())
-        effects.update(system.contact.effects_ran())
+        if discs_built:
+            effects.update(system.contact.effects_ran())
+        else:  # the stepping ran for self-contact alone: its overhead is self-contact's
+            system.timings["self_contact"] = system.timings.get("self_contact", 0.0) + system.timings["contact"]
+            system.timings["contact"] = 0.0
+        if system.self_contact is not None:
+            effects["self_contact"] = True
+            effects["friction"] = effects["friction"] or system.self_contact.effects_ran()["self_friction"]
         return stepped
     if system.nonlinear:
         return step_loads(system, scene, deadline, NewtonOnly())

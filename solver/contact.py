@@ -984,6 +984,25 @@ def contact_term(scene, continuum, discs, f_ext, motion=None):
     return term, ""
 
 
+def idle_contact_term(scene, continuum, discs):
+    """A disc-contact term with no pair, so that the contact load stepping can run for
+    another contact term (self-contact) when no disc can be reached or contact is off.
+
+    It adds exact zeros, never widens (infinite bound) and records every disc open.
+    """
+    settings = scene.contact
+    discs = np.asarray(discs, dtype=float).reshape(-1, 3)
+    term = ContactTerm(
+        reference=continuum.nodes, edges=boundary_edges(continuum.cells), discs=discs,
+        simulated=np.zeros(len(discs), dtype=bool), penalty=settings.penalty * scene.E / scene.cell_radius,
+        thickness=scene.thickness, bound=np.full(len(continuum.nodes), np.inf),
+        delta=settings.penetration_tol * scene.cell_radius, eps_t_factor=settings.tangential_penalty,
+        mu=0.0, settings=settings,
+    )
+    term.set_pairs(np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64))
+    return term
+
+
 # -- NumPy twins of the kernels ------------------------------------------------------------------
 
 

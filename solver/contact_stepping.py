@@ -46,7 +46,7 @@ import numpy as np
 from ._contact_kernels import FROZEN_OFF
 from .contact import empty_level
 from .linsolve import SingularSystem, solve
-from .newton import IncrementFailed, evaluate
+from .newton import IncrementFailed, evaluate, tangent_matrix
 from .result import Status
 from .stepping import NewtonOnly
 
@@ -79,24 +79,35 @@ class ContactStepping(NewtonOnly):
         self.multipliers = [self.state.lam_n.copy(), self.state.lam_n.copy()]  # at the last two levels
         self.onset_hi, self.onset_discs = None, None  # onset_hi: least load with a new contact
         self.record = self.touched = None  # of the increment under review
+        self.selfc = _SelfHooks(system)
 
     def limit(self, level, target):
         return target if self.onset_hi is None else min(target, self.onset_hi)
 
     def solve(self, run, u, level, guess, target, factors):
         self.saved = self.state.copy()
+        guess = self.selfc.start(u, guess)
         self.state.lam_n = _extrapolated_multipliers(factors, self.multipliers, target)
         try:
-            return _solve_increment(run, self.term, u, level, guess, target, self.state)
+            u_new = _solve_increment(run, self.term, u, level, guess, target, self.state)
+            self.selfc.check(u, u_new)
+            return u_new
         except IncrementFailed:
             self.state = self.saved
+            self.selfc.restore()
             raise
 
     def review(self, run, u, u_new, level, target, step):
         """Widen the broad phase, locate a contact onset, or catch a disc passing through."""
         system, term, saved = run.system, self.term, self.saved
         t1 = time.perf_counter()
+        if self.selfc.missed(u, u_new):
+            # The self-contact search was short of the motion: search at both ends, redo.
+            self.state = saved
+            _charge(system, time.perf_counter() - t1)
+            return step
         if term.outside_bound(u_new):
+            self.selfc.restore()
             # The broad phase assumed less motion than happened: take every pair, redo.
             self.state, where = term.widen(saved)
             self.multipliers = [_moved(lam, where, term.npairs) for lam in self.multipliers]
@@ -110,6 +121,7 @@ class ContactStepping(NewtonOnly):
         if tunnelled.any() and not long_step:
             # The sweep met a disc within an onset-sized step that the end state hides.
             self.state = saved
+            self.selfc.restore()
             _charge(system, time.perf_counter() - t1)
             raise IncrementFailed(Status.CONTACT_NOT_CONVERGED, "a disc passed through the boundary")
         if (touched.any() or tunnelled.any()) and long_step:
@@ -124,6 +136,7 @@ class ContactStepping(NewtonOnly):
             fraction = min(fraction, ONSET_SAFEGUARD)
             self.onset_hi, self.onset_discs = target, touched | tunnelled
             self.state = saved
+            self.selfc.restore()
             _charge(system, time.perf_counter() - t1)
             return max(fraction * (target - level), self.onset_step)
         _charge(system, time.perf_counter() - t1)
@@ -134,6 +147,7 @@ class ContactStepping(NewtonOnly):
         if self.touched.any() or (self.onset_hi is not None and level >= self.onset_hi):
             self.onset_hi = None  # the onset is located (or passed without a new contact)
         self.term.commit(self.state)
+        self.selfc.accept(u)
         self.history.append(self.record)
         self.multipliers = [self.multipliers[-1], self.state.lam_n.copy()]
         if located:  # the short step was for the kink only: resume nominal steps
@@ -160,11 +174,17 @@ def _solve_increment(run, term, u, level, guess, target, state):
     """
     settings = run.scene.contact
     start, rechecks, report = guess, 0, None
+    system = run.system
+    selfc = system.self_contact
     for _ in range(settings.max_augmentations):
         term.prepare(state, target)
+        if selfc is not None:
+            selfc.prepare(system.self_state)
         u_new = run.newton(start, target, state, fallback=u)
         t0 = time.perf_counter()
         flips = term.recheck(u_new, state)
+        if selfc is not None:
+            flips += selfc.recheck(u_new, system.self_state)
         if flips:
             _charge(run.system, time.perf_counter() - t0)
             rechecks += 1
@@ -177,6 +197,11 @@ def _solve_increment(run, term, u, level, guess, target, state):
             continue
         report = term.augment(u_new, state, run.tol, start=(u, level))
         run.system.augmentations += 1
+        if selfc is not None:
+            report_self = selfc.augment(u_new, system.self_state, run.tol)
+            report.converged = report.converged and report_self.converged
+            report.penetration = max(report.penetration, report_self.penetration)
+            report.change = max(report.change, report_self.change)
         _charge(run.system, time.perf_counter() - t0)
         if report.converged:
             return u_new
@@ -209,7 +234,7 @@ def _onset_fraction(system, term, u0, level, target, saved, touched):
     if not current.admissible:
         return 0.5
     try:
-        du_free = solve(system.layout.matrix(current.data), -current.residual, term.symmetric, system.ordering)
+        du_free = solve(tangent_matrix(system, current), -current.residual, term.symmetric, system.ordering)
     except SingularSystem:
         return 0.5
     du = np.zeros_like(u0)
@@ -246,3 +271,76 @@ def _moved(values, where, size):
 
 def _charge(system, seconds):
     system.timings["contact"] += seconds
+
+
+class _SelfHooks:
+    """What the load stepping does for the self-contact term (all no-ops without one).
+
+    Per increment: search the pairs near the boundary at its start and at the
+    predictor (:meth:`start`); after convergence reject a boundary that crosses itself
+    (:meth:`check`) and redo the increment with the pairs of both ends when the end
+    state has a pair the search missed (:meth:`missed`); restore the snapshot on every
+    retry; on acceptance move the slip anchors and record the level (:meth:`accept`).
+    """
+
+    #: Redos of one increment because the search missed a pair, before it is cut back.
+    MAX_MISSED = 3
+
+    def __init__(self, system):
+        self.system, self.term = system, system.self_contact
+        self.saved, self.redos = None, 0
+        if self.term is None:
+            return
+        self.term.bind(system.layout, system.timings)
+        system.self_state = self.term.initial_state()
+        u0 = np.zeros(system.layout.ndof)
+        self.term.history = [self.term.level_record(system.self_state, u0)]
+        self.term.crossing_history = [self.term.crossings(u0)]
+        self.widen, self.crossing = None, 0
+
+    def start(self, u, guess):
+        """Search the pairs of the increment; returns the predictor, shortened so that
+        it carries no member deep into another."""
+        if self.term is None:
+            return guess
+        self.saved = self.system.self_state.copy()
+        state = self.system.self_state
+        state = self.term.search(state, u, guess if self.widen is None else self.widen)
+        self.system.self_state = state
+        alpha = self.term.step_limit(u, guess - u, state)
+        return guess if alpha >= 1.0 else u + alpha * (guess - u)
+
+    def restore(self):
+        if self.term is not None and self.saved is not None:
+            self.system.self_state = self.saved
+
+    def check(self, u0, u1):
+        """Fail the increment if its end state crosses itself beyond the tolerance."""
+        if self.term is None:
+            return
+        crossing = self.crossing = self.term.crossings(u1)
+        if crossing and not (self.redos < self.MAX_MISSED and self.term.missed(u1, self.system.self_state)):
+            raise IncrementFailed(
+                Status.CONTACT_NOT_CONVERGED,
+                f"the deformed boundary crosses itself ({crossing} pair(s) of edges) despite self-contact",
+            )
+
+    def missed(self, u0, u1):
+        if self.term is None or not self.term.missed(u1, self.system.self_state):
+            self.widen = None
+            return False
+        self.redos += 1
+        if self.redos > self.MAX_MISSED:
+            self.widen = None
+            return False
+        self.restore()
+        self.widen = u1
+        return True
+
+    def accept(self, u):
+        if self.term is None:
+            return
+        self.redos, self.widen = 0, None
+        self.term.commit(self.system.self_state)
+        self.term.history.append(self.term.level_record(self.system.self_state, u))
+        self.term.crossing_history.append(self.crossing)

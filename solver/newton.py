@@ -67,6 +67,8 @@ class System:
     factorizations: int = 0  #: tangent factorisations so far
     failed_increments: int = 0  #: increment solves that failed (each one cut back)
     augmentations: int = 0  #: contact multiplier updates
+    self_contact: object = None  #: a self-contact term (see :mod:`solver.self_contact`) or None
+    self_state: object = None  #: its current state (pairs, multipliers), owned by the stepping
 
 
 @dataclass
@@ -77,6 +79,7 @@ class Evaluation:
     f_int: np.ndarray  # all dofs, internal + contact (N)
     bad_cells: np.ndarray
     admissible: bool
+    extra: object = None  #: free x free tangent outside the element pattern (self-contact), or None
 
 
 class IncrementFailed(Exception):
@@ -103,10 +106,27 @@ def evaluate(system, u, load_factor, contact_state, with_tangent=True):
         energy += e_c
         f_int = f_int + f_c
         system.timings["contact"] += time.perf_counter() - t1
+    extra = None
+    if system.self_contact is not None and system.self_state is not None and len(bad) == 0:
+        e_s, f_s, extra = system.self_contact.add_to(u, system.self_state)
+        energy += e_s
+        if f_s is not None:  # nothing is added while no pair acts (bitwise the same path)
+            f_int = f_int + f_s
     potential = energy - load_factor * float(system.f_ext @ u)
     residual = (f_int - load_factor * system.f_ext)[system.layout.free]
     admissible = len(bad) == 0 and np.isfinite(potential) and np.all(np.isfinite(residual))
-    return Evaluation(potential, residual, data, f_int, bad, bool(admissible))
+    return Evaluation(potential, residual, data, f_int, bad, bool(admissible), extra)
+
+
+def tangent_matrix(system, evaluation):
+    """Free-dof tangent (csr) of an evaluation: the element pattern plus any self-contact block."""
+    matrix = system.layout.matrix(evaluation.data)
+    return matrix if evaluation.extra is None else (matrix + evaluation.extra).tocsr()
+
+
+def is_symmetric(system):
+    """The tangent is symmetric (no friction acting in any contact term)."""
+    return all(term is None or term.symmetric for term in (system.contact, system.self_contact))
 
 
 def newton(system, u, load_factor, contact_state, tol, max_iterations, deadline, counter, fallback=None):
@@ -136,7 +156,7 @@ def newton(system, u, load_factor, contact_state, tol, max_iterations, deadline,
         current = evaluate(system, u, load_factor, contact_state)
     if not current.admissible:
         raise IncrementFailed(Status.INVERTED_ELEMENT, "the start of the increment is inadmissible")
-    symmetric = system.contact is None or system.contact.symmetric
+    symmetric = is_symmetric(system)
     variational = symmetric
     factor, with_tangent = system.factor, True
     for iteration in range(max_iterations):
@@ -148,14 +168,19 @@ def newton(system, u, load_factor, contact_state, tol, max_iterations, deadline,
         counter[0] += 1
         if system.contact is not None:
             system.contact.iteration(contact_state)
+        if system.self_contact is not None and system.self_state is not None:
+            system.self_contact.iteration(system.self_state)
         if factor is None:
             if not with_tangent:  # the current state was evaluated without its tangent
                 current = evaluate(system, u, load_factor, contact_state)
-            factor = system.factor = _factorize(system, current.data, symmetric)
+            factor = system.factor = _factorize(system, current, symmetric)
         du = np.zeros_like(u)
         du[free] = _back_solve(system, factor, -current.residual)
         norm0 = np.linalg.norm(current.residual)
-        u, current, step = _line_search(system, u, du, current, load_factor, contact_state, variational)
+        first = 1.0
+        if system.self_contact is not None and system.self_state is not None:
+            first = system.self_contact.step_limit(u, du, system.self_state)  # no deep pass-through
+        u, current, step = _line_search(system, u, du, current, load_factor, contact_state, variational, first)
         with_tangent = False
         if step < 1.0 or np.linalg.norm(current.residual) > REUSE_CONTRACTION * norm0:
             factor = None
@@ -193,13 +218,13 @@ def _keep_factor_if_cheap(system, iterations):
         system.factor = None
 
 
-def _factorize(system, data, symmetric):
+def _factorize(system, evaluation, symmetric):
     from .result import Status
 
     system.factorizations += 1
     t0 = time.perf_counter()
     try:
-        factor = factorize(system.layout.matrix(data), symmetric, system.ordering)
+        factor = factorize(tangent_matrix(system, evaluation), symmetric, system.ordering)
         system.ordering = factor.ordering or system.ordering
         return factor
     except SingularSystem as err:
@@ -220,13 +245,16 @@ def _back_solve(system, factor, rhs):
         system.timings["linear_solve"] += time.perf_counter() - t0
 
 
-def _line_search(system, u, du, current, load_factor, contact_state, variational):
-    """Return the accepted state, its evaluation (without tangent) and the step length."""
+def _line_search(system, u, du, current, load_factor, contact_state, variational, first=1.0):
+    """Return the accepted state, its evaluation (without tangent) and the step length.
+
+    ``first`` is the first step tried (1 unless a contact term caps it).
+    """
     from .result import Status
 
     slope = float(current.residual @ du[system.layout.free])
     norm0 = np.linalg.norm(current.residual)
-    step = 1.0
+    step = first
     for _ in range(MAX_LINE_SEARCH):
         trial = evaluate(system, u + step * du, load_factor, contact_state, with_tangent=False)
         if not trial.admissible:

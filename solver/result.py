@@ -77,7 +77,8 @@ class Result:
     contact : list of ContactLevel
         One per converged level (empty list when contact did not run).
     effects : dict
-        Which physics actually ran: ``geometric_nonlinearity``, ``contact``, ``friction``.
+        Which physics actually ran: ``geometric_nonlinearity``, ``contact``, ``friction``,
+        ``self_contact``.
     timings : dict
         Seconds per phase: ``mesh`` (masks + smoothing), ``shape_functions``, ``assembly``,
         ``linear_solve``, ``contact``, ``total``.
@@ -94,6 +95,12 @@ class Result:
         Further counted work: ``failed_increments`` (failed increment solves, each cut
         back; see ``limits.max_failed_increments``) and ``augmentations`` (contact
         multiplier updates).
+    self_contact : list of SelfContactLevel
+        One per converged level when self-contact ran (see :mod:`solver.self_contact`),
+        else empty.
+    crossings : ndarray of int, shape (n+1,)
+        Pairs of deformed boundary edges that cross (deeper than the crossing
+        tolerance) at every converged level, checked whatever the effect switch.
     """
 
     status: Status
@@ -113,7 +120,28 @@ class Result:
     load_reached: float = 0.0
     dropped_discs: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     work: dict = field(default_factory=dict)
+    self_contact: list = field(default_factory=list)
+    crossings: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
 
     @property
     def ok(self):
         return self.status is Status.CONVERGED
+
+    @property
+    def crosses_itself(self):
+        """The deformed boundary crosses itself at some converged level."""
+        return bool(np.any(np.asarray(self.crossings) > 0))
+
+    @property
+    def first_crossing(self):
+        """Load fraction of the first converged level that crosses itself (None if none)."""
+        levels = np.flatnonzero(np.asarray(self.crossings) > 0)
+        return float(self.load_factors[levels[0]]) if len(levels) else None
+
+    @property
+    def touches_itself(self):
+        """Load fraction at which self-contact first acts (None if never)."""
+        for factor, level in zip(self.load_factors, self.self_contact):
+            if level.pairs:
+                return float(factor)
+        return None

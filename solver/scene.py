@@ -43,6 +43,7 @@ class Effects:
     geometric_nonlinearity: bool = True
     contact: str = "auto"  #: auto | on | off
     friction: float = 0.0  #: Coulomb coefficient mu
+    self_contact: str = "auto"  #: auto | on | off (contact between boundary segments)
 
 
 @dataclass(frozen=True)
@@ -172,7 +173,7 @@ class Scene:
             **_ports(root),
             obstacles=_obstacles(root),
             smoothing=_settings(root, "smoothing", Smoothing, SMOOTHING_RULES),
-            effects=_effects(root.sub("effects", {"geometric_nonlinearity", "contact", "friction"})),
+            effects=_effects(root.sub("effects", {"geometric_nonlinearity", "contact", "friction", "self_contact"})),
             fidelity=_fidelity(root),
             contact=_settings(root, "contact", ContactSettings, CONTACT_RULES),
             limits=_settings(root, "limits", Limits, LIMIT_RULES),
@@ -283,6 +284,7 @@ def _effects(r):
         geometric_nonlinearity=r.boolean("geometric_nonlinearity", True),
         contact=r.choice("contact", ("auto", "on", "off"), "auto"),
         friction=r.number("friction", 0.0, 0.0, 2.0),
+        self_contact=r.choice("self_contact", ("auto", "on", "off"), "auto"),
     )
 
 

@@ -577,7 +577,8 @@ def test_result_reports_contact_history_and_effects():
     load, radius = Design(NO_MASKS, 50.0), 50.0
     continuum, edges, vertex, centre = _lever_setup(0.3, radius)
     result = analyze(cantilever(obstacles=[(centre, radius), ((300.0, 300.0), 1.0)]), load)
-    assert result.ok and result.effects == {"geometric_nonlinearity": False, "contact": True, "friction": False}
+    ran = {k: result.effects[k] for k in ("geometric_nonlinearity", "contact", "friction")}
+    assert result.ok and ran == {"geometric_nonlinearity": False, "contact": True, "friction": False}
     assert len(result.contact) == len(result.load_factors)
     first = result.contact[0]
     assert not first.active.any() and first.max_penetration == 0.0

@@ -178,7 +178,8 @@ def test_friction_without_active_contact_is_pruned(monkeypatch):
     design = Design(NO_MASKS, 300.0)
     frictionless = analyze(cantilever(load_point=TIP, obstacles=above, nonlinear=True, mu=0.0), design)
     frictional = analyze(cantilever(load_point=TIP, obstacles=above, nonlinear=True, mu=0.5), design)
-    assert frictional.ok and frictional.effects == {"geometric_nonlinearity": True, "contact": True, "friction": False}
+    ran = {k: frictional.effects[k] for k in ("geometric_nonlinearity", "contact", "friction")}
+    assert frictional.ok and ran == {"geometric_nonlinearity": True, "contact": True, "friction": False}
     assert frictional.path.tobytes() == frictionless.path.tobytes()
     assert frictional.displacements.tobytes() == frictionless.displacements.tobytes()
     best = {True: np.inf, False: np.inf}

@@ -11,6 +11,9 @@ p90 and mean time, the phases, the counted work per analysis, evaluations per
 CPU-second and the estimated time of one of the paper's 40,000-step chains on one
 core. ``--save-mix FILE`` keeps the designs, so that another build of the solver can
 be timed on the same ones (``benchmarks/bench_release_mix.py``).
+
+It also reports the cost of self-contact: ``effects.self_contact`` auto against off,
+timed side by side on the same designs.
 """
 
 from __future__ import annotations
@@ -162,6 +165,44 @@ def time_contact(scene, designs):
     }
 
 
+def time_self_contact(scene, designs, repeats=3):
+    """Median and p90 analysis time with ``effects.self_contact`` auto against off.
+
+    Each design is timed with both switches side by side, alternating, ``repeats``
+    times (best of the repeats), so that a changing machine load affects both equally.
+    Also counts the designs where members touched (auto) and where the boundary
+    crossed itself without self-contact (off).
+    """
+    auto_scene = scene.with_changes(effects={"self_contact": "auto"})
+    off_scene = scene.with_changes(effects={"self_contact": "off"})
+    t_auto, t_off, touched, crossed, built = [], [], 0, 0, 0
+    for design in designs:
+        best = {"auto": np.inf, "off": np.inf}
+        for _ in range(repeats):
+            for key, sc in (("auto", auto_scene), ("off", off_scene)):
+                result = analyze(sc, design)
+                best[key] = min(best[key], result.timings["total"])
+                if key == "auto":
+                    auto_result = result
+                else:
+                    off_result = result
+        t_auto.append(best["auto"])
+        t_off.append(best["off"])
+        built += bool(auto_result.effects.get("self_contact"))
+        touched += auto_result.touches_itself is not None
+        crossed += off_result.crosses_itself
+    ratio = np.array(t_auto) / np.array(t_off)
+    return {
+        "designs": len(designs),
+        "designs_term_built": int(built),
+        "designs_touching_itself": int(touched),
+        "designs_crossing_without": int(crossed),
+        "median_s_auto": float(np.median(t_auto)), "p90_s_auto": float(np.percentile(t_auto, 90)),
+        "median_s_off": float(np.median(t_off)), "p90_s_off": float(np.percentile(t_off, 90)),
+        "median_ratio": float(np.median(ratio)),
+    }
+
+
 def solid_newton_iteration_ms(scene):
     solid = scene.with_changes(smoothing={"remove_unaffected_cells": False},
                                fidelity={"load_steps": 10})
@@ -201,6 +242,7 @@ def main(argv=None):
     with_discs = disc_designs(scene, designs)
     if with_discs:
         report["contact"] = time_contact(scene, with_discs)
+    report["self_contact"] = time_self_contact(scene, designs + with_discs)
     ms, unknowns, iters, factors = solid_newton_iteration_ms(scene)
     report.update(solid_newton_iteration_ms=ms, solid_unknowns=unknowns, solid_newton_iterations=iters,
                   solid_factorizations=factors)
@@ -237,6 +279,12 @@ def _print_table(report):
                       f"median {c['median_s_contact_pruned']:.3f} s with broad-phase pruning, "
                       f"{c['median_s_contact_unpruned']:.3f} s without, {c['median_s_contact_off']:.3f} s with "
                       f"contact off; contact code {100 * c['contact_share_of_time_median']:.0f} % of the time")
+    sc = report["self_contact"]
+    console.print(f"self-contact: {sc['designs']} designs ({sc['designs_term_built']} with the term built, "
+                  f"{sc['designs_touching_itself']} touching themselves; {sc['designs_crossing_without']} cross "
+                  f"themselves with self_contact off): auto median {sc['median_s_auto']:.3f} s, p90 "
+                  f"{sc['p90_s_auto']:.3f} s; off median {sc['median_s_off']:.3f} s, p90 {sc['p90_s_off']:.3f} s; "
+                  f"median ratio auto/off {sc['median_ratio']:.2f}")
     console.print(f"fully solid region: {report['solid_unknowns']} unknowns, "
                   f"{report['solid_newton_iteration_ms']:.2f} ms per Newton iteration "
                   f"({report['solid_newton_iterations']} iterations, "

@@ -419,6 +419,7 @@ def chain_renderable(s, d, store_path=None):
         ("path", _path_text(d)),
         ("path error", _path_error_text(d.get("path_error"))),
         ("contact", _contact_text(d)),
+        ("self-contact", _self_contact_text(d)),
         ("detail", {"current": "the best design was re-analysed at the end of the chain (mesh, contact)",
                     "stale": "the stored re-analysis is of an earlier best design",
                     "missing": "not re-analysed yet (the chain has not finished)"}[d["detail"]]),
@@ -469,6 +470,17 @@ def _contact_text(d):
     onsets = ", ".join(f"disc {e['disc']} at load {e['load_factor']:.3g}" for e in d["contact_events"])
     return (f"{d['n_active_discs']} of {d['n_discs']} disc(s) in contact at full load; onsets: {onsets}; "
             f"largest penetration {_num(d['max_penetration'], 3)} mm")
+
+
+def _self_contact_text(d):
+    touches, crosses = d.get("touches_itself", math.nan), d.get("crosses_itself", math.nan)
+    if d["detail"] != "current" or (isinstance(touches, float) and math.isnan(touches)):
+        return "-"
+    text = "never touches itself" if touches is None else (
+        f"touches itself from load {touches:.3g} (largest penetration {_num(d['self_contact_penetration'], 3)} mm)")
+    if crosses is not None:
+        text += f"; CROSSES ITSELF from load {crosses:.3g} (members pass through each other)"
+    return text
 
 
 def save_snapshot(renderable, path, width=150):

@@ -170,6 +170,7 @@ def design_figure(view, title=""):
         if len(path):
             ax1.plot(path[:, 0], path[:, 1], "-", color=ROLE_COLOURS["path"], lw=1.6, zorder=5)
         _ports(ax1, view, u, arrow=False)
+        handles += _self_touch(ax1, view, -1, u)
         level = view.load_factors[-1] if len(view.load_factors) else 0.0
         _apply_limits(ax1, limits, f"deformed at load fraction {level:.3g}{_scale_note(scale)}")
     from matplotlib.lines import Line2D
@@ -185,6 +186,17 @@ def design_figure(view, title=""):
     fig.legend(handles=extra + handles + fx.disc_legend_handles(drawn), loc="lower center",
                ncol=5 if analysed else 3, fontsize=8, frameon=False, bbox_to_anchor=(0.5, 0.0))
     return fig
+
+
+def _self_touch(ax, view, level, u):
+    """Mark the nodes where members touch each other at ``level`` (crosses); legend handles."""
+    touching = getattr(view, "self_touching", None)
+    if touching is None or not touching[level].any():
+        return []
+    x = view.nodes[touching[level]] + u[touching[level]]
+    (mark,) = ax.plot(x[:, 0], x[:, 1], "x", color=ROLE_COLOURS["active"], ms=5, mew=1.4, zorder=6,
+                      label="members touch")
+    return [mark]
 
 
 def path_figure(view, title=""):
@@ -267,6 +279,8 @@ def stages_figure(view, levels=None, title=""):
             ax.plot(path[: k + 1, 0], path[: k + 1, 1], "-", color=ROLE_COLOURS["path"], lw=1.4, zorder=5)
         touching = np.flatnonzero(view.active[k])
         note = f"; contact: disc {', '.join(map(str, touching))}" if len(touching) else ""
+        if _self_touch(ax, view, k, x - view.nodes):
+            note += "; members touch (x)"
         _apply_limits(ax, limits, f"load fraction {view.load_factors[k]:.3g} (level {k}){note}")
     for ax in list(axes.flat)[len(levels):]:
         fig.delaxes(ax)

@@ -151,6 +151,7 @@ def _chain_table(d):
                  f"(target {_n(d['target_length'], 4)} mm)"),
         ("contact", ", ".join(f"disc {e['disc']} from load {e['load_factor']:.3g}" for e in d["contact_events"])
          or ("none" if d["detail"] == "current" else "not re-analysed yet")),
+        ("self-contact", _self_contact_cell(d)),
         ("rejections", "; ".join(f"{k} {v['count']} ({v['message'] or '-'})"
                                  for k, v in d["failure_messages"].items()) or "none"),
     ]
@@ -171,3 +172,12 @@ def _n(x, digits=6):
 
 def _e(text):
     return html.escape(str(text))
+
+
+def _self_contact_cell(d):
+    """Whether (and from which load) the best design touches or crosses itself."""
+    touches, crosses = d.get("touches_itself", math.nan), d.get("crosses_itself", math.nan)
+    if isinstance(touches, float) and math.isnan(touches):
+        return "not recorded"
+    text = "never touches itself" if touches is None else f"touches itself from load {touches:.3g}"
+    return text + ("" if crosses is None else f"; crosses itself from load {crosses:.3g}")

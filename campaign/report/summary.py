@@ -292,6 +292,7 @@ def chain_summary(rec, context):
         "failures": sum(v for k, v in counts.items() if k != OK),
         "detail": detail_state,
         "path_error": best_path_error(rec, context) if rec.best and context.evaluator != "synthetic" else None,
+        **self_contact_summary(rec.detail if detail_state == "current" else None),
     }
 
 
@@ -430,11 +431,36 @@ def chain_details(state, chain_id, store_path=None):
     out["contact_events"] = contact_events(rec.detail) if out["detail"] == "current" else []
     pen = np.asarray(rec.detail["contact_max_penetration"], dtype=float) if out["detail"] == "current" else []
     out["max_penetration"] = float(np.max(pen)) if len(pen) else math.nan
+    out.update(self_contact_summary(rec.detail if out["detail"] == "current" else None))
     out["failure_messages"] = failure_messages(state, rec.chain_id)
     moves = np.asarray((rec.state or {}).get("migrations", np.zeros((0, 2))), dtype=np.int64).reshape(-1, 2)
     out["migrations"] = [{"checkpoint": int(c), "donor": int(d)} for c, d in moves]
     out["accepted_steps"] = [{"step": a["step"], "objective": a["objective"], "load": a["load"]}
                              for a in rec.accepted]
+    return out
+
+
+def self_contact_summary(detail):
+    """Whether the best design touches and whether it crosses itself, from its detail.
+
+    Returns
+    -------
+    dict
+        ``touches_itself``: load fraction of the first level with self-contact (None if
+        never, NaN if the detail does not record it); ``crosses_itself``: load fraction
+        of the first level whose boundary crosses itself (same conventions);
+        ``self_contact_penetration`` (mm).
+    """
+    out = {"touches_itself": math.nan, "crosses_itself": math.nan, "self_contact_penetration": math.nan}
+    if detail is None or "crossings" not in detail:
+        return out
+    factors = np.asarray(detail["load_factors"], dtype=float)
+    touching = np.asarray(detail["self_contact_active"], dtype=bool).reshape(len(factors), -1).any(axis=1)
+    crossing = np.asarray(detail["crossings"]).reshape(-1) > 0
+    out["touches_itself"] = float(factors[np.argmax(touching)]) if touching.any() else None
+    out["crosses_itself"] = float(factors[np.argmax(crossing)]) if crossing.any() else None
+    pen = np.asarray(detail["self_contact_max_penetration"], dtype=float)
+    out["self_contact_penetration"] = float(pen.max()) if len(pen) else 0.0
     return out
 
 
@@ -566,6 +592,8 @@ class BestView:
         the masks, no displacements) or ``none`` (no continuum).
     path_error : dict or None
         :func:`best_path_error` of the chain.
+    self_touching : ndarray of bool, shape (n+1, p) or None
+        Nodes where members touch each other, per level (None when not recorded).
     """
 
     chain_id: int
@@ -587,6 +615,7 @@ class BestView:
     fixed: np.ndarray
     source: str
     path_error: dict | None = None
+    self_touching: np.ndarray | None = None
 
 
 def best_view(state, chain_id, context=None):
@@ -609,7 +638,10 @@ def best_view(state, chain_id, context=None):
         discs = np.asarray(d["discs"], dtype=float).reshape(-1, 3)
         active = np.asarray(d["contact_active"], dtype=bool).reshape(len(factors), len(discs))
         events, source = contact_events(d), "detail"
+        own = d.get("self_contact_active") if hasattr(d, "get") else None
+        self_touching = None if own is None else np.asarray(own, dtype=bool).reshape(len(factors), len(nodes))
     else:
+        self_touching = None
         nodes, cells = best_mesh(rec, context)
         source = "rebuilt" if nodes is not None else "none"
         if nodes is None:
@@ -629,6 +661,7 @@ def best_view(state, chain_id, context=None):
         input_direction=np.asarray(scene.input_direction, dtype=float),
         load=float(best["load"]), fixed=_supported(nodes, scene), source=source,
         path_error=best_path_error(rec, context) if context.evaluator != "synthetic" else None,
+        self_touching=self_touching,
     )
 
 

@@ -137,6 +137,8 @@ class SolverEvaluator:
         scene = self.scenes[task.scene]
         result = solver.analyze(scene, solver.Design(task.masks, task.load), deadline=deadline_s)
         status, objective, terms = score_result(result, self.targets[task.target], self.weights)
+        if _crossing_status(scene, result, status) != status:
+            status, objective, terms = SELF_CROSSING, None, None
         extra = {
             "path": np.asarray(result.path, dtype=float),
             "volume_fraction": float(result.volume_fraction),
@@ -293,6 +295,10 @@ def synthetic_detail(masks, load):
         "contact_force": np.zeros((n, 1, 2)),
         "contact_stick": np.ones((n, 1), dtype=np.int8),
         "contact_max_penetration": np.zeros(n),
+        "self_contact_active": np.zeros((n, len(nodes)), dtype=bool),
+        "self_contact_force": np.zeros(n),
+        "self_contact_max_penetration": np.zeros(n),
+        "crossings": np.zeros(n, dtype=np.int64),
     }
 
 

@@ -1,0 +1,89 @@
+"""Hard cases: self-contact (grazing, folding, many pairs, with a disc, extreme loads).
+
+Each case is sound (:func:`hardcase.run_case`: no exception, no NaN, documented
+status, time cap) and, whenever it converges with self-contact built, its boundary
+crosses itself at no converged level (checked here with an intersection test that
+shares no code with the solver).
+"""
+
+import numpy as np
+import pytest
+
+from solver import Design, Scene, Status
+
+from hardcase import cell_index, run_case, sculpted
+from helpers import config_path
+
+from tests.test_self_contact import crossing_segments
+
+#: Statuses a self-contact case may end with: converged, or a documented physics stop.
+SOUND = {Status.CONVERGED, Status.NOT_CONVERGED, Status.CONTACT_NOT_CONVERGED, Status.CONTACT_CHATTERING,
+         Status.INVERTED_ELEMENT, Status.SINGULAR_SYSTEM, Status.TIMEOUT}
+
+
+def c_scene(obstacles=(), mode="on", steps=5, mu=0.0):
+    """The C of tests/test_self_contact.py: arms two cells thick, slit three rows."""
+    scene = Scene.from_mapping({
+        "domain": {"cells_x": 16, "cells_y": 7, "cell_radius": 1.0},
+        "supports": [{"box": [-0.1, -1.0, 0.1, 20.0], "fix": "xy"}],
+        "input": {"point": [26.0, 9.25], "direction": [0.0, -1.0]},
+        "output": {"point": [26.0, 9.25]},
+        "obstacles": [{"center": list(c), "radius": r} for c, r in obstacles],
+        "smoothing": {"passes": 0, "remove_unaffected_cells": False},
+        "effects": {"geometric_nonlinearity": True, "friction": mu, "self_contact": mode},
+        "fidelity": {"load_steps": steps},
+    })
+    row, col = cell_index(scene.mesh)
+    return scene, (row <= 1) | (row >= 5) | (col <= 3)
+
+
+def no_crossing(result):
+    if result.ok:
+        assert not result.crosses_itself
+        assert crossing_segments(result.nodes, result.cells, result.displacements).max() == 0
+
+
+@pytest.mark.parametrize("load", [26.0, 27.0, 28.0])
+def test_grazing_self_contact(load):
+    """Loads around the one at which the tip just reaches the lower arm."""
+    scene, keep = c_scene()
+    result = run_case(scene, sculpted(scene, keep, load), {Status.CONVERGED})
+    no_crossing(result)
+    assert all(level.max_penetration <= 1e-3 for level in result.self_contact)
+
+
+def test_member_folding_onto_itself():
+    """A large load folds the upper arm flat onto the lower one."""
+    scene, keep = c_scene(steps=10)
+    result = run_case(scene, sculpted(scene, keep, 300.0), SOUND)
+    no_crossing(result)
+    assert result.load_reached > 0.5 and result.touches_itself is not None
+
+
+def test_many_simultaneous_self_contact_pairs():
+    scene, keep = c_scene(steps=10, mu=0.2)
+    result = run_case(scene, sculpted(scene, keep, 150.0), SOUND)
+    no_crossing(result)
+    assert max(level.pairs for level in result.self_contact) >= 8
+
+
+def test_self_and_disc_contact_at_the_same_level():
+    """A disc under the lower arm's tip: the upper arm pushes the lower one onto it."""
+    scene, keep = c_scene(obstacles=[((24.5, -1.6), 1.0)], steps=8)
+    result = run_case(scene, sculpted(scene, keep, 200.0), SOUND)
+    no_crossing(result)
+    both = [k for k, (level, disc) in enumerate(zip(result.self_contact, result.contact))
+            if level.pairs and disc.active.any()]
+    assert both, "self-contact and the disc must act at one level"
+
+
+@pytest.mark.parametrize("load", [2000.0, -2000.0])
+def test_extreme_load_on_the_paper_scene_with_self_contact(load):
+    """+-2000 N (the paper's load bound) on the paper scene's initial design."""
+    from campaign.studies.random_designs import scene_space
+
+    scene = Scene.from_yaml(config_path("scenes", "paper2016.yaml"))
+    scene = scene.with_changes(effects={"self_contact": "on"})
+    masks = scene_space(scene).initial_design().masks
+    result = run_case(scene, Design(masks, load), SOUND, cap=40.0)
+    no_crossing(result)

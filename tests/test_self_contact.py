@@ -1,0 +1,519 @@
+"""Self-contact between boundary segments: kernels, tangent, pair rules, pruning, physics.
+
+References come from outside the self-contact code: finite differences, the rigid-disc
+contact of ``solver.contact`` (a very large disc is a flat), the elastic internal
+forces of ``solver.assembly`` (reactions, for equilibrium), and segment intersections
+written out here.
+"""
+
+import time
+
+import numpy as np
+import pytest
+
+import solver._self_contact_kernels as kernels
+import solver.self_contact as sc
+from solver import Design, Scene, Status, analyze
+from solver.analysis import PHASES
+from solver.assembly import assemble, dof_layout
+from solver.contact import contact_term, idle_contact_term
+from solver.contact_stepping import ContactStepping
+from solver.continuum import Continuum
+from solver.elements import build_element_geometry
+from solver.material import lame
+from solver.newton import System
+from solver.stepping import step_loads
+
+from tests.hard.hardcase import cell_index, sculpted
+
+
+# -- meshes and scenes -----------------------------------------------------------------------
+
+
+def rect_block(nx, ny, width, height, x0=0.0, y0=0.0):
+    """Rectangular cells with a mid-side node on top and bottom (6 nodes, counter-clockwise)."""
+    xs = np.linspace(x0, x0 + width, 2 * nx + 1)
+    ys = np.linspace(y0, y0 + height, ny + 1)
+    gx, gy = np.meshgrid(xs, ys)
+    nodes = np.column_stack([gx.ravel(), gy.ravel()])
+    at = lambda i, j: j * (2 * nx + 1) + i  # noqa: E731
+    cells = [[at(2 * c + 2, j + 1), at(2 * c + 1, j + 1), at(2 * c, j + 1), at(2 * c, j), at(2 * c + 1, j),
+              at(2 * c + 2, j)] for j in range(ny) for c in range(nx)]
+    return nodes, np.array(cells)
+
+
+def join(*blocks):
+    nodes, cells, offset = [], [], 0
+    for n, c in blocks:
+        nodes.append(n)
+        cells.append(c + offset)
+        offset += len(n)
+    return np.vstack(nodes), np.vstack(cells)
+
+
+def settings_scene(mu=0.0, steps=10, self_contact="on"):
+    """A scene that only carries the material, effects and contact settings."""
+    return Scene.from_mapping({
+        "domain": {"cells_x": 2, "cells_y": 2, "cell_radius": 1.0},
+        "supports": [{"box": [-10.0, -10.0, 10.0, 10.0], "fix": "xy"}],
+        "input": {"point": [0.0, 0.0], "direction": [0.0, 1.0]},
+        "output": {"point": [0.0, 0.0]},
+        "effects": {"geometric_nonlinearity": True, "friction": mu, "self_contact": self_contact},
+        "fidelity": {"load_steps": steps},
+    })
+
+
+def run_custom(nodes, cells, fixed, f_ext, scene, discs=np.zeros((0, 3)), with_self=True):
+    """Drive the contact load stepping on a hand-made continuum (what analyze does)."""
+    continuum = Continuum(np.arange(len(cells)), np.arange(len(nodes)), nodes, cells, fixed, 0, 0, 0.0)
+    geometry = build_element_geometry(nodes, cells, scene.fidelity.quadrature, scene.fidelity.gradient_correction)
+    mu, lam = lame(scene.E, scene.nu)
+    layout = dof_layout(cells, fixed)
+    if len(discs):
+        term, reason = contact_term(scene, continuum, discs, f_ext)
+        assert not reason
+    else:
+        term = idle_contact_term(scene, continuum, discs)
+    system = System(layout, geometry.dNdX, geometry.weights * scene.thickness, mu, lam, True, f_ext, nodes,
+                    term, dict.fromkeys(PHASES, 0.0))
+    system.self_contact = sc.self_contact_term(scene, continuum) if with_self else None
+    path = step_loads(system, scene, time.monotonic() + 60.0, ContactStepping())
+    disps = np.array([d.reshape(-1, 2) for d in path.displacements])
+    return system, np.array(path.factors), disps, path.status, path.reason, path.history
+
+
+def reactions(system, u):
+    """Elastic internal forces at the fixed dofs (N), from the element assembly alone."""
+    f_int = assemble(system.layout, u, system.dNdX, system.weights, system.mu, system.lam, True)[1]
+    fixed = np.ones(len(f_int), dtype=bool)
+    fixed[system.layout.free] = False
+    return np.where(fixed, f_int, 0.0)
+
+
+def cshape(mode="auto", load=60.0, mu=0.0, steps=5, contact="auto"):
+    """A honeycomb C open to the right (arms two cells thick, slit three rows), clamped at
+    the left; a downward load at the upper arm's tip closes the slit."""
+    scene = Scene.from_mapping({
+        "domain": {"cells_x": 16, "cells_y": 7, "cell_radius": 1.0},
+        "supports": [{"box": [-0.1, -1.0, 0.1, 20.0], "fix": "xy"}],
+        "input": {"point": [26.0, 9.25], "direction": [0.0, -1.0]},
+        "output": {"point": [26.0, 9.25]},
+        "smoothing": {"passes": 0, "remove_unaffected_cells": False},
+        "effects": {"geometric_nonlinearity": True, "contact": contact, "friction": mu, "self_contact": mode},
+        "fidelity": {"load_steps": steps},
+    })
+    row, col = cell_index(scene.mesh)
+    keep = (row <= 1) | (row >= 5) | (col <= 3)
+    return scene, sculpted(scene, keep, load)
+
+
+def crossing_segments(nodes, cells, displacements):
+    """Pairs of non-adjacent boundary edges that properly intersect, per level (written out here)."""
+    from solver.contact import boundary_edges
+
+    edges = boundary_edges(np.asarray(cells))
+    counts = []
+    for d in displacements:
+        x = nodes + d
+        a, b = x[edges[:, 0]], x[edges[:, 1]]
+        n = 0
+        for i in range(len(edges)):
+            p, r = a[i], b[i] - a[i]
+            q, s = a[i + 1:], b[i + 1:] - a[i + 1:]
+            shared = np.isin(edges[i + 1:], edges[i]).any(axis=1)
+            denom = r[0] * s[:, 1] - r[1] * s[:, 0]
+            with np.errstate(divide="ignore", invalid="ignore"):
+                t = ((q[:, 0] - p[0]) * s[:, 1] - (q[:, 1] - p[1]) * s[:, 0]) / denom
+                v = ((q[:, 0] - p[0]) * r[1] - (q[:, 1] - p[1]) * r[0]) / denom
+            inside = (t > 1e-3) & (t < 1 - 1e-3) & (v > 1e-3) & (v < 1 - 1e-3)  # clear of the ends
+            n += int(np.count_nonzero(inside & ~shared & (denom != 0)))
+        counts.append(n)
+    return np.array(counts)
+
+
+# -- kernels ----------------------------------------------------------------------------------
+
+
+def _random_term(seed, mu):
+    """Two facing strips pushed into each other with random perturbations and multipliers."""
+    rng = np.random.default_rng(seed)
+    nodes, cells = join(rect_block(6, 1, 6.0, 1.0), rect_block(5, 1, 6.0, 1.0, x0=0.3, y0=1.05))
+    fixed = np.zeros((len(nodes), 2), dtype=bool)
+    fixed[:3] = True
+    continuum = Continuum(np.arange(len(cells)), np.arange(len(nodes)), nodes, cells, fixed, 0, 0, 0.0)
+    term = sc.self_contact_term(settings_scene(mu=mu), continuum)
+    layout = dof_layout(cells, fixed)
+    term.bind(layout)
+    u = 0.02 * rng.standard_normal(nodes.shape)
+    u[nodes[:, 1] > 1.02, 1] -= 0.1  # the upper strip presses 0.05 mm into the lower one
+    u[fixed] = 0.0
+    u = u.ravel()
+    state = term.search(term.initial_state(), np.zeros_like(u), u)
+    state.eligible[:] = True
+    ev = term.evaluate(u, state)
+    assert ev.active.sum() >= 6
+    state.lam_n[:] = ev.active * 50.0 * rng.random(len(state.keys))
+    state.anchored[:] = ev.active
+    state.xi0[:] = ev.xi - 0.05 * rng.standard_normal(len(state.keys))
+    state.lam_t[:] = rng.choice([0.0, 3.0], len(state.keys)) * mu * np.maximum(ev.pressure, 1.0)
+    return term, layout, state, u
+
+
+@pytest.mark.parametrize("mu", [0.0, 0.3])
+def test_self_contact_kernels_match_their_numpy_twins(mu):
+    term, layout, state, u = _random_term(seed=1, mu=mu)
+    for frozen in (False, True):
+        if frozen:
+            state.mode[:] = np.random.default_rng(2).integers(0, 3, len(state.keys))
+            state.fmode[:] = np.random.default_rng(3).integers(0, 3, len(state.keys))
+        a = term.evaluate(u, state, use_numba=True)
+        b = term.evaluate(u, state, use_numba=False)
+        assert a.friction == (mu > 0.0)
+        np.testing.assert_allclose(a.force, b.force, rtol=1e-12, atol=1e-9)
+        np.testing.assert_allclose(a.matrix.toarray(), b.matrix.toarray(), rtol=1e-12, atol=1e-7)
+        assert a.energy == pytest.approx(b.energy, rel=1e-12)
+        for name in ("gap", "xi", "pressure", "tau", "trial"):
+            np.testing.assert_allclose(getattr(a, name), getattr(b, name), rtol=1e-12, atol=1e-12)
+        assert np.array_equal(a.active, b.active) and np.array_equal(a.slip, b.slip)
+        if mu > 0.0 and not frozen:
+            assert a.slip.any() and (a.active & ~a.slip).any(), "both stick and slip must be exercised"
+
+
+def test_crossing_kernel_matches_a_written_out_intersection():
+    rng = np.random.default_rng(4)
+    x = rng.random((40, 2)) * 3.0
+    edges = np.column_stack([np.arange(0, 40, 2), np.arange(1, 40, 2)])
+    i, j = np.triu_indices(len(edges), 1)
+    depth = np.zeros(len(i))
+    kernels.crossing_depths(x, edges, i, j, depth)
+    expected = crossing_segments_pairs(x, edges, i, j)
+    assert np.array_equal(depth > 0.0, expected) and expected.any()
+
+
+def crossing_segments_pairs(x, edges, i, j):
+    p, r = x[edges[i, 0]], x[edges[i, 1]] - x[edges[i, 0]]
+    q, s = x[edges[j, 0]], x[edges[j, 1]] - x[edges[j, 0]]
+    denom = r[:, 0] * s[:, 1] - r[:, 1] * s[:, 0]
+    t = ((q[:, 0] - p[:, 0]) * s[:, 1] - (q[:, 1] - p[:, 1]) * s[:, 0]) / denom
+    v = ((q[:, 0] - p[:, 0]) * r[:, 1] - (q[:, 1] - p[:, 1]) * r[:, 0]) / denom
+    return (t > 0) & (t < 1) & (v > 0) & (v < 1)
+
+
+@pytest.mark.parametrize("mu, slip", [(0.0, None), (0.3, False), (0.3, True)])
+def test_self_contact_tangent_matches_finite_differences_with_both_sides_moving(mu, slip):
+    term, layout, state, u = _random_term(seed=5, mu=mu)
+    if slip is not None:  # every anchored pair sticks (lam_t = 0) or slips (lam_t huge)
+        state.lam_t[:] = 0.0 if not slip else 1e6
+    ev = term.evaluate(u, state)
+    state.mode[:] = np.where(ev.active, 1, 2)  # the tangent of a fixed active set
+    if mu > 0.0:
+        state.fmode[:] = np.where(ev.slip, 2, 1)
+        assert ev.slip[ev.active].all() == bool(slip)
+    free = layout.free
+    K = ev.matrix.toarray()
+    # both sides move: the acting pairs' slave nodes and master edges all have free dofs
+    s, m = state.keys // term.ne, state.keys % term.ne
+    on = ev.active
+    assert np.any(nodes_free(layout, s[on])) and np.any(nodes_free(layout, term.boundary.edges[m[on], 0]))
+    h = 1e-6
+    K_fd = np.zeros_like(K)
+    for j, dof in enumerate(free):
+        up, um = u.copy(), u.copy()
+        up[dof] += h
+        um[dof] -= h
+        K_fd[:, j] = ((term.evaluate(up, state).force - term.evaluate(um, state).force) / (2 * h))[free]
+    assert np.abs(K - K_fd).max() < 1e-6 * np.abs(K).max()
+
+
+def nodes_free(layout, nodes):
+    return layout.global_to_free[2 * np.asarray(nodes)] >= 0
+
+
+def test_self_contact_force_is_the_gradient_of_its_energy():
+    term, layout, state, u = _random_term(seed=6, mu=0.0)
+    ev = term.evaluate(u, state)
+    state.mode[:] = np.where(ev.active, 1, 2)
+    h = 1e-6
+    grad = np.zeros(len(layout.free))
+    for j, dof in enumerate(layout.free):
+        up, um = u.copy(), u.copy()
+        up[dof] += h
+        um[dof] -= h
+        grad[j] = (term.evaluate(up, state).energy - term.evaluate(um, state).energy) / (2 * h)
+    force = ev.force[layout.free]
+    assert np.abs(grad - force).max() < 1e-6 * np.abs(force).max()
+
+
+def test_pair_forces_are_equal_and_opposite():
+    """Each pair's force sums to zero and has no moment: the contact is internal."""
+    term, layout, state, u = _random_term(seed=7, mu=0.3)
+    ev = term.evaluate(u, state)
+    x = term.reference + u.reshape(-1, 2)
+    f = ev.force.reshape(-1, 2)
+    assert np.abs(f.sum(axis=0)).max() < 1e-9 * np.abs(f).max()
+    moment = np.sum(x[:, 0] * f[:, 1] - x[:, 1] * f[:, 0])
+    assert abs(moment) < 1e-9 * np.abs(f).max() * np.abs(x).max()
+
+
+# -- pair rules -------------------------------------------------------------------------------
+
+
+def test_neighbours_and_touching_at_rest_are_never_candidates():
+    nodes, cells = rect_block(4, 1, 4.0, 1.0)
+    boundary = sc.boundary_loops(nodes, cells)
+    edges = boundary.edges
+    s = np.repeat(boundary.nodes, len(edges))
+    m = np.tile(np.arange(len(edges)), len(boundary.nodes))
+    ok = sc.candidate_rule(boundary, nodes, s, m, 1e-3, 2.5)
+    # A node and the two edges of either of its neighbours along the boundary are excluded.
+    for node, edge, keep in zip(s, m, ok):
+        a, b = edges[edge]
+        steps = min(boundary_steps(boundary, node, a), boundary_steps(boundary, node, b))
+        if steps <= sc.NEIGHBOUR_STEPS:
+            assert not keep
+    # A single strip 1 mm thick: its top nodes are behind its bottom edges. Within the
+    # behind radius they are never candidates; farther ones are never eligible (deeper
+    # than the depth limit behind the edge's line).
+    top = nodes[s, 1] > 0.5
+    bottom_edge = (nodes[edges[m, 0], 1] < 0.5) & (nodes[edges[m, 1], 1] < 0.5)
+    mid = 0.5 * (nodes[edges[m, 0]] + nodes[edges[m, 1]])
+    near = np.linalg.norm(nodes[s] - mid, axis=1) < 2.5 - 0.5
+    assert (top & bottom_edge & near).any() and not ok[top & bottom_edge & near].any()
+    assert 1.0 > sc.DEPTH_CELLS  # the strip is thicker than the depth limit
+    # Two parts touching at rest (a zero gap) never pair up, so nothing starts penetrated.
+    n2, c2 = join(rect_block(2, 1, 2.0, 1.0), rect_block(2, 1, 2.0, 1.0, y0=1.0))
+    b2 = sc.boundary_loops(n2, c2)
+    lower_top = np.flatnonzero((np.abs(n2[:, 1] - 1.0) < 1e-12) & (np.arange(len(n2)) < len(n2) // 2))
+    upper_bottom_edges = np.flatnonzero(np.all(np.abs(n2[b2.edges, 1] - 1.0) < 1e-12, axis=1)
+                                        & (b2.edges[:, 0] >= len(n2) // 2))
+    ss, mm = np.repeat(lower_top, len(upper_bottom_edges)), np.tile(upper_bottom_edges, len(lower_top))
+    assert len(ss) and not sc.candidate_rule(b2, n2, ss, mm, 1e-3, 2.5).any()
+
+
+def boundary_steps(boundary, i, j):
+    if boundary.loop[i] != boundary.loop[j]:
+        return 10**9
+    d = abs(boundary.position[i] - boundary.position[j])
+    return min(d, boundary.loop_length[i] - d)
+
+
+def test_a_member_folding_onto_its_neighbour_finds_its_contact():
+    """The C's upper arm folds onto the lower arm it is joined to: contact, no crossing."""
+    off = analyze(*cshape("off"))
+    on = analyze(*cshape("on"))
+    assert off.ok and off.crosses_itself, "without self-contact the arms pass through each other"
+    assert crossing_segments(off.nodes, off.cells, off.displacements[-1:])[0] > 0
+    assert on.ok and not on.crosses_itself
+    assert crossing_segments(on.nodes, on.cells, on.displacements).max() == 0
+    assert on.touches_itself is not None and on.self_contact[-1].pairs > 0
+    assert on.self_contact[-1].max_penetration <= 1e-3 * 1.0  # penetration_tol x cell radius
+    assert on.effects["self_contact"] is True and off.effects["self_contact"] is False
+    # the tip stops on the lower arm: it ends above where it passes through to without contact
+    assert on.path[-1, 1] > off.path[-1, 1] + 0.5
+
+
+@pytest.mark.parametrize("mu", [0.0, 0.3])
+def test_auto_is_bitwise_on_with_self_contact_active(mu):
+    auto, on = analyze(*cshape("auto", mu=mu)), analyze(*cshape("on", mu=mu))
+    assert auto.ok and on.ok and auto.touches_itself is not None
+    assert np.array_equal(auto.displacements, on.displacements)
+    assert np.array_equal(auto.load_factors, on.load_factors)
+    if mu > 0.0:
+        assert auto.effects["friction"] and on.effects["friction"], "the self-contact friction kernel ran"
+
+
+def test_auto_prunes_when_no_parts_can_meet():
+    """A block held everywhere but at one top node: no pair is within the displacement bound."""
+    nodes, cells = rect_block(4, 2, 4.0, 2.0)
+    fixed = np.ones((len(nodes), 2), dtype=bool)
+    free_node = np.argmin(np.linalg.norm(nodes - [2.0, 2.0], axis=1))
+    fixed[free_node] = False
+    continuum = Continuum(np.arange(len(cells)), np.arange(len(nodes)), nodes, cells, fixed, 0, 0, 0.0)
+    assert sc.self_contact_term(settings_scene(self_contact="auto"), continuum) is None
+    assert sc.self_contact_term(settings_scene(self_contact="on"), continuum) is not None
+    assert sc.self_contact_term(settings_scene(self_contact="off"), continuum) is None
+    # Held at the bottom only, the block's top corners can swing onto its sides: no pruning.
+    fixed[:, :] = False
+    fixed[nodes[:, 1] < 1e-9] = True
+    continuum = Continuum(np.arange(len(cells)), np.arange(len(nodes)), nodes, cells, fixed, 0, 0, 0.0)
+    assert sc.self_contact_term(settings_scene(self_contact="auto"), continuum) is not None
+
+
+def test_a_term_that_never_touches_leaves_the_path_bitwise_unchanged():
+    """The cantilever of the disc tests under a moderate load: the search finds no pair."""
+    from tests.test_contact import cantilever
+
+    design = Design(np.zeros((0, 5)), 100.0)
+    base = cantilever(nonlinear=True)
+    off = analyze(base.with_changes(effects={"self_contact": "off"}), design)
+    auto = analyze(base, design)
+    assert off.ok and auto.ok and auto.effects["self_contact"] is True
+    assert np.array_equal(off.displacements, auto.displacements)
+    assert all(level.pairs == 0 for level in auto.self_contact) and not auto.crosses_itself
+
+
+# -- verification -----------------------------------------------------------------------------
+
+
+def _strips(load, mirror):
+    """Cantilever strips 20 x 1 mm (20 x 2 cells) clamped at x = 0, tip load towards y = 0.
+
+    ``mirror``: the lower strip (top face at y = -0.2) and its mirror image, loaded
+    +load / -load; else the lower strip alone against a rigid flat at y = 0 (a disc of radius
+    1e5 mm).
+    """
+    lower = rect_block(20, 2, 20.0, 1.0, y0=-1.2)
+    if mirror:
+        upper = rect_block(20, 2, 20.0, 1.0, y0=0.2)
+        nodes, cells = join(lower, upper)
+    else:
+        nodes, cells = lower
+    fixed = np.zeros((len(nodes), 2), dtype=bool)
+    fixed[np.abs(nodes[:, 0]) < 1e-9] = True
+    f_ext = np.zeros(2 * len(nodes))
+    tip = np.flatnonzero((np.abs(nodes[:, 0] - 20.0) < 1e-9) & (nodes[:, 1] < 0))
+    f_ext[2 * tip + 1] = load / len(tip)
+    if mirror:
+        tip_up = np.flatnonzero((np.abs(nodes[:, 0] - 20.0) < 1e-9) & (nodes[:, 1] > 0))
+        f_ext[2 * tip_up + 1] = -load / len(tip_up)
+    return nodes, cells, fixed, f_ext
+
+
+def test_two_strips_meet_on_the_symmetry_line_like_one_strip_on_a_rigid_flat():
+    load = 0.5  # free tip deflection about 1.5 mm; the strips touch after 0.2 mm
+    scene = settings_scene(steps=10)
+    nodes, cells, fixed, f_ext = _strips(load, mirror=True)
+    system, factors, disps, status, reason, _ = run_custom(nodes, cells, fixed, f_ext, scene)
+    assert status is Status.CONVERGED, reason
+    n1, c1, fx1, f1 = _strips(load, mirror=False)
+    flat = np.array([[18.0, 1e5, 1e5]])  # sagitta over x = 10..20 mm below 3.2e-4 mm
+    _, factors_r, disps_r, status_r, reason_r, history = run_custom(n1, c1, fx1, f1, scene, discs=flat,
+                                                                   with_self=False)
+    assert status_r is Status.CONVERGED, reason_r
+    assert history[-1].active[0], "the reference strip must touch the flat"
+    lower = np.arange(len(n1))
+    x = nodes + disps[-1]
+    mirror_key = {(round(px, 6), round(-py, 6)): i for i, (px, py) in enumerate(nodes)}
+    upper = np.array([mirror_key[(round(px, 6), round(py, 6))] for px, py in nodes[lower]])
+    assert np.all(upper >= len(n1))
+    # mirror symmetry of the pair, and the contact on the line y = 0
+    np.testing.assert_allclose(x[upper, 1], -x[lower, 1], atol=1e-4)
+    assert abs(x[lower, 1].max()) < 2e-3  # penetration tolerance of each side ~1 um
+    # the lower strip deforms as against the rigid flat: tip displacement within 1 %
+    tip = np.argmax(n1[:, 0] + n1[:, 1])
+    u_self, u_rigid = disps[-1][tip], disps_r[-1][tip]
+    assert np.linalg.norm(u_self - u_rigid) < 0.01 * np.linalg.norm(u_rigid)
+    # the force on the flat equals what the upper strip exerts on the lower one
+    force_rigid = history[-1].force[0]
+    r = reactions(system, disps[-1].ravel()).reshape(-1, 2)
+    # Equilibrium of the lower strip alone: the force it exerts on the upper one.
+    pushed = r[lower].sum(axis=0) + f_ext.reshape(-1, 2)[lower].sum(axis=0)
+    assert abs(pushed[1] - force_rigid[1]) < 0.02 * abs(force_rigid[1])
+
+
+@pytest.mark.parametrize("mu", [0.0, 0.3])
+def test_global_equilibrium_with_self_contact(mu):
+    """Support reactions balance the applied load (forces and moment): contact is internal."""
+    scene, design = cshape("on", mu=mu)
+    result = analyze(scene, design)
+    assert result.ok and result.touches_itself is not None
+    from solver.continuum import build_continuum
+
+    continuum, _ = build_continuum(scene, design.masks)
+    layout = dof_layout(continuum.cells, continuum.fixed)
+    geometry = build_element_geometry(continuum.nodes, continuum.cells, scene.fidelity.quadrature,
+                                      scene.fidelity.gradient_correction)
+    mu_l, lam_l = lame(scene.E, scene.nu)
+    applied = np.zeros(2)
+    applied += design.load * np.asarray(scene.input_direction)
+    for level in range(1, len(result.load_factors)):
+        u = result.displacements[level].ravel()
+        f_int = assemble(layout, u, geometry.dNdX, geometry.weights * scene.thickness, mu_l, lam_l, True)[1]
+        fixed = np.ones(len(f_int), dtype=bool)
+        fixed[layout.free] = False
+        r = np.where(fixed, f_int, 0.0).reshape(-1, 2)
+        x = continuum.nodes + result.displacements[level]
+        lf = result.load_factors[level]
+        force = lf * applied + r.sum(axis=0)
+        xi = x[continuum.input_node]
+        moment = (xi[0] * lf * applied[1] - xi[1] * lf * applied[0]) + np.sum(x[:, 0] * r[:, 1] - x[:, 1] * r[:, 0])
+        scale = abs(lf * design.load)
+        assert np.abs(force).max() < 1e-6 * scale + 1e-6
+        assert abs(moment) < 1e-6 * scale * np.abs(x).max() + 1e-5
+
+
+def _free_residual(scene, design, result, level):
+    """f_int - f_ext per node at a level, from the element assembly alone (N): the
+    contact forces the continuum receives, up to sign, where nothing else acts."""
+    from solver.continuum import build_continuum
+
+    continuum, _ = build_continuum(scene, design.masks)
+    layout = dof_layout(continuum.cells, continuum.fixed)
+    geometry = build_element_geometry(continuum.nodes, continuum.cells, scene.fidelity.quadrature,
+                                      scene.fidelity.gradient_correction)
+    mu_l, lam_l = lame(scene.E, scene.nu)
+    u = result.displacements[level].ravel()
+    f_int = assemble(layout, u, geometry.dNdX, geometry.weights * scene.thickness, mu_l, lam_l, True)[1]
+    f_ext = np.zeros_like(f_int)
+    f_ext[2 * continuum.input_node: 2 * continuum.input_node + 2] = (
+        result.load_factors[level] * design.load * np.asarray(scene.input_direction))
+    out = np.zeros_like(f_int)
+    out[layout.free] = (f_int - f_ext)[layout.free]
+    return out.reshape(-1, 2), continuum
+
+
+def test_closing_slit_faces_carry_equal_and_opposite_resultants():
+    scene, design = cshape("on")
+    result = analyze(scene, design)
+    assert result.ok and not result.crosses_itself and result.self_contact[-1].pairs > 0
+    r, continuum = _free_residual(scene, design, result, -1)
+    upper = continuum.nodes[:, 1] > 4.5  # the slit's mid-height
+    f_upper, f_lower = r[upper].sum(axis=0), r[~upper].sum(axis=0)
+    magnitude = np.linalg.norm(f_upper)
+    assert magnitude > 1.0, "the slit must be closed and pressed"
+    assert np.linalg.norm(f_upper + f_lower) < 1e-6 * magnitude
+    # the multipliers' total normal force is what equilibrium says the faces carry
+    assert abs(result.self_contact[-1].normal_force - magnitude) < 0.01 * magnitude
+
+
+def _pressed_strip(mu, ratio, load=1.0):
+    """A cantilever strip (12 x 1 mm) over a block (14 x 2 mm, bottom held) 0.1 mm below;
+    the tip load presses it down and pulls it along x with F_t / F_n = ratio."""
+    block = rect_block(14, 2, 14.0, 2.0, y0=-2.1)
+    strip = rect_block(12, 1, 12.0, 1.0, x0=1.0)
+    nodes, cells = join(block, strip)
+    fixed = np.zeros((len(nodes), 2), dtype=bool)
+    fixed[np.abs(nodes[:, 1] + 2.1) < 1e-9] = True
+    strip_nodes = np.arange(len(block[0]), len(nodes))
+    fixed[strip_nodes[np.abs(nodes[strip_nodes, 0] - 1.0) < 1e-9]] = True
+    f_ext = np.zeros(2 * len(nodes))
+    tip = strip_nodes[np.abs(nodes[strip_nodes, 0] - 13.0) < 1e-9]
+    f_ext[2 * tip] = ratio * load / len(tip)
+    f_ext[2 * tip + 1] = -load / len(tip)
+    system, factors, disps, status, reason, _ = run_custom(nodes, cells, fixed, f_ext, settings_scene(mu=mu))
+    assert status is Status.CONVERGED, reason
+    r = reactions(system, disps[-1].ravel()).reshape(-1, 2)
+    below = np.arange(len(block[0]))
+    return system, disps, r[below].sum(axis=0), len(block[0])
+
+
+def test_stick_and_slip_between_two_deforming_members():
+    """Slip: the contact force on the block (its support reactions) leans at mu; stick:
+    less than mu and the contact points do not slide on each other."""
+    system, _, force, _ = _pressed_strip(mu=0.1, ratio=1.0)
+    assert system.self_contact.history[-1].stick == 2
+    assert abs(abs(force[0] / force[1]) - 0.1) < 0.003
+    system, disps, force, nb = _pressed_strip(mu=1.0, ratio=0.2)
+    level = system.self_contact.history[-1]
+    assert level.pairs > 0 and level.stick == 1
+    assert abs(force[0] / force[1]) < 1.0
+    # sticking: the strip's touching nodes move along x with the block's surface under them
+    first = next(k for k, lv in enumerate(system.self_contact.history) if lv.pairs)
+    touching = np.flatnonzero(system.self_contact.history[first].touching)
+    strip_touching = touching[touching >= nb]
+    du = disps[-1][strip_touching, 0] - disps[first][strip_touching, 0]
+    x = system.reference
+    below = np.array([np.argmin(np.where(np.arange(len(x)) < nb, np.abs(x[:, 0] - x[j, 0])
+                                         + np.abs(x[:, 1] + 0.1), np.inf)) for j in strip_touching])
+    du_below = disps[-1][below, 0] - disps[first][below, 0]
+    assert np.abs(du - du_below).max() < 0.05 * max(np.abs(du).max(), 1e-3) + 2e-3
