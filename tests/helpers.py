@@ -71,3 +71,34 @@ def steps_in(store):
         return sum(c.steps for c in HDF5Store(store).read().chains)
     except Exception:  # noqa: BLE001 - not written yet
         return 0
+
+
+def crossing_segments(nodes, cells, displacements):
+    """Pairs of non-adjacent boundary edges that properly intersect, per level (written out here)."""
+    from solver.contact import boundary_edges
+
+    edges = boundary_edges(np.asarray(cells))
+    counts = []
+    for d in displacements:
+        x = nodes + d
+        a, b = x[edges[:, 0]], x[edges[:, 1]]
+        n = 0
+        for i in range(len(edges)):
+            p, r = a[i], b[i] - a[i]
+            q, s = a[i + 1:], b[i + 1:] - a[i + 1:]
+            shared = np.isin(edges[i + 1:], edges[i]).any(axis=1)
+            denom = r[0] * s[:, 1] - r[1] * s[:, 0]
+            with np.errstate(divide="ignore", invalid="ignore"):
+                t = ((q[:, 0] - p[0]) * s[:, 1] - (q[:, 1] - p[1]) * s[:, 0]) / denom
+                v = ((q[:, 0] - p[0]) * r[1] - (q[:, 1] - p[1]) * r[0]) / denom
+            inside = (t > 1e-3) & (t < 1 - 1e-3) & (v > 1e-3) & (v < 1 - 1e-3)  # clear of the ends
+            n += int(np.count_nonzero(inside & ~shared & (denom != 0)))
+        counts.append(n)
+    return np.array(counts)
+
+
+def stored_crossings(detail):
+    """Crossing boundary segments per level of a stored best-design detail (store
+    ``detail`` group: ``nodes``, ``cells``, ``displacements``): ndarray of int (n+1,)."""
+    return crossing_segments(np.asarray(detail["nodes"], dtype=float), np.asarray(detail["cells"]),
+                             np.asarray(detail["displacements"], dtype=float))

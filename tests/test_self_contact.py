@@ -25,6 +25,7 @@ from solver.newton import System
 from solver.stepping import step_loads
 
 from tests.hard.hardcase import cell_index, sculpted
+from tests.helpers import crossing_segments
 
 
 # -- meshes and scenes -----------------------------------------------------------------------
@@ -105,30 +106,6 @@ def cshape(mode="auto", load=60.0, mu=0.0, steps=5, contact="auto"):
     row, col = cell_index(scene.mesh)
     keep = (row <= 1) | (row >= 5) | (col <= 3)
     return scene, sculpted(scene, keep, load)
-
-
-def crossing_segments(nodes, cells, displacements):
-    """Pairs of non-adjacent boundary edges that properly intersect, per level (written out here)."""
-    from solver.contact import boundary_edges
-
-    edges = boundary_edges(np.asarray(cells))
-    counts = []
-    for d in displacements:
-        x = nodes + d
-        a, b = x[edges[:, 0]], x[edges[:, 1]]
-        n = 0
-        for i in range(len(edges)):
-            p, r = a[i], b[i] - a[i]
-            q, s = a[i + 1:], b[i + 1:] - a[i + 1:]
-            shared = np.isin(edges[i + 1:], edges[i]).any(axis=1)
-            denom = r[0] * s[:, 1] - r[1] * s[:, 0]
-            with np.errstate(divide="ignore", invalid="ignore"):
-                t = ((q[:, 0] - p[0]) * s[:, 1] - (q[:, 1] - p[1]) * s[:, 0]) / denom
-                v = ((q[:, 0] - p[0]) * r[1] - (q[:, 1] - p[1]) * r[0]) / denom
-            inside = (t > 1e-3) & (t < 1 - 1e-3) & (v > 1e-3) & (v < 1 - 1e-3)  # clear of the ends
-            n += int(np.count_nonzero(inside & ~shared & (denom != 0)))
-        counts.append(n)
-    return np.array(counts)
 
 
 # -- kernels ----------------------------------------------------------------------------------
@@ -476,7 +453,7 @@ def test_closing_slit_faces_carry_equal_and_opposite_resultants():
     assert abs(result.self_contact[-1].normal_force - magnitude) < 0.01 * magnitude
 
 
-def _pressed_strip(mu, ratio, load=1.0):
+def _pressed_strip(mu, ratio, load=1.0, spread=False):
     """A cantilever strip (12 x 1 mm) over a block (14 x 2 mm, bottom held) 0.1 mm below;
     the tip load presses it down and pulls it along x with F_t / F_n = ratio."""
     block = rect_block(14, 2, 14.0, 2.0, y0=-2.1)
@@ -488,6 +465,8 @@ def _pressed_strip(mu, ratio, load=1.0):
     fixed[strip_nodes[np.abs(nodes[strip_nodes, 0] - 1.0) < 1e-9]] = True
     f_ext = np.zeros(2 * len(nodes))
     tip = strip_nodes[np.abs(nodes[strip_nodes, 0] - 13.0) < 1e-9]
+    if spread:  # the load spread over the strip's top face instead
+        tip = strip_nodes[np.abs(nodes[strip_nodes, 1] - 1.0) < 1e-9]
     f_ext[2 * tip] = ratio * load / len(tip)
     f_ext[2 * tip + 1] = -load / len(tip)
     system, factors, disps, status, reason, _ = run_custom(nodes, cells, fixed, f_ext, settings_scene(mu=mu))

@@ -190,7 +190,44 @@ def solver_detail(result):
         "contact_stick": stack("stick", (k,), np.int8),
         "contact_max_penetration": np.array([lv.max_penetration for lv in contact], dtype=float),
         "dropped_discs": np.asarray(getattr(result, "dropped_discs", np.zeros(0)), dtype=np.int64),
+        **_self_contact_detail(result),
     }
+
+
+def _self_contact_detail(result):
+    """Self-contact per level: touching nodes (n+1, p), normal force (N), penetration
+    (mm), and the crossing boundary-edge pairs per level (n+1,), all levels present."""
+    n, p = len(result.load_factors), len(result.nodes)
+    levels = list(getattr(result, "self_contact", []))[:n]
+    touching = np.zeros((n, p), dtype=bool)
+    force, penetration = np.zeros(n), np.zeros(n)
+    for i, level in enumerate(levels):
+        touching[i], force[i], penetration[i] = level.touching, level.normal_force, level.max_penetration
+    crossings = np.asarray(getattr(result, "crossings", np.zeros(0)), dtype=np.int64).reshape(-1)
+    if len(crossings) != n:
+        crossings = np.zeros(n, dtype=np.int64)
+    return {
+        "self_contact_active": touching,
+        "self_contact_force": force,
+        "self_contact_max_penetration": penetration,
+        "crossings": crossings,
+    }
+
+
+#: Evaluation status of a result that crosses itself although self-contact ran.
+SELF_CROSSING = "self_crossing"
+
+
+def _crossing_status(scene, result, status):
+    """A converged analysis with self-contact whose boundary crosses itself is rejected.
+
+    The solver's stepping refuses such levels (docs/contact.md, "Crossings"), so this
+    only guards the campaign's promise: with ``self_contact`` auto or on, no best
+    design passes through itself. With ``off`` (the paper's model) it is only flagged.
+    """
+    if status == "converged" and scene.effects.self_contact != "off" and result.crosses_itself:
+        return SELF_CROSSING
+    return status
 
 
 # -- synthetic evaluator ----------------------------------------------------
