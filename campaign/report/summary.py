@@ -331,7 +331,7 @@ def onset_levels(detail):
     self-contact (``self_contact_active``, one flag per level), its first touch."""
     levels = [e["level"] for e in contact_events(detail)]
     own = detail.get("self_contact_active") if hasattr(detail, "get") else None
-    if own is not None:
+    if own is not None and len(np.asarray(detail["load_factors"])):
         flags = np.asarray(own, dtype=bool).reshape(len(np.asarray(detail["load_factors"])), -1).any(axis=1)
         starts = np.flatnonzero(flags & ~np.concatenate([[False], flags[:-1]]))
         levels += [int(i) for i in starts]
@@ -455,6 +455,8 @@ def self_contact_summary(detail):
     if detail is None or "crossings" not in detail:
         return out
     factors = np.asarray(detail["load_factors"], dtype=float)
+    if len(factors) == 0:
+        return out
     touching = np.asarray(detail["self_contact_active"], dtype=bool).reshape(len(factors), -1).any(axis=1)
     crossing = np.asarray(detail["crossings"]).reshape(-1) > 0
     out["touches_itself"] = float(factors[np.argmax(touching)]) if touching.any() else None
@@ -639,7 +641,9 @@ def best_view(state, chain_id, context=None):
         active = np.asarray(d["contact_active"], dtype=bool).reshape(len(factors), len(discs))
         events, source = contact_events(d), "detail"
         own = d.get("self_contact_active") if hasattr(d, "get") else None
-        self_touching = None if own is None else np.asarray(own, dtype=bool).reshape(len(factors), len(nodes))
+        self_touching = None
+        if own is not None and np.asarray(own).size == len(factors) * len(nodes):
+            self_touching = np.asarray(own, dtype=bool).reshape(len(factors), len(nodes))
     else:
         self_touching = None
         nodes, cells = best_mesh(rec, context)
