@@ -153,8 +153,18 @@ def store_writes(sizes=(10_000, 100_000, 1_000_000)):
             t0 = time.perf_counter()
             store.write(state)
             rows.append({"evaluations": n, "write_s": time.perf_counter() - t0,
-                         "size_mb": os.path.getsize(store.path) / 1e6})
+                         "size_mb": os.path.getsize(store.path) / 1e6, "rss_mb": _rss_mb()})
+            del state, log, rec
     return rows
+
+
+def _rss_mb():
+    """Resident memory of this process now (MB; Linux), the in-memory state of the master included."""
+    try:
+        with open("/proc/self/statm") as fh:
+            return int(fh.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 1e6
+    except OSError:
+        return float("nan")
 
 
 def useful(ranks, cost=0.02, chains=4, steps=60):
@@ -221,8 +231,8 @@ def main(argv=None):
     if "store" in args.what:
         results["store"] = store_writes()
         for r in results["store"]:
-            print(f"checkpoint of {r['evaluations']:>9,d} evaluations: {r['write_s']:.2f} s, {r['size_mb']:.1f} MB",
-                  flush=True)
+            print(f"checkpoint of {r['evaluations']:>9,d} evaluations: {r['write_s']:.2f} s, {r['size_mb']:.1f} MB, "
+                  f"process RSS {r['rss_mb']:.0f} MB", flush=True)
     if args.json:
         print(json.dumps(results, indent=2))
 
