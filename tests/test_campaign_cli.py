@@ -118,7 +118,7 @@ def test_report_summary_and_json(tmp_path, capsys):
 
 
 def test_kill_9_then_resume_gives_the_uninterrupted_digest(tmp_path, capsys):
-    cfg, out = write_config(tmp_path, steps=40, cost=0.05, replicas=1)
+    cfg, out = write_config(tmp_path, steps=100, cost=0.03, replicas=1)
     reference = str(tmp_path / "ref.h5")
     assert cli_run.main([cfg, "--output", reference]) == 0
     proc = subprocess.Popen(["ccm-campaign", cfg, "--serial"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
@@ -130,7 +130,7 @@ def test_kill_9_then_resume_gives_the_uninterrupted_digest(tmp_path, capsys):
         if proc.poll() is None:
             proc.kill()
     partial = steps_in(out)
-    assert 8 <= partial < 80 and HDF5Store(out).read().status == "running"
+    assert 8 <= partial < 200 and HDF5Store(out).read().status == "running"
     assert os.path.exists(out + ".lock")  # left behind; the next run takes it over
     first = ccm(cfg, "--resume")
     assert first.returncode == 0, first.stderr

@@ -77,7 +77,7 @@ def test_circuit_breaker_verdict_is_the_same_for_any_rank_count(tmp_path, capsys
 
 
 def test_kill_9_of_the_master_then_resume(tmp_path, capsys):
-    cfg, out = write_config(tmp_path, steps=40, cost=0.05, replicas=1)
+    cfg, out = write_config(tmp_path, steps=100, cost=0.03, replicas=1)
     reference = str(tmp_path / "ref.h5")
     assert cli_run.main([cfg, "--output", reference]) == 0
     proc = popen(2, cfg)
