@@ -8,9 +8,9 @@ them; the rules that pick them are in :mod:`campaign.studies.accuracy`.
 
 PRESETS = {
     "draft": {"quadrature": 3, "gradient_correction": True, "load_steps": 10, "residual_tol": 1e-6,
-              "max_newton_iterations": 25},
+              "max_newton_iterations": 25, "turn_tol": 0.0},
     "standard": {"quadrature": 12, "gradient_correction": True, "load_steps": 5, "residual_tol": 1e-6,
-                 "max_newton_iterations": 25},
+                 "max_newton_iterations": 25, "turn_tol": 0.0},
     "paper": {"quadrature": 25, "gradient_correction": False, "load_steps": 10, "residual_tol": 1e-6,
-              "max_newton_iterations": 25},
+              "max_newton_iterations": 25, "turn_tol": 0.0},
 }

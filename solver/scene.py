@@ -54,6 +54,7 @@ class Fidelity:
     load_steps: int = 5  #: nominal equal load increments
     residual_tol: float = 1e-6  #: Newton: |R_free| <= tol * max(|F_ext|, 1 N)
     max_newton_iterations: int = 25  #: per increment
+    turn_tol: float = 0.0  #: largest turn (deg) of the traced path between successive chords; 0: off
 
 
 @dataclass(frozen=True)
@@ -202,6 +203,7 @@ FIDELITY_RULES = {
     "load_steps": ("int", 1, 1000),
     "residual_tol": ("num", 1e-14, 1e-2),
     "max_newton_iterations": ("int", 1, 200),
+    "turn_tol": ("num", 0.0, 90.0),
 }
 CONTACT_RULES = {
     "penalty": ("num", 1e-3, 1e6),

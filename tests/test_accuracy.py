@@ -206,7 +206,8 @@ def test_accuracy_command_end_to_end(tmp_path, capsys):
 
 
 @pytest.mark.parametrize("args", [["--parents", "1,2"], ["--parents", "0,0,0"], ["--mesh", "2,1"],
-                                  ["--mesh", "x"], ["--targets", "/nonexistent"]])
+                                  ["--mesh", "x"], ["--targets", "/nonexistent"],
+                                  ["--groups", "turn,bogus"], ["--groups", ""]])
 def test_accuracy_refuses_bad_options(args, capsys):
     assert accuracy_main([config_path("scenes", "small.yaml"), *args]) == 2
     err = capsys.readouterr().err.strip()

@@ -24,6 +24,8 @@ from campaign.cli.args import PROJECT_ROOT, parse
 ROOT = PROJECT_ROOT
 DEFAULT_SCENE = os.path.join(ROOT, "configs", "scenes", "paper2016.yaml")
 DEFAULT_TARGETS = os.path.join(ROOT, "configs", "targets")
+#: Groups of settings of the sweep (``--groups``).
+SETTING_GROUPS = ("quadrature", "load_steps", "turn", "newton", "contact", "smoothing", "grid")
 
 
 def build_parser():
@@ -44,6 +46,9 @@ def build_parser():
                         help="also require each preset to converge on the designs of the first N stress draws "
                              "that reach the FE stage (default 2000; 0 to skip)")
     parser.add_argument("--quick", action="store_true", help="three settings only (a smoke test)")
+    parser.add_argument("--groups", metavar="G,...",
+                        help="sweep only these setting groups (a reduced study), e.g. load_steps,turn,grid; "
+                             f"one of {', '.join(SETTING_GROUPS)}")
     parser.add_argument("--from-json", metavar="FILE",
                         help="re-render a report saved with --json (front and presets by the current rules) "
                              "instead of measuring")
@@ -57,7 +62,7 @@ def main(argv=None):
     if args is None:
         return code
     try:
-        scene, space, targets, parents, levels = _checked(args)
+        scene, space, targets, parents, levels, groups = _checked(args)
     except InputError as err:
         print(f"ccm-campaign accuracy: {err}", file=sys.stderr)
         return 2
@@ -77,7 +82,7 @@ def main(argv=None):
             if not args.quiet:
                 print(f"accuracy [{time.perf_counter() - start:6.0f} s] {message}", file=sys.stderr)
 
-        report = accuracy.run_study(scene, space, targets, args.seed, args.quick, levels, progress, parents)
+        report = accuracy.run_study(scene, space, targets, args.seed, args.quick, levels, progress, parents, groups)
         shown = argv if argv is not None else sys.argv[1:]
         report["command"] = ("ccm-campaign accuracy " + " ".join(_quoted(a) for a in shown)).strip()
     if args.robustness and report["rows"]:
@@ -125,7 +130,14 @@ def _checked(args):
             levels = (0,)
         if not levels or not all(1 <= k <= 8 for k in levels) or list(levels) != sorted(set(levels)):
             raise InputError("--mesh", f"must be increasing levels in 1..8 or 'none', got {args.mesh!r}")
-    return scene, scene_space(scene), targets, parents, levels
+    groups = None
+    if args.groups is not None:
+        groups = {g.strip() for g in args.groups.split(",")}
+        unknown = sorted(groups - set(SETTING_GROUPS))
+        if unknown or not groups:
+            raise InputError("--groups", f"unknown group(s) {', '.join(unknown) or '(none)'}; "
+                                         f"one or more of {', '.join(SETTING_GROUPS)}")
+    return scene, scene_space(scene), targets, parents, levels, groups
 
 
 def _saved_report(path, scene):

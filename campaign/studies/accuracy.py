@@ -57,7 +57,7 @@ DEFAULT_PRESET = "standard"
 #: Scene changes of the converged reference of the numerical settings.
 REFERENCE = {
     "fidelity": {"quadrature": 25, "gradient_correction": True, "load_steps": 80, "residual_tol": 1e-12,
-                 "max_newton_iterations": 50},
+                 "max_newton_iterations": 50, "turn_tol": 1.0},
     "contact": {"penetration_tol": 1e-5, "multiplier_tol": 1e-4, "max_augmentations": 100, "onset_tol": 0.01},
     "limits": {"max_increments": 20_000},
 }
@@ -73,6 +73,8 @@ PRESET_RULES = {
 #: equally fast (time per analysis repeats to about +-15 % on a shared machine);
 #: of those the most accurate is chosen.
 TIME_RESOLUTION = 0.15
+#: Turn tolerances (deg) of the traced path the study sweeps (0: no turn control).
+TURN_TOLS = (0.0, 20.0, 10.0, 5.0, 2.5)
 #: Groups whose settings change the model (own reference, not on the Pareto front).
 MODEL_GROUPS = ("smoothing", "mesh")
 #: Groups that are not candidates for the front and the presets.
@@ -206,7 +208,10 @@ def sweep_settings(scene, quick=False):
             out.append(Setting("quadrature", f"q{q}{'' if corrected else ' plain'}",
                                {"fidelity": {"quadrature": q, "gradient_correction": corrected}}))
     for n in (5, 10, 20, 40, 80):
-        out.append(Setting("load_steps", f"n{n}", {"fidelity": {"load_steps": n}}))
+        out.append(Setting("load_steps", f"n{n}", {"fidelity": {"load_steps": n, "turn_tol": 0.0}}))
+    for n in (5, 10):
+        for turn in TURN_TOLS:
+            out.append(Setting("turn", f"n{n} turn {turn:g}", {"fidelity": {"load_steps": n, "turn_tol": turn}}))
     for tol in (1e-4, 1e-6, 1e-8, 1e-9, 1e-10, 1e-12):
         out.append(Setting("newton", f"tol {tol:g}", {"fidelity": {"residual_tol": tol}}))
     for tol in (1e-2, 3e-3, 1e-3, 1e-4):
@@ -220,7 +225,12 @@ def sweep_settings(scene, quick=False):
             for tol in (1e-6, 1e-9):
                 out.append(Setting("grid", f"q{q}{'' if corrected else ' plain'} n{n} tol {tol:g}", {
                     "fidelity": {"quadrature": q, "gradient_correction": corrected, "load_steps": n,
-                                 "residual_tol": tol}}))
+                                 "residual_tol": tol, "turn_tol": 0.0}}))
+        for n in (5, 10):
+            for turn in TURN_TOLS[1:]:
+                out.append(Setting("grid", f"q{q}{'' if corrected else ' plain'} n{n} turn {turn:g}", {
+                    "fidelity": {"quadrature": q, "gradient_correction": corrected, "load_steps": n,
+                                 "residual_tol": 1e-6, "turn_tol": turn}}))
     return out
 
 
@@ -627,8 +637,13 @@ def preset_fidelity(report, row):
 
 
 def run_study(scene, space, targets, seed=2016, quick=False, mesh_levels=(1, 2, 3), progress=None,
-              parents=(4, 4, 4)):
-    """Run the study; returns the JSON-ready report (see ``docs/accuracy.md``)."""
+              parents=(4, 4, 4), groups=None):
+    """Run the study; returns the JSON-ready report (see ``docs/accuracy.md``).
+
+    ``groups``, a collection of setting groups (``quadrature``, ``load_steps``,
+    ``turn``, ``newton``, ``contact``, ``smoothing``, ``grid``), restricts the sweep
+    to them (a reduced study); None runs all.
+    """
     say = progress or (lambda message: None)
     t0 = time.perf_counter()
     designs, labels, pairs = study_designs(scene, space, seed, parents, progress=say)
@@ -642,7 +657,7 @@ def run_study(scene, space, targets, seed=2016, quick=False, mesh_levels=(1, 2, 
     contact = [i for i, o in enumerate(reference.outcomes) if o["touched"]]
     base = run_setting(scene, Setting("default", "scene default"), designs)
     rows = [summarise(reference, reference, targets, pairs, contact, base=base)]
-    settings = sweep_settings(scene, quick)
+    settings = [s for s in sweep_settings(scene, quick) if groups is None or s.group in groups]
     done = [(scene, base)]  # (scene, Run): a setting that yields an equal scene reuses the measurement
     default_key = None  # the first row that is the scene's own fidelity
     for k, setting in enumerate(settings):
@@ -678,6 +693,7 @@ def run_study(scene, space, targets, seed=2016, quick=False, mesh_levels=(1, 2, 
         "mesh": mesh_rows,
         "base_fidelity": asdict(scene.fidelity),
         "default": default_key,
+        "groups": None if groups is None else sorted(groups),
         "seconds": time.perf_counter() - t0,
     })
 
