@@ -114,21 +114,28 @@ class TurnControl:
         shorter = (h1 + h2) * AIM * budget / angle - h1
         return float(min(max(shorter, 0.25 * h2, self.min_step), h2))
 
-    def next_step(self, factors, displacements, step, kink):
+    def next_step(self, factors, displacements, step, kinks=(False, False)):
         """Cap the next increment (``step`` is what the stepping would take) so that the
-        turn predicted at the level just accepted stays within the tolerance."""
-        if len(factors) < 2:
+        turn predicted at the level just accepted stays within the tolerance.
+
+        ``kinks``: the active set changed at (the level before the last, the last level).
+        After a kink the path starts afresh: nothing is predicted.
+        """
+        if len(factors) < 2 or kinks[1]:
             return step
-        turn = self._turn(factors[:-1], displacements[:-1], displacements[-1], kink)
+        turn = self._turn(factors[:-1], displacements[:-1], displacements[-1], kinks[0])
         if turn is None:
             return step
-        angle, h1, budget = turn
+        angle, h1, _ = turn
         h2 = factors[-1] - factors[-2]
         if angle <= 0.0:
             return step
         rate = angle / (0.5 * (h1 + h2)) if h1 > 0.0 else 2.0 * angle / h2  # turn per load fraction
-        # Next turn ~ rate * (h2 + h3) / 2 <= AIM * tol.
-        return float(min(step, max(2.0 * AIM * self.tol / rate - h2, self.min_step)))
+        # Next turn ~ rate * (h2 + h3) / 2 <= AIM * tol, and the new chord's own turn
+        # rate * h3 too (else a long chord after a short one leaves the turn after it
+        # beyond reach of a retry).
+        cap = min(2.0 * AIM * self.tol / rate - h2, AIM * self.tol / rate)
+        return float(min(step, max(cap, self.min_step)))
 
     def _turn(self, factors, displacements, u_new, kink):
         """(angle between the last chord and the new one, last chord's load span, budget), or

@@ -117,7 +117,7 @@ def test_ranking_metrics():
 
 def _row(group, label, t, err, failures=0, tau=1.0, pairs=1.0, fidelity=None):
     return {"group": group, "label": label, "median_s": t, "path_error_p90": err, "failures": failures,
-            "objective_error_median": err / 10.0,
+            "objective_error_median": err / 10.0, "shape_error_p90": err,
             "kendall_tau": tau, "pair_agreement": pairs, "changes": {"fidelity": fidelity or {}}}
 
 
@@ -141,6 +141,7 @@ def test_front_and_presets_follow_the_rules():
     assert choose_presets(close)["standard"]["label"] == "q6 finer"
     assert choose_presets(close, resolution=0.05)["standard"]["label"] == "q6"
     assert choose_presets(rows, {"impossible": {"path_error_p90": 0.0, "objective_error_median": 0.0,
+                                                "shape_error_p90": 0.0,
                                                 "kendall_tau": 1.0, "pair_agreement": 1.0}})["impossible"] is None
 
 

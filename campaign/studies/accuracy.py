@@ -61,13 +61,16 @@ REFERENCE = {
     "contact": {"penetration_tol": 1e-5, "multiplier_tol": 1e-4, "max_augmentations": 100, "onset_tol": 0.01},
     "limits": {"max_increments": 20_000},
 }
-#: Preset rules: the fastest numerical setting with no failure whose p90 path error,
-#: median objective error, mean Kendall tau and pair agreement meet these bounds.
+#: Preset rules: the numerical settings with no failure whose p90 path (curve) error,
+#: median objective error, p90 shape-term error (shape a + shape b), mean Kendall tau
+#: and pair agreement meet these bounds.
 PRESET_RULES = {
-    "draft": {"path_error_p90": 0.10, "objective_error_median": 1e-2, "kendall_tau": 0.90, "pair_agreement": 0.95},
-    "standard": {"path_error_p90": 0.02, "objective_error_median": 1e-3, "kendall_tau": 0.98,
-                 "pair_agreement": 0.98},
-    "paper": {"path_error_p90": 1e-3, "objective_error_median": 1e-4, "kendall_tau": 0.99, "pair_agreement": 1.0},
+    "draft": {"path_error_p90": 0.10, "objective_error_median": 1e-2, "shape_error_p90": 0.20,
+              "kendall_tau": 0.90, "pair_agreement": 0.95},
+    "standard": {"path_error_p90": 0.02, "objective_error_median": 1e-3, "shape_error_p90": 0.05,
+                 "kendall_tau": 0.98, "pair_agreement": 0.98},
+    "paper": {"path_error_p90": 1e-3, "objective_error_median": 1e-4, "shape_error_p90": 0.01,
+              "kendall_tau": 0.99, "pair_agreement": 1.0},
 }
 #: Settings within this fraction of the fastest one that meets a rule count as
 #: equally fast (time per analysis repeats to about +-15 % on a shared machine);
@@ -833,8 +836,9 @@ def preset_table(report):
 
 def fidelity_text(fid):
     """A fidelity section in a few words, e.g. ``12 pt, 5 steps, tol 1e-06``."""
+    turn = fid.get("turn_tol", 0.0)
     return (f"{fid['quadrature']} pt{'' if fid['gradient_correction'] else ' plain'}, "
-            f"{fid['load_steps']} steps, tol {fid['residual_tol']:g}")
+            f"{fid['load_steps']} steps, tol {fid['residual_tol']:g}" + (f", turn {turn:g} deg" if turn else ""))
 
 
 def _robustness_lines(report):
