@@ -12,6 +12,7 @@ from .continuum import build_continuum, cell_areas
 from .elements import build_element_geometry
 from .material import lame
 from .newton import System
+from .resolution import TurnControl
 from .result import Result, Status
 from .stepping import NewtonOnly, linear_path, step_loads
 
@@ -108,7 +109,8 @@ def _analyze(scene, design, deadline, timings):
         from .contact import idle_contact_term
 
         system.contact = idle_contact_term(scene, continuum, discs)  # the contact stepping runs it
-    stepped = _step(system, scene, deadline, effects, discs_built)
+    control = TurnControl.for_scene(scene, continuum.output_node)
+    stepped = _step(system, scene, deadline, effects, discs_built, control)
     history = stepped.history if discs_built or scene.effects.contact != "off" else []
     factors, displacements = stepped.factors, stepped.displacements
     out = continuum.output_node
@@ -153,12 +155,16 @@ def _crossings(scene, continuum, displacements, timings):
     return counts
 
 
-def _step(system, scene, deadline, effects, discs_built=True):
-    """Load stepping with the strategy the system calls for; records the effects that ran."""
+def _step(system, scene, deadline, effects, discs_built=True, control=None):
+    """Load stepping with the strategy the system calls for; records the effects that ran.
+
+    ``control`` (a TurnControl or None) refines where the traced path turns; a linear
+    analysis without contact traces a straight line and needs none.
+    """
     if system.contact is not None:
         from .contact_stepping import ContactStepping
 
-        stepped = step_loads(system, scene, deadline, ContactStepping())
+        stepped = step_loads(system, scene, deadline, ContactStepping(), control)
         if discs_built:
             effects.update(system.contact.effects_ran())
         else:  # the stepping ran for self-contact alone: its overhead is self-contact's
@@ -169,5 +175,5 @@ def _step(system, scene, deadline, effects, discs_built=True):
             effects["friction"] = effects["friction"] or system.self_contact.effects_ran()["self_friction"]
         return stepped
     if system.nonlinear:
-        return step_loads(system, scene, deadline, NewtonOnly())
+        return step_loads(system, scene, deadline, NewtonOnly(), control)
     return linear_path(system, scene, deadline)

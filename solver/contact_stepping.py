@@ -1,4 +1,4 @@
-"""Contact strategy of load stepping: nested Uzawa augmentations, anti-chattering, onset location.
+"""Contact strategy of load stepping: nested Uzawa augmentations, anti-chattering, onset and lift-off location.
 
 :class:`ContactStepping` plugs into the one increment loop of every analysis,
 :func:`solver.stepping.step_loads` (nominal levels k/n are never stepped over, the
@@ -24,7 +24,10 @@ bitwise the same path as one without contact. On top of it, per increment:
    interpolated. A retry goes at most 80 % of the way to the least load at which the
    new contact was seen, so it either shrinks that bracket by 20 % or advances the
    level by at least an onset step. The kink of the path is then resolved to
-   ``onset_tol / n``, after which nominal steps resume.
+   ``onset_tol / n``, after which nominal steps resume. A **lift-off** (a disc touched
+   at the start of an increment and open at its end) is located the same way; its
+   load is estimated by extrapolating the disc's contact force over the last two
+   levels to zero.
 4. **Tunnelling and grazes.** A disc smaller than one increment's motion can pass
    through the boundary, and a contact can open and close between two levels; both
    leave every gap positive at the end. Each converged increment is swept (boundary
@@ -77,14 +80,17 @@ class ContactStepping(NewtonOnly):
         self.saved = None  # the state at the start of the increment, restored on every retry
         self.history = [empty_level(len(term.discs))]
         self.multipliers = [self.state.lam_n.copy(), self.state.lam_n.copy()]  # at the last two levels
-        self.onset_hi, self.onset_discs = None, None  # onset_hi: least load with a new contact
-        self.record = self.touched = None  # of the increment under review
+        # onset_hi: least load with a change of the active set (a new contact or a lift-off);
+        # onset_discs / release_discs: the discs that touched / let go there.
+        self.onset_hi, self.onset_discs, self.release_discs = None, None, None
+        self.record = self.touched = self.released = None  # of the increment under review
         self.selfc = _SelfHooks(system)
 
     def limit(self, level, target):
         return target if self.onset_hi is None else min(target, self.onset_hi)
 
     def solve(self, run, u, level, guess, target, factors):
+        self.factors = factors  # the loop's converged levels (the lift-off estimate reads them)
         self.saved = self.state.copy()
         guess = self.selfc.start(u, guess)
         self.state.lam_n = _extrapolated_multipliers(factors, self.multipliers, target)
@@ -98,7 +104,7 @@ class ContactStepping(NewtonOnly):
             raise
 
     def review(self, run, u, u_new, level, target, step):
-        """Widen the broad phase, locate a contact onset, or catch a disc passing through."""
+        """Widen the broad phase, locate a contact onset or lift-off, or catch a disc passing through."""
         system, term, saved = run.system, self.term, self.saved
         t1 = time.perf_counter()
         if self.selfc.missed(u, u_new):
@@ -115,6 +121,7 @@ class ContactStepping(NewtonOnly):
             return step
         self.record = term.level_record(self.state)
         self.touched = touched = self.record.active & ~self.history[-1].active
+        self.released = released = self.history[-1].active & ~self.record.active
         swept = term.swept(u, u_new, level, target, self.record.active)
         tunnelled = np.isfinite(swept)
         long_step = target - level > self.onset_step * (1.0 + 1e-9)
@@ -124,17 +131,19 @@ class ContactStepping(NewtonOnly):
             self.selfc.restore()
             _charge(system, time.perf_counter() - t1)
             raise IncrementFailed(Status.CONTACT_NOT_CONVERGED, "a disc passed through the boundary")
-        if (touched.any() or tunnelled.any()) and long_step:
-            # Contact starts inside this increment: redo it up to (about) the touch.
+        if (touched.any() or released.any() or tunnelled.any()) and long_step:
+            # Contact starts or ends inside this increment: redo it up to (about) the change.
             fraction = 1.0
             if touched.any():
                 fraction = _onset_fraction(system, term, u, level, target, saved, touched)
+            if released.any():
+                fraction = min(fraction, _release_fraction(self.factors, self.history, target, released))
             if tunnelled.any():
                 fraction = min(fraction, float(swept.min()))
             # Safeguard: a retry that touches again shrinks [level, onset_hi] by >= 20 %;
             # one that does not advances the level by at least an onset step.
             fraction = min(fraction, ONSET_SAFEGUARD)
-            self.onset_hi, self.onset_discs = target, touched | tunnelled
+            self.onset_hi, self.onset_discs, self.release_discs = target, touched | tunnelled, released
             self.state = saved
             self.selfc.restore()
             _charge(system, time.perf_counter() - t1)
@@ -143,23 +152,38 @@ class ContactStepping(NewtonOnly):
         return None
 
     def accept(self, run, u, level, step):
-        located = self.touched.any() and self.onset_hi is not None
-        if self.touched.any() or (self.onset_hi is not None and level >= self.onset_hi):
-            self.onset_hi = None  # the onset is located (or passed without a new contact)
+        changed = self.touched.any() or self.released.any()
+        located = changed and self.onset_hi is not None
+        if changed or (self.onset_hi is not None and level >= self.onset_hi):
+            self.onset_hi = None  # the change is located (or passed without one)
         self.term.commit(self.state)
         self.selfc.accept(u)
         self.history.append(self.record)
         self.multipliers = [self.multipliers[-1], self.state.lam_n.copy()]
         if located:  # the short step was for the kink only: resume nominal steps
             return 1.0 / run.n
-        if self.onset_hi is not None:  # still open below a known touch: aim at it again
+        if self.onset_hi is not None:  # unchanged below a known change: aim at it again
             t2 = time.perf_counter()
-            fraction = _onset_fraction(
-                run.system, self.term, u, level, self.onset_hi, self.state.copy(), self.onset_discs
-            )
+            fraction = 0.5
+            if self.onset_discs.any():
+                fraction = _onset_fraction(
+                    run.system, self.term, u, level, self.onset_hi, self.state.copy(), self.onset_discs
+                )
+            if self.release_discs.any():
+                fraction = min(fraction, _release_fraction(self.factors, self.history, self.onset_hi,
+                                                           self.release_discs))
             _charge(run.system, time.perf_counter() - t2)
             return max(min(fraction, ONSET_SAFEGUARD) * (self.onset_hi - level), self.onset_step)
         return min(2.0 * step, 1.0 / run.n)
+
+
+    def discard(self):
+        self.state = self.saved
+        self.selfc.restore()
+
+    def changed(self, k):
+        history = self.history
+        return len(history) >= 1 - k and bool(np.any(history[k].active != history[k - 1].active))
 
 
 def _solve_increment(run, term, u, level, guess, target, state):
@@ -245,6 +269,26 @@ def _onset_fraction(system, term, u0, level, target, saved, touched):
         return 0.5
     open_gap = np.maximum(g0[closing], 0.0)
     return float(np.min(open_gap / (open_gap - g1[closing])))
+
+
+def _release_fraction(factors, history, target, released):
+    """Fraction of the increment from the last level to ``target`` at which the first of the
+    ``released`` discs lets go.
+
+    The magnitude of each disc's contact force at the last two levels is extrapolated
+    linearly in the load factor to zero. Returns 0.5 where that says nothing (one
+    level only, or a force that did not decrease).
+    """
+    if len(factors) < 2:
+        return 0.5
+    f1 = np.linalg.norm(history[-1].force[released], axis=1)
+    f0 = np.linalg.norm(history[-2].force[released], axis=1)
+    falling = (f0 > f1) & (f1 > 0.0)
+    if not np.any(falling):
+        return 0.5
+    span = factors[-1] - factors[-2]
+    zero = factors[-1] + f1[falling] * span / (f0[falling] - f1[falling])  # load at zero force
+    return float(np.clip(np.min(zero - factors[-1]) / (target - factors[-1]), 0.0, 1.0))
 
 
 def _extrapolated_multipliers(factors, multipliers, target):

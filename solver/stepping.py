@@ -144,8 +144,15 @@ class NewtonOnly:
         """The increment to ``level`` (state ``u``) is accepted: return the next step."""
         return min(2.0 * step, 1.0 / run.n)
 
+    def discard(self):
+        """The increment just reviewed is not taken after all (the path control retries it)."""
 
-def step_loads(system, scene, deadline, strategy):
+    def changed(self, k):
+        """Whether the contact active set changed at converged level ``k`` (-1: the last)."""
+        return False
+
+
+def step_loads(system, scene, deadline, strategy, control=None):
     """Increment the load from 0 to 1 with cut-back and regrowth.
 
     Parameters
@@ -155,6 +162,8 @@ def step_loads(system, scene, deadline, strategy):
     deadline : float
         ``time.monotonic()`` value after which the analysis stops.
     strategy : NewtonOnly or solver.contact_stepping.ContactStepping
+    control : solver.resolution.TurnControl, optional
+        Refines the increments where the traced path turns (after the strategy's review).
 
     Returns
     -------
@@ -162,6 +171,8 @@ def step_loads(system, scene, deadline, strategy):
     """
     run = LoadRun(system, scene, deadline, _tolerance(system, scene))
     strategy.begin(run)
+    if control is not None:
+        control.begin(system, system.contact is None or system.contact.symmetric)
     n = run.n
     u = np.zeros(system.layout.ndof)
     factors, displacements = [0.0], [u.copy()]
@@ -191,6 +202,10 @@ def step_loads(system, scene, deadline, strategy):
             if cuts > scene.limits.max_cutbacks or step < MIN_INCREMENT / n:
                 return stop(failure.status, failure.reason)
             continue
+        if retry is None and control is not None:
+            retry = control.review(factors, displacements, u_new, target, strategy.changed(-1))
+            if retry is not None:
+                strategy.discard()
         if retry is not None:
             step = retry
             continue
@@ -199,6 +214,8 @@ def step_loads(system, scene, deadline, strategy):
         displacements.append(u.copy())
         cuts = 0
         step = strategy.accept(run, u, level, step)
+        if control is not None:
+            step = control.next_step(factors, displacements, step, (strategy.changed(-2), strategy.changed(-1)))
     return LoadPath(factors, displacements, Status.CONVERGED, "", run.counter[0], list(strategy.history))
 
 
