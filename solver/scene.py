@@ -54,7 +54,7 @@ class Fidelity:
     load_steps: int = 5  #: nominal equal load increments
     residual_tol: float = 1e-6  #: Newton: |R_free| <= tol * max(|F_ext|, 1 N)
     max_newton_iterations: int = 25  #: per increment
-    turn_tol: float = 0.0  #: largest turn (deg) of the traced path between successive chords; 0: off
+    turn_tol: float = 5.0  #: largest turn (deg) of the traced path between successive chords; 0: off
 
 
 @dataclass(frozen=True)

@@ -76,8 +76,11 @@ PRESET_RULES = {
 #: equally fast (time per analysis repeats to about +-15 % on a shared machine);
 #: of those the most accurate is chosen.
 TIME_RESOLUTION = 0.15
-#: Turn tolerances (deg) of the traced path the study sweeps (0: no turn control).
+#: Turn tolerances (deg) of the traced path the study sweeps (0: no turn control) ...
 TURN_TOLS = (0.0, 20.0, 10.0, 5.0, 2.5)
+#: ... on these (quadrature, gradient correction, load steps): the former presets and
+#: the fastest setting the former draft rule rejected.
+TURN_BASES = ((3, True, 5), (3, True, 10), (12, True, 5), (25, False, 10))
 #: Groups whose settings change the model (own reference, not on the Pareto front).
 MODEL_GROUPS = ("smoothing", "mesh")
 #: Groups that are not candidates for the front and the presets.
@@ -212,9 +215,11 @@ def sweep_settings(scene, quick=False):
                                {"fidelity": {"quadrature": q, "gradient_correction": corrected}}))
     for n in (5, 10, 20, 40, 80):
         out.append(Setting("load_steps", f"n{n}", {"fidelity": {"load_steps": n, "turn_tol": 0.0}}))
-    for n in (5, 10):
+    for q, corrected, n in TURN_BASES:
         for turn in TURN_TOLS:
-            out.append(Setting("turn", f"n{n} turn {turn:g}", {"fidelity": {"load_steps": n, "turn_tol": turn}}))
+            out.append(Setting("turn", f"q{q}{'' if corrected else ' plain'} n{n} turn {turn:g}", {
+                "fidelity": {"quadrature": q, "gradient_correction": corrected, "load_steps": n,
+                             "residual_tol": 1e-6, "turn_tol": turn}}))
     for tol in (1e-4, 1e-6, 1e-8, 1e-9, 1e-10, 1e-12):
         out.append(Setting("newton", f"tol {tol:g}", {"fidelity": {"residual_tol": tol}}))
     for tol in (1e-2, 3e-3, 1e-3, 1e-4):
@@ -229,11 +234,6 @@ def sweep_settings(scene, quick=False):
                 out.append(Setting("grid", f"q{q}{'' if corrected else ' plain'} n{n} tol {tol:g}", {
                     "fidelity": {"quadrature": q, "gradient_correction": corrected, "load_steps": n,
                                  "residual_tol": tol, "turn_tol": 0.0}}))
-        for n in (5, 10):
-            for turn in TURN_TOLS[1:]:
-                out.append(Setting("grid", f"q{q}{'' if corrected else ' plain'} n{n} turn {turn:g}", {
-                    "fidelity": {"quadrature": q, "gradient_correction": corrected, "load_steps": n,
-                                 "residual_tol": 1e-6, "turn_tol": turn}}))
     return out
 
 
@@ -617,7 +617,8 @@ def robust_presets(report, scene, samples, progress=None):
                 continue
             seen.append(fidelity)
             local = scene.with_changes(fidelity=fidelity)
-            failed = [s.label for s in samples if not analyze(local, s.design).ok]
+            # The study's deadline, not the scene's: a loaded machine must not fail a setting.
+            failed = [s.label for s in samples if not analyze(local, s.design, deadline=STUDY_DEADLINE).ok]
             tried[name].append({"label": row_key(row), "failures": failed})
             say(f"robustness {name}: {row_key(row)}: {len(failed)} of {len(samples)} fail")
             if not failed:
