@@ -3,7 +3,7 @@
 #   mpirun -n 2 ccm-campaign configs/sweep.yaml
 #
 # 2 targets x 3 replicas = 6 hill-climber chains on the paper2016 scene at its
-# standard fidelity (preset standard: 12-point quadrature, 5 load steps), each run to
+# standard fidelity (preset standard: 12-point quadrature, 5 load steps refined to a 5 deg turn), each run to
 # its own step budget (300 steps), with the user-facing defaults of docs/synthesis.md:
 # the designer objective (the paper's terms plus the path's position and a calibrated
 # orientation weight), a disc that meets the material at rest dropped from that

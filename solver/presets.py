@@ -2,8 +2,11 @@
 
 Each preset is a complete ``fidelity`` section; ``standard`` is also the default of
 :class:`solver.scene.Fidelity`, because the study measured it more accurate (6.6x smaller
-path error, better ranking) than 3 points at 20 load steps for at most the same time. ``ccm-campaign accuracy`` re-measures
-them; the rules that pick them are in :mod:`campaign.studies.accuracy`.
+path error, better ranking) than 3 points at 20 load steps for at most the same time; its
+``turn_tol`` (the traced path refined where it turns by more than 5 deg) keeps the shape
+terms of the objective within a few per cent of a 40-step analysis (docs/accuracy.md).
+``ccm-campaign accuracy`` re-measures them; the rules that pick them are in
+:mod:`campaign.studies.accuracy`.
 """
 
 PRESETS = {
@@ -12,5 +15,5 @@ PRESETS = {
     "standard": {"quadrature": 12, "gradient_correction": True, "load_steps": 5, "residual_tol": 1e-6,
                  "max_newton_iterations": 25, "turn_tol": 5.0},
     "paper": {"quadrature": 25, "gradient_correction": False, "load_steps": 10, "residual_tol": 1e-6,
-              "max_newton_iterations": 25, "turn_tol": 0.0},
+              "max_newton_iterations": 25, "turn_tol": 5.0},
 }

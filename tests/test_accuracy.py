@@ -52,15 +52,15 @@ def test_curve_distance_sees_a_turn_between_levels_that_the_level_error_misses()
     assert curve_distance(fine[::-1] - fine[-1] + fine[0], fine)[0] > 0.5  # the same curve backwards is another
 
 
-def _bent_strip(load_steps):
+def _bent_strip(load_steps, turn_tol=0.0):
     """The clamped strip under a dead tip load at 135 deg of PL^2/EI = 10: the tip path turns by far
-    more between 5 nominal levels than between 40."""
+    more between 5 nominal levels than between 40 (``turn_tol`` 0: plain nominal steps)."""
     from solver import Design, analyze
 
     from helpers import cantilever_scene
 
     phi = np.radians(135.0)
-    scene, length, height = cantilever_scene(20, 2, load_steps=load_steps,
+    scene, length, height = cantilever_scene(20, 2, load_steps=load_steps, fidelity={"turn_tol": turn_tol},
                                              input_direction=(np.cos(phi), np.sin(phi)))
     ei = scene.E / (1.0 - scene.nu**2) * scene.thickness * height**3 / 12.0
     result = analyze(scene, Design(np.zeros((0, 5)), 10.0 * ei / length**2))
@@ -99,6 +99,11 @@ def test_the_study_sees_the_turn_a_5_step_polyline_misses():
     assert row["path_error_max"] >= max(off) / length * (1.0 - 1e-9)
     assert row["shape_error_max"] > 0.05  # the shape terms, the heart of the objective, move
     assert row["designer_error_max"] > 0.0
+    # With the default turn control the same 5 nominal steps follow the turn.
+    resolved = accuracy.summarise(Run(Setting("turn", "n5 turn 5"), [_outcome(_bent_strip(5, 5.0))]), reference,
+                                  targets, [])
+    assert resolved["path_error_max"] < 0.25 * row["path_error_max"]
+    assert resolved["shape_error_max"] < 0.25 * row["shape_error_max"]
 
 
 def test_ranking_metrics():

@@ -17,7 +17,7 @@ output:    {point: [21.65, 37.75]}
 obstacles: []
 smoothing: {passes: 10, remove_unaffected_cells: true}
 effects:   {geometric_nonlinearity: true, contact: auto, friction: 0.0}
-fidelity:  {preset: standard}                            # 12 points a sub-triangle, 5 load steps (docs/accuracy.md)
+fidelity:  {preset: standard}                            # 12 points a sub-triangle, 5 load steps, turn 5 deg (docs/accuracy.md)
 design_space:
   grid: [10, 8]
   radius: [0.1, 6.0]
