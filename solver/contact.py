@@ -40,8 +40,9 @@ from .result import ContactLevel
 #: at path distance rho from a fully fixed node then moves at most (1 + STRETCH) rho.
 STRETCH_BOUND = 2.0
 #: Set to False to switch the effect pruning off (to measure what it saves): contact
-#: 'auto' then builds the term for every disc without a broad phase, and friction
-#: with mu > 0 keeps the unsymmetric solver even when no point sticks or slips.
+#: 'auto' then builds the term for every disc and pair, without a broad phase. The
+#: path stays bitwise the same, with friction too: pairs out of reach only add zeros,
+#: and the symmetric solve until a point is anchored is exact, not a pruning.
 PRUNE = True
 #: No anchor yet.
 UNANCHORED = -1
@@ -483,7 +484,7 @@ class ContactTerm:
         state.fmode[:] = FREE
         # Friction acts only at anchored pairs; without any the tangent is symmetric.
         anchored = bool(np.any(state.anchor != UNANCHORED))
-        self._symmetric = not (self.mu > 0.0 and (anchored or not PRUNE))
+        self._symmetric = not (self.mu > 0.0 and anchored)
 
     def add_to(self, data, u, state):
         """Add the contact tangent to ``data`` in place.

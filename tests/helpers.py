@@ -1,10 +1,17 @@
 """Helpers shared by the tests (import as ``from helpers import ...``)."""
 
 import os
+import sys
 
 import numpy as np
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+_SCRIPT = os.path.join(os.path.dirname(sys.executable), "ccm-campaign")
+#: ``ccm-campaign`` for subprocesses: the script installed next to the running interpreter
+#: (found without an activated venv), else the package run as a module.
+CAMPAIGN = [_SCRIPT] if os.path.isfile(_SCRIPT) else [sys.executable, "-m", "campaign.cli"]
 
 
 def config_path(*parts):
@@ -102,3 +109,46 @@ def stored_crossings(detail):
     ``detail`` group: ``nodes``, ``cells``, ``displacements``): ndarray of int (n+1,)."""
     return crossing_segments(np.asarray(detail["nodes"], dtype=float), np.asarray(detail["cells"]),
                              np.asarray(detail["displacements"], dtype=float))
+
+class CountingClock:
+    """Stands in for ``time`` in the solver: the clock advances 1 s at every reading.
+
+    The analysis reads it once to set its deadline and Newton (and the contact
+    augmentations) once per iteration, so a deadline of k + 0.5 s allows a fixed amount
+    of work (k Newton iterations without contact), whatever the machine's load.
+    """
+
+    @staticmethod
+    def perf_counter():
+        import time
+
+        return time.perf_counter()
+
+    def __init__(self):
+        self.now = 0.0
+
+    def monotonic(self):
+        self.now += 1.0
+        return self.now
+
+    @classmethod
+    def install(cls, monkeypatch):
+        """Put one counting clock in place of ``time`` in every solver module that reads the clock."""
+        import solver.analysis
+        import solver.contact_stepping
+        import solver.newton
+
+        clock = cls()
+        for module in (solver.analysis, solver.newton, solver.contact_stepping):
+            monkeypatch.setattr(module, "time", clock)
+        return clock
+
+
+def pvd_levels(pvd_path):
+    """(time, absolute .vtu path) of every data set of a ParaView ``.pvd`` collection, read with ElementTree."""
+    import xml.etree.ElementTree as ET
+
+    root = ET.parse(pvd_path).getroot()
+    assert root.get("type") == "Collection"
+    base = os.path.dirname(os.path.abspath(pvd_path))
+    return [(float(d.get("timestep")), os.path.join(base, d.get("file"))) for d in root.iter("DataSet")]

@@ -17,7 +17,7 @@ from campaign.cli import report as cli_report
 
 from campaign.cli import run as cli_run
 from campaign.service.store import HDF5Store
-from helpers import config_path, steps_in, wait_for
+from helpers import CAMPAIGN, config_path, steps_in, wait_for
 
 TIMEOUT = 120
 
@@ -54,7 +54,7 @@ def digest_of(store, capsys):
 
 
 def ccm(*args, **kw):
-    return subprocess.run(["ccm-campaign", *args], capture_output=True, text=True, timeout=TIMEOUT, **kw)
+    return subprocess.run([*CAMPAIGN, *args], capture_output=True, text=True, timeout=TIMEOUT, **kw)
 
 
 def test_serial_and_process_pool_give_the_same_store(tmp_path, capsys):
@@ -121,7 +121,7 @@ def test_kill_9_then_resume_gives_the_uninterrupted_digest(tmp_path, capsys):
     cfg, out = write_config(tmp_path, steps=100, cost=0.03, replicas=1)
     reference = str(tmp_path / "ref.h5")
     assert cli_run.main([cfg, "--output", reference]) == 0
-    proc = subprocess.Popen(["ccm-campaign", cfg, "--serial"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    proc = subprocess.Popen([*CAMPAIGN, cfg, "--serial"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     try:
         assert wait_for(lambda: steps_in(out) >= 8)
         proc.kill()  # SIGKILL: no handler runs
@@ -166,7 +166,7 @@ def test_kill_9_at_20_random_moments_then_resume_gives_the_uninterrupted_digest(
 
 def test_sigterm_checkpoints_and_exits_resumable(tmp_path, capsys):
     cfg, out = write_config(tmp_path, steps=60, cost=0.02, replicas=1)
-    proc = subprocess.Popen(["ccm-campaign", cfg], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen([*CAMPAIGN, cfg], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     assert wait_for(lambda: steps_in(out) >= 5)
     proc.send_signal(signal.SIGTERM)
     _, err = proc.communicate(timeout=TIMEOUT)

@@ -1,14 +1,13 @@
 """The ``evaluate`` and ``bench`` subcommands: output, files, and bad input."""
 
 import json
-import xml.etree.ElementTree as ET
 
 import numpy as np
 import pytest
 
 from campaign.cli import main
 
-from helpers import config_path
+from helpers import config_path, pvd_levels
 
 SMALL = config_path("scenes", "small.yaml")
 
@@ -21,18 +20,25 @@ def test_evaluate_json_has_the_documented_keys(capsys):
     assert np.asarray(out["path"]).shape[1] == 2
 
 
-def test_evaluate_writes_png_and_vtu(tmp_path, capsys):
+def test_evaluate_writes_png_and_a_paraview_time_series(tmp_path, capsys):
+    import meshio
+
     design = tmp_path / "d.yaml"
     design.write_text("masks: [[4.0, 6.0, 1.5, 0, 0]]\nload: 30\n")
-    png, vtu = tmp_path / "a.png", tmp_path / "a.vtu"
-    assert main(["evaluate", SMALL, "--design", str(design), "--png", str(png), "--vtu", str(vtu)]) == 0
-    assert "status" in capsys.readouterr().out
+    png, pvd = tmp_path / "a.png", tmp_path / "a.pvd"
+    argv = ["evaluate", SMALL, "--design", str(design), "--png", str(png), "--vtu", str(pvd), "--json"]
+    assert main(argv) == 0
+    out = json.loads(capsys.readouterr().out)
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    piece = ET.parse(vtu).getroot().find("UnstructuredGrid/Piece")
-    arrays = piece.findall("PointData/DataArray")
-    assert len(arrays) == 11  # load_steps + 1 levels of the small scene
-    n_points = int(piece.get("NumberOfPoints"))
-    assert len(arrays[-1].text.split()) == 3 * n_points
+    levels = pvd_levels(pvd)
+    assert [t for t, _ in levels] == out["load_factors"] and len(levels) == 11  # the small scene's 10 steps + 0
+    path = np.array(out["path"])
+    for (_, vtu), point in zip(levels, path):
+        mesh = meshio.read(vtu)
+        moved = mesh.points[:, :2] + mesh.point_data["displacement"][:, :2]
+        # the output node is where the path starts; the level's path point is where it went
+        node = int(np.argmin(np.linalg.norm(mesh.points[:, :2] - path[0], axis=1)))
+        np.testing.assert_allclose(moved[node], point, atol=1e-9)
 
 
 @pytest.mark.parametrize(

@@ -446,21 +446,7 @@ def test_unreachable_discs_are_pruned_with_bitwise_the_same_path(monkeypatch):
         assert result.path.tobytes() == off.path.tobytes()
         assert result.displacements.tobytes() == off.displacements.tobytes()
         assert result.newton_iterations == off.newton_iterations
-    pruned_time, unpruned_time = _best_times(monkeypatch, cantilever(obstacles=far, nonlinear=True), design)
-    assert pruned_time < unpruned_time
-
-
-def _best_times(monkeypatch, scene, design, repeats=5):
-    """Fastest of interleaved runs with and without pruning (s)."""
-    best = {True: np.inf, False: np.inf}
-    for _ in range(repeats):
-        for prune in (True, False):
-            monkeypatch.setattr(contact_module, "PRUNE", prune)
-            t0 = time.perf_counter()
-            analyze(scene, design)
-            best[prune] = min(best[prune], time.perf_counter() - t0)
-    monkeypatch.setattr(contact_module, "PRUNE", True)
-    return best[True], best[False]
+    # What the pruning saves in time is measured by benchmarks/bench_pruning.py.
 
 
 def test_broad_phase_widens_when_its_bound_is_exceeded(monkeypatch):

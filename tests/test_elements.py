@@ -74,9 +74,36 @@ def inside(polygon, x):
     return result
 
 
+def edge_integrals(polygons):
+    """oint_dE N_i n ds, edge by edge: the analytic reference (c, n, 2).
+
+    On a straight edge of length L with outward unit normal n the shape functions are
+    the linear hats of its two end vertices, so each end vertex gets (L / 2) n.
+    """
+    polygons = np.asarray(polygons, dtype=float)
+    out = np.zeros_like(polygons)
+    n = polygons.shape[1]
+    for i in range(n):
+        a, b = polygons[:, i], polygons[:, (i + 1) % n]
+        d = b - a
+        length = np.linalg.norm(d, axis=1, keepdims=True)
+        normal = np.column_stack([d[:, 1], -d[:, 0]]) / length  # material on the left (CCW)
+        out[:, i] += 0.5 * length * normal
+        out[:, (i + 1) % n] += 0.5 * length * normal
+    return out
+
+
+def test_boundary_shape_integrals_match_the_edge_by_edge_reference():
+    square = np.array([[[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]]])
+    # By hand: each corner of the unit square gets half of its two sides' outward normals.
+    np.testing.assert_allclose(edge_integrals(square)[0], [[-0.5, -0.5], [0.5, -0.5], [0.5, 0.5], [-0.5, 0.5]])
+    polygons = np.stack([CELLS[name] for name in CELLS])
+    np.testing.assert_allclose(boundary_shape_integrals(polygons), edge_integrals(polygons), atol=1e-14)
+
+
 def divergence_errors(geometry, polygons):
     """Per cell: max_i |sum_q dN_i w_q - oint N_i n ds| / max_i |oint N_i n ds|."""
-    exact = boundary_shape_integrals(polygons)  # (c, n, 2)
+    exact = edge_integrals(polygons)  # (c, n, 2)
     integrated = np.einsum("cqid,cq->cid", geometry.dNdX, geometry.weights)
     return np.abs(integrated - exact).max(axis=(1, 2)) / np.abs(exact).max(axis=(1, 2))
 

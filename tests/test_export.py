@@ -1,15 +1,17 @@
-"""``ccm-campaign export`` and the re-check: closed outlines of the right area, a DXF that parses, exact designs.
+"""``ccm-campaign export`` and the re-check: closed outlines of the right area, files the ecosystem reads, exact designs.
 
 The outline's enclosed area is compared with the sum of the smoothed cell
 areas and with volume fraction x region area (the solver's own number, from
-re-analysing the exported design), within 1 %; the DXF is read back by the
-small group-code parser below.
+re-analysing the exported design), within 1 %. The DXF is read back and audited
+with ezdxf, every level of the ParaView time series with meshio (the ``.pvd``
+index with ElementTree), the SVG with ElementTree.
 """
 
 import json
 import math
 import xml.etree.ElementTree as ET
 
+import h5py
 import numpy as np
 import pytest
 
@@ -23,6 +25,7 @@ from campaign.report import summary as report
 from campaign.service.store import HDF5Store
 from solver import Design, Scene, analyze
 from solver.continuum import build_continuum, cell_areas
+from helpers import pvd_levels
 from test_report import solver_store, synthetic_store  # noqa: F401 - session fixtures shared with test_report
 
 SVG = "{http://www.w3.org/2000/svg}"
@@ -66,7 +69,7 @@ def exported(solver_store, tmp_path_factory):  # noqa: F811
     prefix = out / f"chain{chain:03d}"
     return {"state": state, "chain": chain, "rec": state.chains[chain], "store": solver_store,
             "svg": f"{prefix}-outline.svg", "dxf": f"{prefix}-outline.dxf", "design": f"{prefix}-design.yaml",
-            "scene": f"{prefix}-scene.yaml", "vtu": f"{prefix}.vtu"}
+            "scene": f"{prefix}-scene.yaml", "pvd": f"{prefix}.pvd"}
 
 
 def _solid_area(ex):
@@ -104,67 +107,33 @@ def test_svg_outline_is_closed_and_encloses_the_design_area(exported):
     assert discs["obstacles"][0][2] == pytest.approx(1.2)
 
 
-def parse_dxf(path):
-    """A tiny R12 reader: (code, value) pairs, sections, layers, closed polylines and circles."""
-    lines = open(path).read().splitlines()
-    assert len(lines) % 2 == 0
-    pairs = [(int(lines[i]), lines[i + 1]) for i in range(0, len(lines), 2)]
-    assert pairs[-1] == (0, "EOF")
-    sections, i = {}, 0
-    while pairs[i] != (0, "EOF"):
-        if pairs[i] == (999, pairs[i][1]):
-            i += 1
-            continue
-        assert pairs[i] == (0, "SECTION") and pairs[i + 1][0] == 2, pairs[i]
-        name, i = pairs[i + 1][1], i + 2
-        body = []
-        while pairs[i] != (0, "ENDSEC"):
-            body.append(pairs[i])
-            i += 1
-        sections[name], i = body, i + 1
-    assert list(sections) == ["HEADER", "TABLES", "ENTITIES"]
-    header = dict(zip([v for c, v in sections["HEADER"] if c == 9],
-                      [v for c, v in sections["HEADER"] if c in (1, 70)]))
-    layers = [v for (c0, v0), (c, v) in zip(sections["TABLES"], sections["TABLES"][1:])
-              if (c0, v0) == (0, "LAYER") and c == 2]
-    return header, layers, _entities(sections["ENTITIES"])
+def read_dxf(path):
+    """(document, audit) of a DXF read with ezdxf; the audit must find nothing to fix."""
+    import ezdxf
+
+    doc = ezdxf.readfile(path)
+    auditor = doc.audit()
+    assert not auditor.has_errors and not auditor.has_fixes, [str(e) for e in auditor.errors + auditor.fixes]
+    return doc
 
 
-def _entities(pairs):
-    entities, current = [], None
-    for code, value in pairs:
-        if code == 0:
-            current = {"type": value, "codes": []}
-            entities.append(current)
-        else:
-            current["codes"].append((code, value))
-    polylines, circles, k = [], [], 0
-    while k < len(entities):
-        e = entities[k]
-        get = dict(e["codes"])
-        if e["type"] == "POLYLINE":
-            assert int(get[70]) & 1 == 1, "closed flag"
-            verts = []
-            k += 1
-            while entities[k]["type"] == "VERTEX":
-                v = dict(entities[k]["codes"])
-                assert v[8] == get[8]
-                verts.append((float(v[10]), float(v[20])))
-                k += 1
-            assert entities[k]["type"] == "SEQEND"
-            polylines.append((get[8], np.array(verts)))
-        elif e["type"] == "CIRCLE":
-            circles.append((get[8], float(get[10]), float(get[20]), float(get[40])))
-        else:
-            raise AssertionError(f"unexpected entity {e['type']}")
-        k += 1
+def dxf_outline(doc):
+    """Closed polylines (layer, (m, 2) points in mm) and circles (layer, x, y, r) of the model space."""
+    msp = doc.modelspace()
+    assert {e.dxftype() for e in msp} <= {"LWPOLYLINE", "CIRCLE"}
+    polylines = []
+    for e in msp.query("LWPOLYLINE"):
+        assert e.closed, "every outline polyline is closed"
+        polylines.append((e.dxf.layer, np.array([(x, y) for x, y, *_ in e.get_points()])))
+    circles = [(e.dxf.layer, e.dxf.center.x, e.dxf.center.y, e.dxf.radius) for e in msp.query("CIRCLE")]
     return polylines, circles
 
 
-def test_dxf_parses_with_closed_polylines_in_mm_and_discs_on_their_layer(exported):
-    header, layers, (polylines, circles) = parse_dxf(exported["dxf"])
-    assert header["$ACADVER"] == "AC1009" and header["$INSUNITS"] == "4"  # R12, millimetres
-    assert set(layers) == {"OUTLINE", "OBSTACLES"}
+def test_dxf_is_audit_clean_with_closed_polylines_in_mm_and_discs_on_their_layer(exported):
+    doc = read_dxf(exported["dxf"])
+    assert doc.header["$INSUNITS"] == 4  # millimetres
+    assert {layer.dxf.name for layer in doc.layers} >= {"OUTLINE", "OBSTACLES"}
+    polylines, circles = dxf_outline(doc)
     assert polylines and all(layer == "OUTLINE" for layer, _ in polylines)
     solid, region = _solid_area(exported)
     area = sum(export.polygon_area(pts) for _, pts in polylines)
@@ -223,11 +192,23 @@ def test_bad_re_check_options_exit_2(exported, capsys, argv, message):
     assert message in err and err.count("\n") == 1
 
 
-def test_vtu_holds_every_load_level(exported):
-    piece = ET.parse(exported["vtu"]).getroot().find("UnstructuredGrid/Piece")
-    detail = exported["rec"].detail
-    assert int(piece.get("NumberOfPoints")) == len(detail["nodes"])
-    assert len(piece.findall("PointData/DataArray")) == len(detail["load_factors"])
+def test_paraview_series_has_one_step_per_converged_level_that_meshio_reads(exported):
+    import meshio
+
+    levels = pvd_levels(exported["pvd"])
+    with h5py.File(exported["store"], "r", locking=False) as f:
+        (g,) = [f["chains"][n] for n in f["chains"] if int(f["chains"][n].attrs["chain_id"]) == exported["chain"]]
+        nodes, cells = g["detail/nodes"][()], g["detail/cells"][()]
+        displacements, factors = g["detail/displacements"][()], g["detail/load_factors"][()]
+    assert [t for t, _ in levels] == list(factors) and len(levels) >= 2
+    assert all(b > a for a, b in zip(factors, factors[1:]))  # ParaView plays increasing times
+    for (_, vtu), u in zip(levels, displacements):
+        mesh = meshio.read(vtu)
+        np.testing.assert_array_equal(mesh.points[:, :2], nodes)
+        assert np.all(mesh.points[:, 2] == 0.0)
+        (block,) = mesh.cells
+        assert block.type == "polygon" and np.array_equal(block.data, cells)
+        np.testing.assert_array_equal(mesh.point_data["displacement"][:, :2], u)
 
 
 def test_export_options_and_unknown_chains(solver_store, synthetic_store, tmp_path, capsys):  # noqa: F811
@@ -238,5 +219,5 @@ def test_export_options_and_unknown_chains(solver_store, synthetic_store, tmp_pa
     assert cli_export.main([solver_store, "--only", "pdf", "--out", str(tmp_path)]) == 2
     # a synthetic store's designs still have a real outline (rebuilt from the masks)
     assert cli_export.main([synthetic_store, "--chain", "0", "--out", str(tmp_path / "s"), "--only", "dxf"]) == 0
-    _, _, (polylines, _) = parse_dxf(tmp_path / "s" / "chain000-outline.dxf")
+    polylines, _ = dxf_outline(read_dxf(tmp_path / "s" / "chain000-outline.dxf"))
     assert polylines

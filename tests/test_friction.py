@@ -13,7 +13,10 @@ from solver.contact_stepping import ContactStepping
 from solver.stepping import step_loads
 from solver.continuum import build_continuum
 from solver.scene import Obstacle
-from test_contact import TIP, NO_MASKS, _lever_setup, _perturbed_contact, _tangent_error, build_system, cantilever
+from test_contact import (
+    TIP, NO_MASKS, _equilibrium_errors, _lever_setup, _perturbed_contact, _tangent_error, active_discs, build_system,
+    cantilever, internal_forces,
+)
 
 
 # -- the slip measure ------------------------------------------------------------------------
@@ -113,7 +116,7 @@ def _block(nx, ny, mu, steps, radius, obstacle_x, motion_points):
     system, continuum = build_system(scene, Design(NO_MASKS, 0.0), motion)
     stepped = step_loads(system, scene, time.monotonic() + 120, ContactStepping())
     assert stepped.status is Status.CONVERGED, stepped.reason
-    return np.array(stepped.factors), stepped.displacements, stepped.history, continuum
+    return np.array(stepped.factors), stepped.displacements, stepped.history, continuum, system
 
 
 @pytest.mark.parametrize("mu", [0.3, 0.0])
@@ -123,7 +126,7 @@ def test_steady_sliding_gives_tangential_over_normal_force_mu(mu):
     On an elastic (non-dissipative) block the work of the tangential force in steady
     sliding is the frictional dissipation, so F_t / F_n -> mu, and 0 when frictionless.
     """
-    factors, _, history, _ = _block(
+    factors, _, history, _, _ = _block(
         30, 12, mu, 40, 20.0, lambda width: width / 2 - 5.0,
         [(0.0, (0.0, 0.0)), (0.2, (0.0, -0.1)), (1.0, (10.0, -0.1))],
     )
@@ -143,7 +146,7 @@ def test_stick_case_shows_no_slip():
     shift = 0.05
     results = {}
     for mu in (2.0, 0.0):
-        factors, displacements, history, continuum = _block(
+        factors, displacements, history, continuum, _ = _block(
             24, 10, mu, 10, 20.0, lambda width: width / 2,
             [(0.0, (0.0, 0.0)), (0.5, (0.0, -0.1)), (1.0, (shift, -0.1))],
         )
@@ -159,6 +162,52 @@ def test_stick_case_shows_no_slip():
     force = np.array([level.force[0] for level in history if level.active[0]])
     assert np.all(np.abs(force[:, 0]) < 2.0 * force[:, 1])
     assert abs(results[0.0][0]) < 0.05 * shift  # frictionless: the disc slides over it
+
+
+def test_block_sticks_below_mu_n_and_slides_at_mu_n():
+    """Statics of Coulomb friction, with the forces from the block's own equilibrium.
+
+    A R = 20 mm disc is pressed 0.1 mm into an elastic block (fixed at its bottom), then
+    moved sideways by 0.2 mm. Below the limit the block is a linear spring,
+    F_t = k s, so Coulomb predicts the stick limit s* = mu N / k: below it the contact
+    sticks with F_t < mu N, above it the disc slides with F_t = mu N. The forces on the
+    disc are the sums of the internal forces over the free nodes (no external load), not
+    what the contact term reports.
+    """
+    mu, press, shift, start = 0.3, 0.1, 0.2, 0.25
+    factors, displacements, history, continuum, system = _block(
+        24, 10, mu, 24, 20.0, lambda width: width / 2,
+        [(0.0, (0.0, 0.0)), (start, (0.0, -press)), (1.0, (shift, -press))],
+    )
+    free = ~continuum.fixed
+    on_disc = np.array([(internal_forces(system, u).reshape(-1, 2) * free).sum(axis=0) for u in displacements])
+    tangential, normal = on_disc[:, 0], -on_disc[:, 1]
+    s = shift * np.clip((factors - start) / (1.0 - start), 0.0, None)
+    first = int(np.argmax(s > 0))
+    k = tangential[first] / s[first]  # the block's tangential stiffness, from the first sideways level
+    s_star = mu * normal[first] / k
+    assert 0.1 * shift < s_star < 0.5 * shift  # premise: the shift passes the stick limit
+    stick = (s > 0) & (s < 0.9 * s_star)
+    slide = s > 1.1 * s_star
+    assert stick.sum() >= 3 and slide.sum() >= 10
+    # Near the limit the rim of the contact patch slips first (partial slip, flag 2).
+    assert all(history[i].stick[0] == 1 for i in np.flatnonzero(stick & (s < 0.7 * s_star)))
+    np.testing.assert_allclose(tangential[stick], k * s[stick], rtol=0.01)  # linear below the limit
+    assert np.all(tangential[stick] < mu * normal[stick])
+    assert all(history[i].stick[0] == 2 for i in np.flatnonzero(slide))
+    np.testing.assert_allclose(tangential[slide] / normal[slide], mu, rtol=0.02)
+    assert np.all(tangential <= mu * normal * (1 + 1e-6) + 1e-9)  # never beyond the friction cone
+
+
+def test_frictional_global_equilibrium_at_every_level():
+    """Supports + applied load = force on the disc at every level, with friction acting."""
+    design = Design(NO_MASKS, 300.0)
+    continuum, edges, vertex, centre = _lever_setup(0.3, 50.0)
+    scene = cantilever(obstacles=[(centre, 50.0)], mu=0.5, nonlinear=True,
+                       fidelity={"load_steps": 10, "residual_tol": 1e-12})
+    result = analyze(scene, design)
+    assert result.ok and result.effects["friction"] is True and active_discs(result).any()
+    assert _equilibrium_errors(result, scene, design).max() < 1e-8
 
 
 # -- effects and pruning ---------------------------------------------------------------------------
@@ -182,12 +231,20 @@ def test_friction_without_active_contact_is_pruned(monkeypatch):
     assert frictional.ok and ran == {"geometric_nonlinearity": True, "contact": True, "friction": False}
     assert frictional.path.tobytes() == frictionless.path.tobytes()
     assert frictional.displacements.tobytes() == frictionless.displacements.tobytes()
-    best = {True: np.inf, False: np.inf}
-    for _ in range(5):  # interleaved, fastest of each
-        for prune in (True, False):
-            monkeypatch.setattr(contact_module, "PRUNE", prune)
-            t0 = time.perf_counter()
-            unpruned = analyze(cantilever(load_point=TIP, obstacles=above, nonlinear=True, mu=0.5), design)
-            best[prune] = min(best[prune], time.perf_counter() - t0)
-    assert unpruned.ok
-    assert best[True] < best[False]
+    # What the pruning saves in time is measured by benchmarks/bench_pruning.py.
+
+
+def test_pruning_keeps_the_frictional_path_bitwise_with_active_contact(monkeypatch):
+    """Far discs pruned or not, with friction acting on a touched disc: the same bytes."""
+    continuum, edges, vertex, centre = _lever_setup(0.3, 50.0)
+    far = [((200.0 + 20.0 * k, 300.0), 5.0) for k in range(10)]  # beyond any reach of the beam
+    scene = cantilever(obstacles=[(centre, 50.0)] + far, mu=0.5, nonlinear=True)
+    design = Design(NO_MASKS, 300.0)
+    pruned = analyze(scene, design)
+    monkeypatch.setattr(contact_module, "PRUNE", False)  # every pair, no broad phase
+    unpruned = analyze(scene, design)
+    assert pruned.ok and pruned.effects["friction"] is True and active_discs(pruned)[:, 0].any()
+    assert unpruned.ok and unpruned.effects == pruned.effects
+    assert unpruned.path.tobytes() == pruned.path.tobytes()
+    assert unpruned.displacements.tobytes() == pruned.displacements.tobytes()
+    assert unpruned.newton_iterations == pruned.newton_iterations

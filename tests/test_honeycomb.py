@@ -72,12 +72,18 @@ def test_islands_are_removed_and_ports_checked(small_scene):
 
 
 def test_kept_cells_are_edge_connected_to_supports(paper_scene):
-    rng = np.random.default_rng(3)
-    masks = np.column_stack([rng.uniform(0, 43, 60), rng.uniform(0, 38, 60), rng.uniform(0.1, 3.5, 60),
-                             np.zeros(60), np.zeros(60)])
-    continuum, reason = build_continuum(paper_scene.with_changes(smoothing={"remove_unaffected_cells": False}), masks)
-    if continuum is None:
-        return
+    """A ring of masks cuts an island of solid cells out of the middle: it is removed."""
+    centre, t = np.array([12.0, 19.0]), np.linspace(0.0, 2.0 * np.pi, 40, endpoint=False)
+    ring = np.column_stack([centre[0] + 4.0 * np.cos(t), centre[1] + 4.0 * np.sin(t), np.full(40, 1.4),
+                            np.zeros(40), np.zeros(40)])  # voids the centroids 2.6 to 5.4 mm from the centre
+    scene = paper_scene.with_changes(smoothing={"remove_unaffected_cells": False})
+    island = np.linalg.norm(scene.mesh.centroids - centre, axis=1) < 2.5
+    assert island.sum() >= 7  # premise: solid cells that only the ring separates from the supports
+    continuum, reason = build_continuum(scene, ring)
+    assert continuum is not None, reason
+    kept_centroids = continuum.nodes[continuum.cells].mean(axis=1)
+    assert np.linalg.norm(kept_centroids - centre, axis=1).min() > 2.5  # the island is gone
+    assert len(continuum.cells) < len(scene.mesh.cells) - island.sum()
     # every kept cell reaches a supported node through shared edges
     cells = continuum.cells
     fixed_nodes = set(np.flatnonzero(continuum.fixed.any(axis=1)))

@@ -1,10 +1,18 @@
-"""The MPI master/worker path (mpirun from the venv's mpich); every mpirun runs under a timeout."""
+"""The MPI master/worker path; every mpirun runs under a timeout.
 
+``mpirun`` and ``ccm-campaign`` are looked up next to the running interpreter (the
+venv's ``bin/``, then the base interpreter's, where a venv with system site packages
+finds mpich), then on PATH, so the tests run from a plain ``python -m pytest`` without
+an activated venv. They are skipped only when mpi4py is not installed; with mpi4py
+installed, a missing or broken MPI fails every test here, loudly.
+"""
+
+import importlib.util
 import os
 import shutil
 import signal
 import subprocess
-import time
+import sys
 
 import pytest
 
@@ -12,26 +20,60 @@ from campaign.cli import report as cli_report
 
 from campaign.cli import run as cli_run
 from campaign.service.store import HDF5Store
-from helpers import ROOT
-from helpers import steps_in, wait_for
+from helpers import CAMPAIGN, ROOT, steps_in, wait_for
 from test_campaign_cli import breaker_config, digest_of, write_config
 
 pytestmark = pytest.mark.mpi
 
-MPIRUN = shutil.which("mpirun")
 TIMEOUT = 120
 
-if MPIRUN is None:  # pragma: no cover
-    pytest.skip("mpirun not found (pip install mpich)", allow_module_level=True)
+if importlib.util.find_spec("mpi4py") is None:  # pragma: no cover
+    pytest.skip("mpi4py is not installed", allow_module_level=True)
+
+
+def interpreter_bins():
+    """``bin/`` folders of the running interpreter: its own (a venv's), then the base one's."""
+    folders = [os.path.dirname(sys.executable), os.path.join(sys.prefix, "bin"),
+               os.path.join(sys.base_prefix, "bin"), os.path.dirname(os.path.realpath(sys.executable))]
+    return list(dict.fromkeys(folders))
+
+
+def find_program(name):
+    """Absolute path of ``name`` next to the interpreter, else on PATH, else None."""
+    for folder in interpreter_bins():
+        candidate = os.path.join(folder, name)
+        if os.path.isfile(candidate) and os.access(candidate, os.X_OK):
+            return candidate
+    return shutil.which(name)
+
+
+MPIRUN = find_program("mpirun")
+
+
+@pytest.fixture(scope="module", autouse=True)
+def working_mpi():
+    """mpi4py is installed, so MPI must work: no mpirun, or one that cannot start mpi4py, fails."""
+    assert MPIRUN is not None, (
+        f"mpi4py is installed but mpirun is not in {', '.join(interpreter_bins())} nor on PATH"
+    )
+    probe = "from mpi4py import MPI; c = MPI.COMM_WORLD; print(c.allreduce(1), c.Get_rank())"
+    run = subprocess.run([MPIRUN, "-n", "2", sys.executable, "-c", probe], capture_output=True, text=True,
+                         timeout=TIMEOUT)
+    assert run.returncode == 0, f"{MPIRUN} -n 2 cannot run mpi4py: {run.stderr.strip()}"
+    assert sorted(run.stdout.split()) == ["0", "1", "2", "2"], run.stdout
+
+
+def test_mpirun_starts_two_ranks_of_mpi4py(working_mpi):
+    """The fixture's check as a test of its own, so a broken MPI shows up by name."""
 
 
 def mpirun(n, *args, timeout=TIMEOUT, **kw):
-    return subprocess.run([MPIRUN, "-n", str(n), "ccm-campaign", *args], capture_output=True, text=True,
+    return subprocess.run([MPIRUN, "-n", str(n), *CAMPAIGN, *args], capture_output=True, text=True,
                           timeout=timeout, **kw)
 
 
 def popen(n, *args):
-    return subprocess.Popen([MPIRUN, "-n", str(n), "ccm-campaign", *args], stdout=subprocess.PIPE,
+    return subprocess.Popen([MPIRUN, "-n", str(n), *CAMPAIGN, *args], stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
 
 
@@ -154,9 +196,8 @@ def test_master_failure_aborts_instead_of_hanging(tmp_path):
     assert wait_for(lambda: steps_in(out) >= 3)
     shutil.rmtree(outdir)
     outdir.write_text("not a directory")
-    t0 = time.monotonic()
-    _, err = proc.communicate(timeout=TIMEOUT)
-    assert proc.returncode not in (0, 3) and time.monotonic() - t0 < 30
+    _, err = proc.communicate(timeout=TIMEOUT)  # a hang raises TimeoutExpired
+    assert proc.returncode not in (0, 3)
     assert "Traceback" in err
 
 

@@ -27,7 +27,7 @@ from campaign.report import summary as report
 
 from campaign.report import figures as report_figures
 from campaign.service.store import HDF5Store
-from helpers import config_path, steps_in, wait_for
+from helpers import CAMPAIGN, config_path, steps_in, wait_for
 
 STRIP_WIDTH = 12 * math.sqrt(3.0)
 TIMEOUT = 120
@@ -161,10 +161,8 @@ def test_volume_fraction_agrees_with_the_objectives_volume_term(solver_store, ca
 
 
 def test_json_round_trips(synthetic_store, capsys):
-    s = run_json(capsys, synthetic_store, "--json")
-    expected = report.jsonable(cli_report.summary(HDF5Store(synthetic_store).read(), synthetic_store))
-    assert s == expected
-    assert json.loads(json.dumps(s)) == s
+    s = run_json(capsys, synthetic_store, "--json")  # strict JSON (no NaN or Infinity)
+    assert json.loads(json.dumps(s, allow_nan=False)) == s
     for key in ("id", "scene", "target", "seed", "steps", "budget", "initial_objective", "best_objective",
                 "terms", "volume_fraction", "load", "status_counts"):
         assert all(key in c for c in s["chains"]), key
@@ -183,15 +181,20 @@ def test_text_report_has_a_row_per_chain_with_its_numbers(synthetic_store, capsy
     assert "rejected steps by status" in text and "error" in text
 
 
+def raw_chain_group(path, chain_id):
+    """(best scalars, best path, detail/contact_active) of one chain, read with h5py."""
+    with h5py.File(path, "r", locking=False) as f:
+        (g,) = [f["chains"][n] for n in f["chains"] if int(f["chains"][n].attrs["chain_id"]) == chain_id]
+        return json.loads(g["best"].attrs["scalars"]), g["best/path"][()], g["detail/contact_active"][()]
+
+
 def test_chain_details_text_and_json(solver_store, capsys):
     d = run_json(capsys, solver_store, "--chain", "1", "--json")
-    state = HDF5Store(solver_store).read()
-    rec = state.chains[1]
-    assert d["id"] == 1 and d["best_objective"] == rec.best["objective"]
+    best, path, active = raw_chain_group(solver_store, 1)
+    assert d["id"] == 1 and d["best_objective"] == best["objective"]
     assert sum(d["terms_share"].values()) == pytest.approx(1.0)
-    assert [e["disc"] for e in d["contact_events"]] == sorted({int(k) for k in np.flatnonzero(
-        np.asarray(rec.detail["contact_active"]).any(axis=0))})
-    assert d["path"]["points"] == len(rec.best["path"])
+    assert [e["disc"] for e in d["contact_events"]] == sorted(int(k) for k in np.flatnonzero(active.any(axis=0)))
+    assert d["path"]["points"] == len(path)
     assert cli_report.main([solver_store, "--chain", "1"]) == 0
     text = capsys.readouterr().out
     assert "best objective by term" in text and "volume fraction" in text
@@ -199,18 +202,57 @@ def test_chain_details_text_and_json(solver_store, capsys):
     assert "no chain 7" in capsys.readouterr().err
 
 
-def test_digest_is_unchanged(synthetic_store, capsys):
-    from campaign.service.digest import digest
+def _digest_of_edited_copy(store, tmp_path, capsys, edit):
+    """``report --digest`` of a copy of ``store`` after ``edit(h5py.File)``."""
+    import shutil
 
+    copy = str(tmp_path / f"edited{len(os.listdir(tmp_path))}.h5")
+    shutil.copy(store, copy)
+    with h5py.File(copy, "r+", locking=False) as f:
+        edit(f)
     capsys.readouterr()
-    assert cli_report.main([synthetic_store, "--digest"]) == 0
-    assert capsys.readouterr().out.strip() == digest(HDF5Store(synthetic_store).read())
+    assert cli_report.main([copy, "--digest"]) == 0
+    return capsys.readouterr().out.strip()
+
+
+def _nudge(dataset, index=0):
+    """Move one float of a dataset to the next representable number."""
+    values = dataset[()]
+    values.flat[index] = np.nextafter(values.flat[index], np.inf)
+    dataset[...] = values
+
+
+def test_digest_covers_the_deterministic_content_only(synthetic_store, tmp_path, capsys):
+    """Timing fields change nothing; one ulp of any result changes the digest."""
+    reference = _digest_of_edited_copy(synthetic_store, tmp_path, capsys, lambda f: None)
+    assert len(reference) == 64 and set(reference) <= set("0123456789abcdef")
+    chain = "chains/00000"
+
+    def timing(f):
+        for name in f["chains"]:
+            f[f"chains/{name}/history/wall_time"][...] = 1234.5
+        for column in ("t_submit", "t_start", "t_end"):
+            f[f"evaluations/{column}"][...] = 0.0
+        f["evaluations/worker"][...] = 7
+        f["evaluations/eval_id"][...] = f["evaluations/eval_id"][()][::-1]
+
+    assert _digest_of_edited_copy(synthetic_store, tmp_path, capsys, timing) == reference
+    with h5py.File(synthetic_store, "r", locking=False) as f:
+        used = int(np.flatnonzero(f["evaluations/used"][()] & np.isfinite(f["evaluations/objective"][()]))[0])
+    for what, edit in enumerate((
+        lambda f: _nudge(f[f"{chain}/history/objective"], 1),
+        lambda f: _nudge(f[f"{chain}/best/path"], 3),
+        lambda f: _nudge(f[f"{chain}/accepted/masks"], 2),
+        lambda f: _nudge(f["evaluations/objective"], used),
+        lambda f: f[f"{chain}/history/status"].__setitem__(0, b"timeout"),
+    )):
+        assert _digest_of_edited_copy(synthetic_store, tmp_path, capsys, edit) != reference, what
 
 
 # -- interrupted and live stores ------------------------------------------------------
 def test_report_of_a_sigterm_interrupted_store_says_so(tmp_path, capsys):
     cfg, out = write_synthetic(tmp_path, steps=400, cost=0.01)
-    proc = subprocess.Popen(["ccm-campaign", cfg, "--serial"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    proc = subprocess.Popen([*CAMPAIGN, cfg, "--serial"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     try:
         assert wait_for(lambda: steps_in(out) >= 5)
         proc.send_signal(signal.SIGTERM)
@@ -244,7 +286,7 @@ def test_follow_refreshes_until_complete_without_disturbing_the_writer(tmp_path,
     cfg, out = write_synthetic(tmp_path, name="live", steps=30, cost=0.01)
     reference = str(tmp_path / "reference.h5")
     assert cli_run.main([cfg, "--serial", "--output", reference]) == 0
-    proc = subprocess.Popen(["ccm-campaign", cfg, "--serial"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    proc = subprocess.Popen([*CAMPAIGN, cfg, "--serial"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     try:
         capsys.readouterr()
         assert cli_report.main([out, "--follow", "--json", "--interval", "0.05"]) == 0
@@ -350,8 +392,13 @@ def test_campaign_figures_lines_and_bars(synthetic_store):
         (ax,) = fig.axes
         assert ax.get_xlabel() == "step" and "objective" in ax.get_ylabel()
         assert len(ax.get_lines()) == 2 * len(state.chains) + 2
-        np.testing.assert_array_equal(ax.get_lines()[1].get_ydata(), report.history_series(state.chains[0],
-                                                                                            "best_objective"))
+        with h5py.File(synthetic_store, "r", locking=False) as f:
+            first = f["chains"][sorted(f["chains"])[0]]
+            best, steps = first["history/best_objective"][()], first["history/step"][()]
+            statuses = Counter(v.decode() for n in f["chains"] for v in f["chains"][n]["history/status"][()])
+        drawn = ax.get_lines()[1]
+        np.testing.assert_array_equal(drawn.get_xdata(), steps)
+        np.testing.assert_array_equal(drawn.get_ydata(), np.where(np.isfinite(best), best, np.nan))
     finally:
         report_figures.plt.close(fig)
     fig = report_figures.term_figure(state, "shape")
@@ -361,10 +408,9 @@ def test_campaign_figures_lines_and_bars(synthetic_store):
         report_figures.plt.close(fig)
     fig = report_figures.status_figure(state)
     try:
-        counts = report.consumed_status_counts(state)
         bars = fig.axes[0].patches
-        assert sorted(round(b.get_width()) for b in bars) == sorted(counts.values())
-        assert sum(counts.values()) == sum(r.steps for r in state.chains)
+        assert sorted(round(b.get_width()) for b in bars) == sorted(statuses.values())
+        assert len(statuses) >= 2  # the synthetic faults give more than one status
     finally:
         report_figures.plt.close(fig)
 

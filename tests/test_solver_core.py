@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+
 from solver import Design, Scene, Status, analyze
 from solver import _kernels
 from solver.assembly import assemble, dof_layout, element_forces
@@ -10,7 +11,7 @@ from solver.continuum import build_continuum
 from solver.elements import build_element_geometry
 from solver.material import lame
 
-from helpers import cantilever_scene, grid_masks
+from helpers import CountingClock, cantilever_scene, grid_masks
 
 MU, LAM = lame(2100.0, 0.3)
 
@@ -176,12 +177,17 @@ def test_ports_cut_off_is_infeasible(small_scene):
     assert result.status is Status.INFEASIBLE and "output port" in result.reason
 
 
-def test_tiny_deadline_times_out(paper_scene):
-    result = analyze(paper_scene, Design(grid_masks(10, 8, (0, 0, 43.3, 38), 1.4), 500.0), deadline=0.002)
-    assert result.status in (Status.TIMEOUT, Status.INFEASIBLE)
-    if result.status is Status.TIMEOUT:
-        assert "deadline" in result.reason
-        assert result.timings["total"] < 1.0
+@pytest.mark.parametrize("iterations", [0, 10])
+def test_deadline_stops_after_the_work_it_allows(small_scene, monkeypatch, iterations):
+    design = Design(np.zeros((0, 5)), 500.0)  # 27 Newton iterations over 10 levels without a deadline
+    CountingClock.install(monkeypatch)
+    result = analyze(small_scene, design, deadline=iterations + 0.5)
+    assert result.status is Status.TIMEOUT and "deadline" in result.reason
+    assert result.newton_iterations == iterations
+    assert np.all(np.isfinite(result.path)) and len(result.path) == len(result.load_factors)
+    assert (result.load_reached > 0.0) is (iterations > 0) and result.load_reached < 1.0
+    unlimited = analyze(small_scene, design, deadline=1e9)
+    np.testing.assert_array_equal(result.path, unlimited.path[: len(result.path)])
 
 
 def test_converged_result_is_complete_and_finite(small_scene):

@@ -29,7 +29,9 @@ def build_parser():
     parser.add_argument("--load", type=float, default=100.0, help="input load (N) when no design file is given")
     parser.add_argument("--json", action="store_true", help="print machine-readable JSON")
     parser.add_argument("--png", help="draw the undeformed and deformed continuum and the path")
-    parser.add_argument("--vtu", help="write the mesh with every converged displacement for ParaView")
+    parser.add_argument("--vtu", metavar="OUT.pvd",
+                        help="write the displacement history as a ParaView time series: OUT.pvd and "
+                             "OUT/level_NNN.vtu, one per converged load level")
     parser.add_argument("--deadline", type=float, help="wall-clock budget (s)")
     parser.add_argument("--fidelity", metavar="KEY=VALUE,...",
                         help="override fidelity settings, e.g. quadrature=25,load_steps=40")
@@ -68,6 +70,9 @@ def main(argv=None):
     if not np.isfinite(args.load):
         print("ccm-campaign evaluate: --load: must be a finite number of N", file=sys.stderr)
         return 2
+    if args.vtu is not None and not args.vtu.endswith(".pvd"):
+        print("ccm-campaign evaluate: --vtu: must name a .pvd file (the ParaView time series)", file=sys.stderr)
+        return 2
     if args.deadline is not None and not (args.deadline > 0 and np.isfinite(args.deadline)):
         print("ccm-campaign evaluate: --deadline: must be a positive number of seconds", file=sys.stderr)
         return 2
@@ -89,9 +94,9 @@ def main(argv=None):
 
         save_analysis_png(result, args.png)
     if args.vtu and len(result.cells):
-        from campaign.report.vtu import write_vtu
+        from campaign.report.vtu import write_vtu_series
 
-        write_vtu(args.vtu, result.nodes, result.cells, result.displacements, result.load_factors)
+        write_vtu_series(args.vtu, result.nodes, result.cells, result.displacements, result.load_factors)
     return 0
 
 

@@ -8,8 +8,9 @@ Writes into ``--out DIR`` (default ``.``):
   load) and the scene text the campaign used, so that
   ``ccm-campaign evaluate chainNNN-scene.yaml --design chainNNN-design.yaml``
   reproduces the stored path;
-* ``chainNNN.vtu``: the reference mesh with the displacement of every load
-  level for ParaView (chains that finished: their best design was re-analysed).
+* ``chainNNN.pvd`` with ``chainNNN/level_000.vtu`` ...: the displacement history as a
+  ParaView time series, one step per converged load level (chains that finished:
+  their best design was re-analysed).
 
 Without ``--chain`` the chain with the lowest best objective is exported.
 """
@@ -62,7 +63,8 @@ def main(argv=None):
         rec = find_chain(state, chain_id)
         if not explicit and detail_status(rec) != "current":
             kinds = [k for k in kinds if k != "vtu"]
-            print(f"chain {chain_id} has not finished: no VTU (its best design has not been re-analysed)",
+            print(f"chain {chain_id} has not finished: no ParaView time series (its best design has not been "
+                  "re-analysed)",
                   file=sys.stderr)
         written = export_chain(state, chain_id, args.out, kinds, args.prefix, args.store, args.min_hole)
     except (KeyError, ExportError) as err:

@@ -13,13 +13,13 @@ fraction is computed from.
   layers; width, height and coordinates in mm (y flipped to point down, as
   SVG wants), stroke only, for laser cutters and slicers. Discs of radius 0
   (a contact mask with f = 0) cannot touch anything and are left out.
-* DXF: AutoCAD R12 ASCII written here (no dependency): one closed
-  ``POLYLINE`` per loop on layer ``OUTLINE``, one ``CIRCLE`` per disc on
+* DXF: an AutoCAD R2010 drawing written with ezdxf: one closed
+  ``LWPOLYLINE`` per loop on layer ``OUTLINE``, one ``CIRCLE`` per disc on
   ``DISCS`` / ``OBSTACLES``; ``$INSUNITS`` = 4 (mm), model coordinates as is.
 * design YAML: masks and load, floats written exactly, to feed back into
   ``ccm-campaign evaluate``; the scene YAML is the text the campaign used.
-* VTU: the reference mesh with the displacement of every load level
-  (:func:`campaign.report.vtu.write_vtu`).
+* ParaView time series: ``.pvd`` collection of one ``.vtu`` per converged load
+  level, the load factor as time (:func:`campaign.report.vtu.write_vtu_series`).
 """
 
 from __future__ import annotations
@@ -208,61 +208,24 @@ def write_svg(path, outline):
 
 
 def write_dxf(path, outline):
-    """Write the outline as an AutoCAD R12 ASCII DXF in mm (see module docstring)."""
-    x0, y0, x1, y1 = outline.bounds
+    """Write the outline as a DXF R2010 drawing in mm with ezdxf (see module docstring)."""
+    import ezdxf
+    from ezdxf import units
+
+    doc = ezdxf.new("R2010", units=units.MM)  # $INSUNITS 4 and metric $MEASUREMENT
+    doc.header.custom_vars.append("source", outline.title or "ccm-campaign export")
     layers = {"OUTLINE": DXF_LAYERS["OUTLINE"]}
     for layer in _disc_layers(outline):
         layers[layer.upper()] = DXF_LAYERS[layer.upper()]
-    g = _DxfGroups()
-    g.add(999, outline.title or "ccm-campaign export")
-    g.section("HEADER")
-    g.add(9, "$ACADVER", 1, "AC1009")
-    g.add(9, "$INSUNITS", 70, 4)  # millimetres
-    g.add(9, "$EXTMIN", 10, x0, 20, y0, 30, 0.0)
-    g.add(9, "$EXTMAX", 10, x1, 20, y1, 30, 0.0)
-    g.end_section()
-    g.section("TABLES")
-    g.add(0, "TABLE", 2, "LTYPE", 70, 1)
-    g.add(0, "LTYPE", 2, "CONTINUOUS", 70, 0, 3, "Solid line", 72, 65, 73, 0, 40, 0.0)
-    g.add(0, "ENDTAB")
-    g.add(0, "TABLE", 2, "LAYER", 70, len(layers))
     for name, colour in layers.items():
-        g.add(0, "LAYER", 2, name, 70, 0, 62, colour, 6, "CONTINUOUS")
-    g.add(0, "ENDTAB")
-    g.end_section()
-    g.section("ENTITIES")
+        doc.layers.add(name, color=colour)
+    msp = doc.modelspace()
     for loop in outline.loops:
-        g.add(0, "POLYLINE", 8, "OUTLINE", 66, 1, 10, 0.0, 20, 0.0, 30, 0.0, 70, 1)  # 70 = 1: closed
-        for x, y in loop:
-            g.add(0, "VERTEX", 8, "OUTLINE", 10, x, 20, y, 30, 0.0)
-        g.add(0, "SEQEND", 8, "OUTLINE")
+        msp.add_lwpolyline([(float(x), float(y)) for x, y in loop], close=True, dxfattribs={"layer": "OUTLINE"})
     for layer, rows in _disc_layers(outline).items():
         for _, (x, y, r) in rows:
-            g.add(0, "CIRCLE", 8, layer.upper(), 10, x, 20, y, 30, 0.0, 40, r)
-    g.end_section()
-    g.add(0, "EOF")
-    _write_text(path, g.text())
-
-
-class _DxfGroups:
-    """(group code, value) pairs of a DXF file, formatted as R12 writers do."""
-
-    def __init__(self):
-        self.lines = []
-
-    def add(self, *pairs):
-        for code, value in zip(pairs[0::2], pairs[1::2]):
-            self.lines.append(f"{code:>3}")
-            self.lines.append(f"{value:.6f}" if isinstance(value, float) else str(value))
-
-    def section(self, name):
-        self.add(0, "SECTION", 2, name)
-
-    def end_section(self):
-        self.add(0, "ENDSEC")
-
-    def text(self):
-        return "\n".join(self.lines) + "\n"
+            msp.add_circle((float(x), float(y)), float(r), dxfattribs={"layer": layer.upper()})
+    doc.saveas(path)
 
 
 def _disc_layers(outline):
@@ -331,7 +294,7 @@ def export_chain(state, chain_id, directory, kinds=KINDS, prefix=None, store_pat
     Raises
     ------
     ExportError
-        No best design, no continuum, or a VTU asked for a chain without a
+        No best design, no continuum, or a time series asked for a chain without a
         current detail (the chain has not finished).
     KeyError
         No such chain.
@@ -346,12 +309,12 @@ def export_chain(state, chain_id, directory, kinds=KINDS, prefix=None, store_pat
     prefix = prefix or f"chain{chain_id:03d}"
     paths = {k: os.path.join(directory, f"{prefix}{suffix}") for k, suffix in (
         ("svg", "-outline.svg"), ("dxf", "-outline.dxf"), ("design", "-design.yaml"),
-        ("scene", "-scene.yaml"), ("vtu", ".vtu"))}
+        ("scene", "-scene.yaml"), ("vtu", ".pvd"))}
     kinds = [k for k in KINDS if k in set(kinds)]
     if "vtu" in kinds and detail_status(rec) != "current":
         raise ExportError(f"chain {chain_id} has no analysis of its best design in the store "
                           "(it has not finished); export the design and run "
-                          "`ccm-campaign evaluate SCENE --design FILE --vtu OUT`")
+                          "`ccm-campaign evaluate SCENE --design FILE --vtu OUT.pvd`")
     written = {}
     if "svg" in kinds or "dxf" in kinds:
         outline = chain_outline(state, chain_id, context)
@@ -373,11 +336,11 @@ def export_chain(state, chain_id, directory, kinds=KINDS, prefix=None, store_pat
         _write_text(paths["scene"], context.scene_text(rec.scene))
         written["scene"] = paths["scene"]
     if "vtu" in kinds:
-        from campaign.report.vtu import write_vtu
+        from campaign.report.vtu import write_vtu_series
 
         d = rec.detail
-        write_vtu(paths["vtu"], np.asarray(d["nodes"]), np.asarray(d["cells"]), np.asarray(d["displacements"]),
-                  np.asarray(d["load_factors"]))
+        write_vtu_series(paths["vtu"], np.asarray(d["nodes"]), np.asarray(d["cells"]),
+                         np.asarray(d["displacements"]), np.asarray(d["load_factors"]))
         written["vtu"] = paths["vtu"]
     return written
 

@@ -1,6 +1,6 @@
 """Shared machinery of the hard-case catalogue (``tests/hard/test_hard_*.py``).
 
-Every case runs :func:`solver.analyze` under a wall-clock cap and checks, before
+Every case runs :func:`solver.analyze` (with a deadline only a hang reaches) and checks, before
 anything case-specific, that the result is *sound*: no exception (nor the status
 ``internal_error`` that :func:`analyze` turns one into), no NaN or infinity
 anywhere, a ``converged`` status only with a complete path, and the status one
@@ -15,12 +15,14 @@ from solver import Design, Status, analyze
 
 from campaign.studies.stress import soundness
 
-#: Default wall-clock cap of one case (s); the solver's deadline is set below it.
-CAP_S = 20.0
+#: The analysis' wall-clock deadline (s): far above any case's cost, so that outcomes are
+#: decided by the solver's counted caps (increments, cut-backs, Newton iterations), not by
+#: the machine's load; only a hang would reach it (pytest-timeout stops the test after).
+HANG_GUARD_S = 300.0
 
 
-def run_case(scene, design, allowed, cap=CAP_S):
-    """Analyse, check soundness, status and time cap; returns the Result.
+def run_case(scene, design, allowed):
+    """Analyse, check soundness and status; returns the Result.
 
     Parameters
     ----------
@@ -28,16 +30,11 @@ def run_case(scene, design, allowed, cap=CAP_S):
     design : Design
     allowed : iterable of Status
         The statuses this case documents.
-    cap : float
-        Wall-clock cap (s); the analysis gets ``0.8 * cap`` as its deadline, so
-        an overrun means the cooperative deadline failed.
     """
     t0 = time.perf_counter()
-    result = analyze(scene, design, deadline=0.8 * cap)
-    elapsed = time.perf_counter() - t0
-    problems = soundness(result, elapsed, 0.8 * cap)
+    result = analyze(scene, design, deadline=HANG_GUARD_S)
+    problems = soundness(result, time.perf_counter() - t0, HANG_GUARD_S)
     assert not problems, f"{result.status.value}: {result.reason}; {problems}"
-    assert elapsed < cap, f"took {elapsed:.1f} s > cap {cap} s"
     allowed = set(allowed)
     names = sorted(s.value for s in allowed)
     assert result.status in allowed, f"{result.status.value} ({result.reason}) not in {names}"

@@ -1,6 +1,5 @@
 """Hard cases: loads and load stepping (reversal, extreme loads, a limit point, step counts)."""
 
-import time
 
 import numpy as np
 import pytest
@@ -10,7 +9,7 @@ from scipy.optimize import brentq
 from solver import Design, Scene, Status, analyze
 
 from hardcase import cell_index, run_case, sculpted
-from helpers import cantilever_scene, config_path
+from helpers import CountingClock, cantilever_scene, config_path
 
 
 @pytest.fixture(scope="module")
@@ -110,7 +109,7 @@ def test_extreme_load_on_a_slender_strip(load):
     phi = np.radians(135.0)
     scene, _, _ = _strip((np.cos(phi), np.sin(phi)), 20)
     result = run_case(scene, Design(np.zeros((0, 5)), load),
-                      {Status.CONVERGED, Status.NOT_CONVERGED, Status.INVERTED_ELEMENT}, cap=40.0)
+                      {Status.CONVERGED, Status.NOT_CONVERGED, Status.INVERTED_ELEMENT})
     if result.status is Status.CONVERGED:
         angle = _end_angle(result, scene)
         if load > 0:
@@ -184,7 +183,7 @@ def test_very_fine_load_steps_with_room_for_them(exact):
     design = sculpted(exact, frame(exact), 1000.0)
     exact = exact.with_changes(fidelity={"load_steps": 20, "residual_tol": 1e-10})
     fine = exact.with_changes(fidelity={"load_steps": 1000}, limits={"max_increments": 2000})
-    result = run_case(fine, design, {Status.CONVERGED}, cap=60.0)
+    result = run_case(fine, design, {Status.CONVERGED})
     assert len(result.path) == 1001
     reference = run_case(exact, design, {Status.CONVERGED})
     assert np.allclose(result.path[::50], reference.path, rtol=0, atol=1e-9)
@@ -192,7 +191,7 @@ def test_very_fine_load_steps_with_room_for_them(exact):
 
 def test_very_fine_load_steps_with_default_limits(exact):
     design = sculpted(exact, frame(exact), 1000.0)
-    run_case(exact.with_changes(fidelity={"load_steps": 1000}), design, {Status.CONVERGED}, cap=60.0)
+    run_case(exact.with_changes(fidelity={"load_steps": 1000}), design, {Status.CONVERGED})
 
 
 def test_zero_load_stays_put(exact):
@@ -200,10 +199,12 @@ def test_zero_load_stays_put(exact):
     assert np.all(result.displacements == 0.0)
 
 
-def test_tiny_deadline_times_out_promptly(exact):
+def test_deadline_mid_path_leaves_a_sound_partial_path(exact, monkeypatch):
+    """The deadline passes after 25 Newton iterations (a counting clock, not the wall clock)."""
     design = sculpted(exact, frame(exact), 1000.0)
-    t0 = time.perf_counter()
-    result = analyze(exact.with_changes(fidelity={"load_steps": 200}), design, deadline=0.02)
-    assert time.perf_counter() - t0 < 2.0
+    CountingClock.install(monkeypatch)
+    result = analyze(exact.with_changes(fidelity={"load_steps": 200}), design, deadline=25.5)
     assert result.status is Status.TIMEOUT, result.reason
-    assert np.all(np.isfinite(result.path)) and result.load_reached < 1.0
+    assert result.newton_iterations == 25
+    assert np.all(np.isfinite(result.path)) and 0.0 < result.load_reached < 1.0
+    assert len(result.path) == len(result.load_factors) == len(result.displacements)
