@@ -186,7 +186,7 @@ def test_a_second_sigint_stops_at_once_and_leaves_a_store_that_resumes_to_the_sa
     cfg, out = write_config(tmp_path, steps=40, cost=0.01, replicas=1)
     reference = str(tmp_path / "ref.h5")
     assert cli_run.main([cfg, "--output", reference]) == 0
-    proc = subprocess.Popen(["ccm-campaign", cfg], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen([*CAMPAIGN, cfg], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     assert wait_for(lambda: steps_in(out) >= 5)
     proc.send_signal(signal.SIGINT)
     time.sleep(gap_s)
@@ -254,7 +254,7 @@ def test_a_killed_worker_process_is_replaced_and_the_campaign_completes_unchange
     cfg, out = write_config(tmp_path, steps=40, cost=0.06, replicas=1)
     reference = str(tmp_path / "ref.h5")
     assert cli_run.main([cfg, "--output", reference]) == 0
-    proc = subprocess.Popen(["ccm-campaign", cfg, "--processes", "2"], stdout=subprocess.DEVNULL,
+    proc = subprocess.Popen([*CAMPAIGN, cfg, "--processes", "2"], stdout=subprocess.DEVNULL,
                             stderr=subprocess.PIPE, text=True)
     try:
         assert wait_for(lambda: steps_in(out) >= 3)
