@@ -151,7 +151,7 @@ def test_kill_9_at_20_random_moments_then_resume_gives_the_uninterrupted_digest(
     rng = random.Random(20)
     progress = []
     for moment in range(20):
-        args = ["ccm-campaign", cfg, "--serial"] + (["--resume"] if os.path.exists(out) else [])
+        args = [*CAMPAIGN, cfg, "--serial"] + (["--resume"] if os.path.exists(out) else [])
         proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         wait_for(lambda: steps_in(out) > (progress[-1] if progress else 0), timeout=20)  # started evaluating
         time.sleep(rng.uniform(0.0, 0.4))
