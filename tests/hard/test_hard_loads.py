@@ -181,7 +181,8 @@ def test_very_coarse_load_steps_reach_the_same_equilibrium(exact):
 
 def test_very_fine_load_steps_with_room_for_them(exact):
     design = sculpted(exact, frame(exact), 1000.0)
-    exact = exact.with_changes(fidelity={"load_steps": 20, "residual_tol": 1e-10})
+    # Plain nominal steps (no turn refinement), so that every 50th fine level is a level of the 20.
+    exact = exact.with_changes(fidelity={"load_steps": 20, "residual_tol": 1e-10, "turn_tol": 0.0})
     fine = exact.with_changes(fidelity={"load_steps": 1000}, limits={"max_increments": 2000})
     result = run_case(fine, design, {Status.CONVERGED})
     assert len(result.path) == 1001
