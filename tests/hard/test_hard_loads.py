@@ -141,7 +141,11 @@ def _arch():
 def test_limit_point_snap_through_of_a_shallow_arch():
     """Under load control the apex follows the stable branch to the limit load and
     then snaps to the far (inverted) branch. The snap load is a property of the arch:
-    the same whatever load is requested, to the increment size."""
+    the same whatever load is requested, to the increment size.
+
+    No independent value of this arch's limit load is at hand (it is about 16 N here),
+    so the test asserts only what holds for any limit point: a jump, softening before
+    it, the same snap load for every requested load, and no snap in a linear analysis."""
     scene, keep = _arch()
     snaps, steps = [], []
     for requested in (20.0, 30.0, 50.0):
@@ -158,7 +162,7 @@ def test_limit_point_snap_through_of_a_shallow_arch():
         initial = uy[1] / p[1]
         before = (uy[k] - uy[k - 1]) / (p[k] - p[k - 1])
         assert before / initial > 2.5
-    assert 14.0 < min(snaps) and max(snaps) < 18.0
+    assert min(snaps) < 20.0  # below the smallest requested load: a limit point, not the end of the path
     assert max(snaps) - min(snaps) <= max(steps) + 1e-9
     # Small-strain linear analysis has no limit point: smooth, proportional.
     linear = run_case(scene.with_changes(effects={"geometric_nonlinearity": False}), sculpted(scene, keep, 50.0),
