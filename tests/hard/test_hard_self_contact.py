@@ -1,7 +1,7 @@
 """Hard cases: self-contact (grazing, folding, many pairs, with a disc, extreme loads).
 
 Each case is sound (:func:`hardcase.run_case`: no exception, no NaN, documented
-status, time cap) and, whenever it converges with self-contact built, its boundary
+status, a hang guard) and, whenever it converges with self-contact built, its boundary
 crosses itself at no converged level (checked here with an intersection test that
 shares no code with the solver).
 """
@@ -53,7 +53,7 @@ def test_grazing_self_contact(load):
 def test_member_folding_onto_itself():
     """A large load folds the upper arm flat onto the lower one."""
     scene, keep = c_scene(steps=10)
-    result = run_case(scene, sculpted(scene, keep, 300.0), SOUND, cap=40.0)
+    result = run_case(scene, sculpted(scene, keep, 300.0), SOUND)
     no_crossing(result)
     assert result.touches_itself is not None  # (slow: it may end as a documented timeout)
 
@@ -71,7 +71,7 @@ def test_many_simultaneous_self_contact_pairs():
 def test_self_and_disc_contact_at_the_same_level():
     """A disc under the lower arm's tip: the upper arm pushes the lower one onto it."""
     scene, keep = c_scene(obstacles=[((24.5, -1.2), 1.0)], steps=8)
-    result = run_case(scene, sculpted(scene, keep, 200.0), SOUND, cap=40.0)
+    result = run_case(scene, sculpted(scene, keep, 200.0), SOUND)
     no_crossing(result)
     both = [k for k, (level, disc) in enumerate(zip(result.self_contact, result.contact))
             if level.pairs and disc.active.any()]
@@ -86,5 +86,5 @@ def test_extreme_load_on_the_paper_scene_with_self_contact(load):
     scene = Scene.from_yaml(config_path("scenes", "paper2016.yaml"))
     scene = scene.with_changes(effects={"self_contact": "on"}, smoothing={"remove_unaffected_cells": False})
     design = sculpted(scene, frame(scene), load)
-    result = run_case(scene, design, SOUND, cap=40.0)
+    result = run_case(scene, design, SOUND)
     no_crossing(result)
