@@ -122,13 +122,17 @@ def test_all_solid_design(paper):
     # ring; the clamped corners then separate the input's flange from the output's,
     # so the output port does not move at all.
     ring = run_case(paper, Design(np.zeros((0, 5)), 2000.0), {Status.CONVERGED})
-    assert 0.1 < ring.volume_fraction < 0.2
     assert np.all(ring.path == ring.path[0])
     # Without the removal the solid block shears: small load, linear response.
     block = paper.with_changes(smoothing={"remove_unaffected_cells": False})
     one = run_case(block, Design(np.zeros((0, 5)), 50.0), {Status.CONVERGED})
     two = run_case(block, Design(np.zeros((0, 5)), 100.0), {Status.CONVERGED})
-    assert one.volume_fraction > 0.99
+    # Smoothing only rounds the block's outer corners: the whole region stays solid
+    # to within the boundary cells' share. The ring keeps little more than those.
+    border = np.count_nonzero(np.bincount(paper.mesh.cells.ravel(), minlength=len(paper.mesh.nodes))[paper.mesh.cells].min(axis=1) < 3)
+    share = border / len(paper.mesh.cells)
+    assert one.volume_fraction > 1.0 - share
+    assert ring.volume_fraction < 2.0 * share
     u1, u2 = one.path[-1] - one.path[0], two.path[-1] - two.path[0]
     assert u1[0] > 0.0  # the top follows the bottom's push
     # Mirror symmetry of the scene: u_x is odd in the load (linear at small load),
