@@ -251,7 +251,7 @@ def test_circuit_breaker_verdict_is_the_same_serial_and_on_a_process_pool(tmp_pa
 
 
 def test_a_killed_worker_process_is_replaced_and_the_campaign_completes_unchanged(tmp_path, capsys):
-    cfg, out = write_config(tmp_path, steps=40, cost=0.06, replicas=1)
+    cfg, out = write_config(tmp_path, steps=100, cost=0.06, replicas=1)  # ~6 s on the pool: the kill lands mid-run
     reference = str(tmp_path / "ref.h5")
     assert cli_run.main([cfg, "--output", reference]) == 0
     proc = subprocess.Popen([*CAMPAIGN, cfg, "--processes", "2"], stdout=subprocess.DEVNULL,
