@@ -250,17 +250,11 @@ def clean_path(points):
         than a round-off tolerance from the previous kept vertex. ``p >= 1``
         unless the input is empty.
     """
-    p = np.asarray(points, dtype=float).reshape(-1, 2)
-    if len(p) < 2:
-        return p.copy()
-    # Round-off scale of the coordinates: segments shorter than this carry no
-    # direction information, only noise.
-    tol = 1e-12 * (1.0 + float(np.max(np.abs(p))))
-    keep = [0]
-    for i in range(1, len(p)):
-        if math.hypot(*(p[i] - p[keep[-1]])) > tol:
-            keep.append(i)
-    return p[keep]
+    # Segments shorter than the coordinates' round-off scale carry no direction
+    # information, only noise; the designer's path error drops them by the same rule.
+    from campaign.search.path_error import drop_repeated_points
+
+    return drop_repeated_points(np.asarray(points, dtype=float).reshape(-1, 2))
 
 
 def resample_by_arc_length(points, count):

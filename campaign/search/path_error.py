@@ -200,11 +200,11 @@ def path_error(traced, target, onset_levels=None, samples=SAMPLES, direction_fra
     wanted = np.asarray(getattr(target, "points", target), dtype=float).reshape(-1, 2)
     if len(a) == 0 or not (np.all(np.isfinite(a)) and np.all(np.isfinite(wanted))):
         raise ValueError("path_error needs a non-empty, finite traced path and a finite target")
-    d = _clean(wanted - wanted[0] + a[0])
+    d = drop_repeated_points(wanted - wanted[0] + a[0])
     length_d = _length(d)
     if length_d <= DEGENERATE_LENGTH:
         raise ValueError(f"target path is degenerate (length {length_d:g} mm)")
-    a_clean = _clean(a)
+    a_clean = drop_repeated_points(a)
     length_a = _length(a_clean)
     degenerate = length_a <= DEGENERATE_LENGTH or len(a_clean) < 2
     rd = resample(d, samples)
@@ -238,9 +238,9 @@ def corresponding_distance(traced, target, samples=64):
     This is ``PathError.pointwise_mean`` (at ``samples`` points) without the rest
     of the analysis, for the objective's position term.
     """
-    a = _clean(np.asarray(traced, dtype=float).reshape(-1, 2))
+    a = drop_repeated_points(np.asarray(traced, dtype=float).reshape(-1, 2))
     wanted = np.asarray(getattr(target, "points", target), dtype=float).reshape(-1, 2)
-    rd = resample(_clean(wanted - wanted[0] + a[0]), samples)
+    rd = resample(drop_repeated_points(wanted - wanted[0] + a[0]), samples)
     ra = resample(a, samples) if _length(a) > DEGENERATE_LENGTH else np.repeat(a[:1], samples, axis=0)
     return float(np.mean(np.hypot(*(ra - rd).T)))
 
@@ -290,7 +290,7 @@ def initial_direction(points, fraction=DIRECTION_FRACTION):
 
 def kink_vertices(points, min_turn_deg=KINK_MIN_TURN_DEG):
     """Interior vertices of a polyline where it turns by more than ``min_turn_deg``."""
-    p = _clean(np.asarray(points, dtype=float).reshape(-1, 2))
+    p = drop_repeated_points(np.asarray(points, dtype=float).reshape(-1, 2))
     if len(p) < 3:
         return np.zeros(0, dtype=int)
     psi = np.arctan2(*np.diff(p, axis=0).T[::-1])
@@ -362,8 +362,9 @@ def _arc_mean(points, values):
     return float(np.sum(0.5 * (values[1:] + values[:-1]) * np.diff(s)) / s[-1])
 
 
-def _clean(p):
-    """Drop points that repeat the previous kept one (round-off tolerance)."""
+def drop_repeated_points(p):
+    """Drop points that repeat the previous kept one (round-off tolerance): the rule of
+    :func:`campaign.search.objective.clean_path`, which calls this."""
     if len(p) < 2:
         return p.copy()
     tol = 1e-12 * (1.0 + float(np.max(np.abs(p))))
