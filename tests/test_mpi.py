@@ -56,11 +56,13 @@ def working_mpi():
     assert MPIRUN is not None, (
         f"mpi4py is installed but mpirun is not in {', '.join(interpreter_bins())} nor on PATH"
     )
-    probe = "from mpi4py import MPI; c = MPI.COMM_WORLD; print(c.allreduce(1), c.Get_rank())"
+    # Only rank 0 prints: two ranks writing to one pipe can interleave their characters.
+    probe = ("from mpi4py import MPI; c = MPI.COMM_WORLD; n = c.allreduce(1); g = c.gather(c.Get_rank()); "
+             "c.Get_rank() or print(n, *g)")
     run = subprocess.run([MPIRUN, "-n", "2", sys.executable, "-c", probe], capture_output=True, text=True,
                          timeout=TIMEOUT)
     assert run.returncode == 0, f"{MPIRUN} -n 2 cannot run mpi4py: {run.stderr.strip()}"
-    assert sorted(run.stdout.split()) == ["0", "1", "2", "2"], run.stdout
+    assert run.stdout.split() == ["2", "0", "1"], run.stdout
 
 
 def test_mpirun_starts_two_ranks_of_mpi4py(working_mpi):
