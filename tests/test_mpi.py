@@ -157,7 +157,9 @@ def rank_pid(rank, marker):
 def test_a_silent_worker_rank_ends_the_run_with_a_checkpoint_and_exit_5(tmp_path, capsys):
     """A frozen rank (SIGSTOP: no results, no heartbeats), as a dead rank looks under a launcher
     that does not tear the job down: the master checkpoints and ends the job instead of waiting."""
-    cfg, out = write_config(tmp_path, steps=60, cost=0.02, replicas=1, parallel={"heartbeat_timeout_s": 3.0})
+    # 2 chains x 300 steps: the live worker alone needs far longer than the heartbeat
+    # timeout, so the run cannot end before the master notices the frozen rank.
+    cfg, out = write_config(tmp_path, steps=300, cost=0.02, replicas=1, parallel={"heartbeat_timeout_s": 3.0})
     reference = str(tmp_path / "ref.h5")
     assert cli_run.main([cfg, "--output", reference]) == 0
     proc = popen(3, cfg)
@@ -171,7 +173,7 @@ def test_a_silent_worker_rank_ends_the_run_with_a_checkpoint_and_exit_5(tmp_path
     assert proc.returncode == cli_run.EXIT_WORKER_LOST == 5, err
     assert "worker rank 2 is dead: nothing heard for parallel.heartbeat_timeout_s = 3 s" in err
     state = HDF5Store(out).read()
-    assert state.status == "worker_lost" and 5 <= steps_in(out) < 120
+    assert state.status == "worker_lost" and 5 <= steps_in(out) < 600
     run = mpirun(2, cfg, "--resume")
     assert run.returncode == 0, run.stderr
     assert digest_of(out, capsys) == digest_of(reference, capsys)
