@@ -502,14 +502,7 @@ class ContactTerm:
 
     def iteration(self, state):
         """Count a Newton iteration; freeze the active set after ``freeze_after``."""
-        state.iterations += 1
-        if state.frozen or state.iterations <= self.settings.freeze_after or state.last is None:
-            return
-        ev = state.last
-        state.mode[:] = np.where(ev.active, FROZEN_ON, FROZEN_OFF)
-        if ev.friction:
-            state.fmode[:] = np.where(ev.slip, FROZEN_OFF, FROZEN_ON)
-        state.frozen = True
+        count_and_freeze(state, self.settings.freeze_after)
 
     def effects_ran(self):
         return {"contact": True, "friction": self._friction_ran}
@@ -1126,3 +1119,16 @@ def _scatter_numpy(f4, k44, dofs, slots, force, data):
     flat = k44.reshape(len(f4), 16)
     valid = slots >= 0
     np.add.at(data, slots[valid], flat[valid])
+
+
+def count_and_freeze(state, freeze_after):
+    """Count a Newton iteration of a contact ``state``; after ``freeze_after`` of them,
+    freeze its active set (and stick/slip flags) at the last evaluation (anti-chattering)."""
+    state.iterations += 1
+    if state.frozen or state.iterations <= freeze_after or state.last is None:
+        return
+    ev = state.last
+    state.mode[:] = np.where(ev.active, FROZEN_ON, FROZEN_OFF)
+    if ev.friction:
+        state.fmode[:] = np.where(ev.slip, FROZEN_OFF, FROZEN_ON)
+    state.frozen = True

@@ -39,7 +39,7 @@ from scipy.spatial import cKDTree
 
 from . import _self_contact_kernels as kernels
 from ._self_contact_kernels import FREE, FROZEN_OFF, FROZEN_ON
-from .contact import boundary_edges, displacement_bound, next_edges
+from .contact import boundary_edges, count_and_freeze, displacement_bound, next_edges
 
 #: Boundary steps within which a node and an edge are never a pair (its own two edges
 #: and their neighbours along the boundary).
@@ -552,14 +552,7 @@ class SelfContactTerm:
         return ev.energy, ev.force, ev.matrix
 
     def iteration(self, state):
-        state.iterations += 1
-        if state.frozen or state.iterations <= self.settings.freeze_after or state.last is None:
-            return
-        ev = state.last
-        state.mode[:] = np.where(ev.active, FROZEN_ON, FROZEN_OFF)
-        if ev.friction:
-            state.fmode[:] = np.where(ev.slip, FROZEN_OFF, FROZEN_ON)
-        state.frozen = True
+        count_and_freeze(state, self.settings.freeze_after)
 
     # -- augmentation -----------------------------------------------------------------------
     def recheck(self, u, state):
