@@ -14,9 +14,9 @@ The formulation (``docs/contact.md``, "Self-contact", has the choices and the re
   A free pair also acts only while its gap is above ``-DEPTH_CELLS`` cell radii.
 * **Broad phase.** ``auto`` builds the term only when the displacement bound of the
   disc contact lets some candidate pair meet. The pairs themselves are searched per
-  increment on the current boundary (a k-d tree of boundary nodes within the search
-  radius plus the motion of the last increment); after convergence the search is
-  repeated at the end state and the increment is redone if it finds a pair that acts.
+  increment on the current boundary (a uniform grid of the boundary edges,
+  :func:`candidate_keys`); after convergence the search is repeated at the end state
+  and the increment is redone if it finds a pair that acts.
 * **Augmented Lagrangian** with the same nested Uzawa update, frozen flags and
   re-checks as the disc contact, and Coulomb friction by return mapping on the slip
   along the master edge (mu > 0 only).
@@ -25,7 +25,9 @@ The formulation (``docs/contact.md``, "Self-contact", has the choices and the re
   levels with it, whatever the effect switch.
 
 The numba kernels are in :mod:`solver._self_contact_kernels`; their NumPy twins are
-:func:`normal_self_contact_numpy` and :func:`friction_self_contact_numpy`.
+:func:`normal_self_contact_numpy`, :func:`friction_self_contact_numpy`,
+:func:`near_pairs` with :func:`candidate_rule` (the grid search),
+:func:`boundary_crossings_numpy` and :func:`step_fraction_numpy`.
 """
 
 from __future__ import annotations
@@ -49,9 +51,6 @@ NEIGHBOUR_STEPS = 1
 BEHIND_CELLS = 2.5
 #: A free pair acts only while its gap is above minus this (cell radii).
 DEPTH_CELLS = 0.5
-#: Watch radius of a full search (cell radii): a new one runs only once the boundary
-#: has moved far enough to bring a pair from beyond it into the radius looked at.
-WATCH_CELLS = 1.25
 #: Newton steps are capped where an eligible pair would first go deeper than this (cell radii).
 STEP_DEPTH_CELLS = 0.05
 #: The cap never shortens a Newton step below this fraction.
@@ -202,7 +201,58 @@ def near_pairs(boundary, x, radius):
     return s[inside], m[inside]
 
 
-def boundary_crossings(x, edges, tol):
+def candidate_keys(boundary, reference, x, radius, clearance, behind):
+    """Keys s * ne + m (sorted) of the candidate pairs within ``radius`` at ``x``.
+
+    The grid kernel :func:`solver._self_contact_kernels.candidate_pairs`; its NumPy twin
+    is :func:`near_pairs` followed by :func:`candidate_rule` (same pairs).
+
+    Parameters
+    ----------
+    boundary : Boundary
+    reference, x : ndarray, shape (p, 2)
+        Reference and current node positions (mm).
+    radius, clearance, behind : float
+        Search radius, touching-at-rest distance and behind radius (mm).
+
+    Returns
+    -------
+    ndarray of int, shape (j,)
+    """
+    nodes = boundary.nodes
+    if len(boundary.edges) == 0 or not np.all(np.isfinite(x[nodes])):
+        return np.zeros(0, dtype=np.int64)
+    out = np.empty(8 * len(nodes), dtype=np.int64)
+    while True:
+        count = kernels.candidate_pairs(x, reference, nodes, boundary.edges, boundary.loop, boundary.position,
+                                        boundary.loop_length, float(radius), float(clearance), float(behind),
+                                        NEIGHBOUR_STEPS, out)
+        if count <= len(out):
+            return np.sort(out[:count])
+        out = np.empty(count, dtype=np.int64)
+
+
+def boundary_crossings(x, edges, tol, nodes=None):
+    """Pairs of boundary edges that cross deeper than ``tol`` (mm).
+
+    The grid kernel :func:`solver._self_contact_kernels.crossing_pairs`; its NumPy twin
+    is :func:`boundary_crossings_numpy` (same pairs, same order). ``nodes`` are the
+    boundary nodes (default: the edges' start nodes). Parameters and return value as
+    in the twin.
+    """
+    if len(edges) < 2 or not np.all(np.isfinite(x)):
+        return np.zeros((0, 2), dtype=np.int64)
+    nodes = np.unique(edges[:, 0]) if nodes is None else nodes
+    out = np.empty((16, 2), dtype=np.int64)
+    while True:
+        count = kernels.crossing_pairs(x, nodes, edges, float(tol), out)
+        if count <= len(out):
+            pairs = out[:count]
+            return pairs[np.lexsort((pairs[:, 1], pairs[:, 0]))]
+        out = np.empty((count, 2), dtype=np.int64)
+
+
+def boundary_crossings_numpy(x, edges, tol):
     """Pairs of boundary edges that cross deeper than ``tol`` (mm).
 
     Edges sharing a node never count. The depth of a crossing is how far the deeper
@@ -233,7 +283,8 @@ def boundary_crossings(x, edges, tol):
     pairs = pairs[~shared]
     depth = np.zeros(len(pairs))
     kernels.crossing_depths(x, edges, pairs[:, 0], pairs[:, 1], depth)
-    return np.sort(pairs[depth > tol], axis=1)
+    pairs = np.sort(pairs[depth > tol], axis=1)
+    return pairs[np.lexsort((pairs[:, 1], pairs[:, 0]))]
 
 
 def crossing_counts(nodes, cells, displacements, tol):
@@ -242,7 +293,8 @@ def crossing_counts(nodes, cells, displacements, tol):
     ``displacements`` has shape (n+1, p, 2) (mm); ``tol`` as in :func:`boundary_crossings`.
     """
     edges = boundary_edges(np.asarray(cells))
-    return np.array([len(boundary_crossings(nodes + d, edges, tol)) for d in displacements], dtype=np.int64)
+    starts = np.unique(edges[:, 0])
+    return np.array([len(boundary_crossings(nodes + d, edges, tol, starts)) for d in displacements], dtype=np.int64)
 
 
 # -- per-analysis data ----------------------------------------------------------------------
@@ -361,8 +413,6 @@ class SelfContactTerm:
     _friction_ran: bool = False
     _ran: bool = False
     _symmetric: bool = True
-    _watch_x: np.ndarray = None  #: boundary-node positions at the last search
-    _watch_keys: np.ndarray = None  #: pairs within the watch radius then
 
     def bind(self, layout, timings=None):
         self.free_of = np.asarray(layout.global_to_free, dtype=np.int64)
@@ -388,60 +438,29 @@ class SelfContactTerm:
     def crossings(self, u):
         """Pairs of boundary edges crossing deeper than the crossing tolerance at ``u``."""
         x = self.reference + u.reshape(-1, 2)
-        return len(boundary_crossings(x, self.boundary.edges, CROSSING_TOL_FACTOR * self.delta))
+        return len(boundary_crossings(x, self.boundary.edges, CROSSING_TOL_FACTOR * self.delta, self.boundary.nodes))
 
     # -- pair search --------------------------------------------------------------------
     def search(self, state, u_now, u_next=None):
         """Pairs for the next solve: every pair within the search radius of each other at
         ``u_now`` or ``u_next`` (and every pair that carries a multiplier).
 
-        A full search collects the pairs within the watch radius R at ``u_now``; while no
-        boundary node moved more than m since then, with 2 m + r <= R, every pair within
-        a radius r now is among them (a distance changes by at most the motion of the
-        node plus that of the edge point), so only the watched pairs are measured.
         Returns the state on the pair set.
         """
         t0 = time.perf_counter()
         x_now = self.reference + u_now.reshape(-1, 2)
-        x_next = x_now if u_next is None else self.reference + u_next.reshape(-1, 2)
-        if 2.0 * self._motion_since_watch(x_now) + self.search_radius > self._watch_radius():
-            self._watch(x_now)
         keys = [state.keys[(state.lam_n > 0.0) | (state.lam_t != 0.0)], self._near(x_now, self.search_radius)]
         if u_next is not None:
-            keys.append(self._near(x_next, self.search_radius))
+            keys.append(self._near(self.reference + u_next.reshape(-1, 2), self.search_radius))
         keys = np.unique(np.concatenate(keys))
         new = state.with_keys(keys) if not np.array_equal(keys, state.keys) else state
         new.eligible = self._eligible(u_now, new.keys)
         self.timings["self_contact"] = self.timings.get("self_contact", 0.0) + time.perf_counter() - t0
         return new
 
-    def _watch_radius(self):
-        return WATCH_CELLS * self.search_radius / SEARCH_CELLS
-
-    def _watch(self, x):
-        """Full search at ``x``: the candidate pairs within the watch radius."""
-        s, m = near_pairs(self.boundary, x, self._watch_radius())
-        ok = candidate_rule(self.boundary, self.reference, s, m, self.delta, self.behind)
-        self._watch_keys = s[ok] * self.ne + m[ok]
-        self._watch_x = x[self.boundary.nodes].copy()
-
     def _near(self, x, radius):
-        """Candidate pairs within ``radius`` at ``x``, from the watched pairs when they
-        are known to hold them all, else from a full search."""
-        if 2.0 * self._motion_since_watch(x) + radius > self._watch_radius():
-            s, m = near_pairs(self.boundary, x, radius)
-            ok = candidate_rule(self.boundary, self.reference, s, m, self.delta, self.behind)
-            return s[ok] * self.ne + m[ok]
-        keys = self._watch_keys
-        s, m = keys // self.ne, keys % self.ne
-        _, dist = _line_gap_and_distance(x, s, self.boundary.edges[m, 0], self.boundary.edges[m, 1])
-        return keys[dist <= radius]
-
-    def _motion_since_watch(self, x):
-        """Largest boundary-node motion since the last full search (inf before the first)."""
-        if self._watch_x is None:
-            return np.inf
-        return float(np.sqrt(np.max(np.sum((x[self.boundary.nodes] - self._watch_x) ** 2, axis=1))))
+        """Candidate pairs within ``radius`` at ``x`` (keys, sorted)."""
+        return candidate_keys(self.boundary, self.reference, x, radius, self.delta, self.behind)
 
     def step_limit(self, u, du, state):
         """Longest Newton step (<= 1) that takes no eligible pair deeper than ``step_depth``.
@@ -453,20 +472,11 @@ class SelfContactTerm:
         """
         if len(state.keys) == 0:
             return 1.0
-        s, m = state.keys // self.ne, state.keys % self.ne
-        a, b = self.boundary.edges[m, 0], self.boundary.edges[m, 1]
         x0 = self.reference + u.reshape(-1, 2)
         x1 = x0 + du.reshape(-1, 2)
-        g0, _ = _line_gap_and_distance(x0, s, a, b)
-        g1, _ = _line_gap_and_distance(x1, s, a, b)
-        e1 = x1[b] - x1[a]
-        xi1 = np.einsum("ij,ij->i", x1[s] - x1[a], e1) / np.einsum("ij,ij->i", e1, e1)
-        cap = self.step_depth
-        deep = state.eligible & (g0 > -cap) & (g1 < -cap) & (xi1 >= 0.0) & (xi1 <= 1.0)
-        if not deep.any():
-            return 1.0
-        alpha = float(np.min((g0[deep] + cap) / (g0[deep] - g1[deep])))
-        return min(1.0, max(alpha, MIN_STEP_FRACTION))
+        alpha = kernels.step_fraction(x0, x1, state.keys // self.ne, state.keys % self.ne, self.boundary.edges,
+                                      state.eligible, float(self.step_depth))
+        return min(1.0, max(float(alpha), MIN_STEP_FRACTION))
 
     def _eligible(self, u, keys):
         """Pairs whose node is not deeper than ``depth`` behind the edge's line at ``u``."""
@@ -718,10 +728,10 @@ def _can_meet(boundary, continuum, delta, behind):
     # Widen the search radius step by step: on most scenes a close pair already can meet.
     largest = 2.0 * float(bound[nodes].max()) + delta
     radius = min(SEARCH_CELLS * behind / BEHIND_CELLS, largest)
+    ne = len(boundary.edges)
     while True:
-        s, m = near_pairs(boundary, x, radius)
-        ok = candidate_rule(boundary, x, s, m, delta, behind)
-        s, m = s[ok], m[ok]
+        keys = candidate_keys(boundary, x, x, radius, delta, behind)
+        s, m = keys // ne, keys % ne
         _, dist = _line_gap_and_distance(x, s, boundary.edges[m, 0], boundary.edges[m, 1])
         reach = bound[s] + np.maximum(bound[boundary.edges[m, 0]], bound[boundary.edges[m, 1]]) + delta
         if np.any(dist <= reach):
@@ -771,6 +781,17 @@ def _gap_derivatives_numpy(z, normal, xi0, hessian=True):
         + (2.0 * c / length**3)[:, None, None] * np.einsum("mi,mj->mij", dl, dl)
     )
     return g, xi, grad, hess
+
+
+def step_fraction_numpy(x0, x1, pair_node, pair_edge, edges, eligible, cap):
+    """Readable NumPy twin of :func:`solver._self_contact_kernels.step_fraction`."""
+    a, b = edges[pair_edge, 0], edges[pair_edge, 1]
+    g0, _ = _line_gap_and_distance(x0, pair_node, a, b)
+    g1, _ = _line_gap_and_distance(x1, pair_node, a, b)
+    e1 = x1[b] - x1[a]
+    xi1 = np.einsum("ij,ij->i", x1[pair_node] - x1[a], e1) / np.einsum("ij,ij->i", e1, e1)
+    deep = eligible & (g0 > -cap) & (g1 < -cap) & (xi1 >= 0.0) & (xi1 <= 1.0)
+    return float(np.min((g0[deep] + cap) / (g0[deep] - g1[deep]), initial=1.0))
 
 
 def _pair_z(x, pair_node, pair_edge, edges):

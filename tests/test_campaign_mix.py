@@ -8,7 +8,7 @@ import pytest
 from campaign.cli import run as cli_run
 from campaign.cli.bench import main as bench_main, store_histories
 from campaign.service.evaluator import SyntheticEvaluator, Task
-from campaign.studies.campaign_mix import Mix, replay, summarize
+from campaign.studies.campaign_mix import Mix, replay, summarize, summarize_self_contact
 from test_campaign_cli import write_config
 
 
@@ -81,3 +81,26 @@ def test_summary_shares_and_ratio():
     assert s["by_status"]["converged"]["median_s"] == pytest.approx(2.0)
     assert s["contact_to_free_ratio_median"] == pytest.approx(2.0)
     assert s["evaluations_per_cpu_s"] == pytest.approx(0.4)
+
+
+def test_bench_mix_times_self_contact_auto_against_off(store, capsys):
+    assert bench_main(["--from-store", store, "--sample", "3", "--self-contact", "--json"]) == 0
+    report = json.loads(capsys.readouterr().out)["self_contact"]
+    assert report["designs"] == 3
+    assert report["auto"]["n"] == report["off"]["n"] == report["fe_designs"] <= 3
+    if report["fe_designs"]:
+        assert report["median_ratio"] == pytest.approx(report["auto"]["median_s"] / report["off"]["median_s"])
+
+
+def test_self_contact_summary_takes_the_designs_with_fe_work():
+    def row(auto, off, status="converged"):
+        return {"auto": {"status": status, "cpu_s": auto}, "off": {"status": status, "cpu_s": off},
+                "built": True, "touches": auto > 2 * off, "crosses_off": auto > 2 * off}
+
+    rows = [row(1.0, 1.0), row(3.0, 1.0), row(2.0, 2.0), row(0.001, 0.001, "infeasible")]
+    s = summarize_self_contact(rows)
+    assert s["fe_designs"] == 3 and s["designs"] == 4
+    assert s["auto"]["median_s"] == pytest.approx(2.0) and s["off"]["median_s"] == pytest.approx(1.0)
+    assert s["median_ratio"] == pytest.approx(2.0)
+    assert s["per_design_ratio_median"] == pytest.approx(1.0)
+    assert s["touching"] == 1 and s["crossing_off"] == 1

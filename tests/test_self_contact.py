@@ -64,14 +64,15 @@ def settings_scene(mu=0.0, steps=10, self_contact="on"):
     })
 
 
-def run_custom(nodes, cells, fixed, f_ext, scene, discs=np.zeros((0, 3)), with_self=True):
-    """Drive the contact load stepping on a hand-made continuum (what analyze does)."""
+def run_custom(nodes, cells, fixed, f_ext, scene, discs=np.zeros((0, 3)), with_self=True, motion=None):
+    """Drive the contact load stepping on a hand-made continuum (what analyze does);
+    ``motion`` (a DiscMotion) moves the discs with the load factor."""
     continuum = Continuum(np.arange(len(cells)), np.arange(len(nodes)), nodes, cells, fixed, 0, 0, 0.0)
     geometry = build_element_geometry(nodes, cells, scene.fidelity.quadrature, scene.fidelity.gradient_correction)
     mu, lam = lame(scene.E, scene.nu)
     layout = dof_layout(cells, fixed)
     if len(discs):
-        term, reason = contact_term(scene, continuum, discs, f_ext)
+        term, reason = contact_term(scene, continuum, discs, f_ext, motion=motion)
         assert not reason
     else:
         term = idle_contact_term(scene, continuum, discs)
@@ -165,6 +166,64 @@ def test_crossing_kernel_matches_a_written_out_intersection():
     kernels.crossing_depths(x, edges, i, j, depth)
     expected = crossing_segments_pairs(x, edges, i, j)
     assert np.array_equal(depth > 0.0, expected) and expected.any()
+
+
+def _shaken_boundary(seed, amplitude):
+    """The C's continuum with its slit closed (the upper arm moved down onto the lower
+    one) and every node moved at random by ~``amplitude`` (mm): many near pairs and
+    crossings of all kinds, for the grid kernels to find the same as their twins."""
+    from solver.continuum import build_continuum
+
+    scene, design = cshape()
+    continuum, _ = build_continuum(scene, design.masks)
+    boundary = sc.boundary_loops(continuum.nodes, continuum.cells)
+    x = continuum.nodes.copy()
+    arms = x[:, 0] > 8.0  # right of the C's spine
+    upper = arms & (x[:, 1] > 4.5)
+    slit = x[upper, 1].min() - x[arms & ~upper, 1].max()
+    x[upper, 1] -= slit
+    x += amplitude * np.random.default_rng(seed).standard_normal(x.shape)
+    return continuum.nodes, boundary, x
+
+
+@pytest.mark.parametrize("seed, amplitude, radius", [(11, 0.05, 0.25), (12, 0.2, 0.5), (13, 0.5, 2.0)])
+def test_grid_pair_search_matches_its_numpy_twin(seed, amplitude, radius):
+    reference, boundary, x = _shaken_boundary(seed, amplitude)
+    keys = sc.candidate_keys(boundary, reference, x, radius, 1e-3, 2.5)
+    s, m = sc.near_pairs(boundary, x, radius)
+    ok = sc.candidate_rule(boundary, reference, s, m, 1e-3, 2.5)
+    expected = np.sort(s[ok] * len(boundary.edges) + m[ok])
+    assert len(expected) > 10 and np.array_equal(keys, expected)
+    # and the brute force over all (node, edge) pairs agrees with both
+    s_all = np.repeat(boundary.nodes, len(boundary.edges))
+    m_all = np.tile(np.arange(len(boundary.edges)), len(boundary.nodes))
+    a, b = boundary.edges[m_all, 0], boundary.edges[m_all, 1]
+    _, dist = sc._line_gap_and_distance(x, s_all, a, b)
+    close = (dist <= radius) & (s_all != a) & (s_all != b)
+    close[close] = sc.candidate_rule(boundary, reference, s_all[close], m_all[close], 1e-3, 2.5)
+    assert np.array_equal(keys, np.sort(s_all[close] * len(boundary.edges) + m_all[close]))
+
+
+@pytest.mark.parametrize("seed, amplitude", [(21, 0.05), (22, 0.2), (23, 1.0)])
+def test_grid_crossing_search_matches_its_numpy_twin(seed, amplitude):
+    _, boundary, x = _shaken_boundary(seed, amplitude)
+    fast = sc.boundary_crossings(x, boundary.edges, 0.01, boundary.nodes)
+    slow = sc.boundary_crossings_numpy(x, boundary.edges, 0.01)
+    assert len(slow) > 5 and np.array_equal(fast, slow)
+    # every pair found crosses by the written-out intersection test
+    assert crossing_segments_pairs(x, boundary.edges, fast[:, 0], fast[:, 1]).all()
+
+
+def test_step_fraction_kernel_matches_its_numpy_twin():
+    reference, boundary, x0 = _shaken_boundary(31, 0.05)
+    x1 = x0 + 0.4 * np.random.default_rng(32).standard_normal(x0.shape)
+    keys = sc.candidate_keys(boundary, reference, x0, 1.0, 1e-3, 2.5)
+    s, m = keys // len(boundary.edges), keys % len(boundary.edges)
+    eligible = np.random.default_rng(33).random(len(keys)) < 0.8
+    for cap in (0.01, 0.05, 0.2):
+        fast = kernels.step_fraction(x0, x1, s, m, boundary.edges, eligible, cap)
+        slow = sc.step_fraction_numpy(x0, x1, s, m, boundary.edges, eligible, cap)
+        assert 0.0 < slow < 1.0 and fast == pytest.approx(slow, rel=1e-12)
 
 
 def crossing_segments_pairs(x, edges, i, j):
@@ -496,3 +555,4 @@ def test_stick_and_slip_between_two_deforming_members():
                                          + np.abs(x[:, 1] + 0.1), np.inf)) for j in strip_touching])
     du_below = disps[-1][below, 0] - disps[first][below, 0]
     assert np.abs(du - du_below).max() < 0.05 * max(np.abs(du).max(), 1e-3) + 2e-3
+

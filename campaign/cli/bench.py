@@ -13,7 +13,8 @@ core. ``--save-mix FILE`` keeps the designs, so that another build of the solver
 be timed on the same ones (``benchmarks/bench_release_mix.py``).
 
 It also reports the cost of self-contact: ``effects.self_contact`` auto against off,
-timed side by side on the same designs.
+timed side by side on the same designs (the random designs always; the campaign mix
+with ``--self-contact``: median and p90 over the designs that did FE work).
 """
 
 from __future__ import annotations
@@ -50,6 +51,9 @@ def build_parser():
     parser.add_argument("--save-mix", metavar="FILE", help="write the (sampled) mix of designs to FILE")
     parser.add_argument("--twins", action="store_true",
                         help="also time every design whose contact activates with contact off")
+    parser.add_argument("--self-contact", action="store_true",
+                        help="campaign mix: also time every design with effects.self_contact auto and off, "
+                             "side by side (the cost of self-contact)")
     return parser
 
 
@@ -352,11 +356,31 @@ def mix_main(args):
         analyze(scene, Design(np.zeros((0, 5)), 1.0))
     rows = time_mix(mix, twins=args.twins)
     report = {"mix": summarize(rows), "mix_wall": summarize(rows, clock="wall_s")}
+    if args.self_contact:
+        from campaign.studies.campaign_mix import summarize_self_contact, time_self_contact
+
+        pairs = time_self_contact(mix)
+        report["self_contact"] = summarize_self_contact(pairs)
+        report["self_contact_wall"] = summarize_self_contact(pairs, clock="wall_s")
     if args.json:
         print(json.dumps(report, indent=1))
     else:
         _print_mix(report["mix"])
+        if args.self_contact:
+            _print_self_contact_mix(report["self_contact"])
     return 0
+
+
+def _print_self_contact_mix(s):
+    if not s["fe_designs"]:
+        print("self-contact: no design of the mix did FE work")
+        return
+    a, o = s["auto"], s["off"]
+    print(f"self-contact on the mix ({s['fe_designs']} of {s['designs']} designs did FE work, CPU time, auto and off "
+          f"side by side): auto median {a['median_s']:.3f} s, p90 {a['p90_s']:.3f} s; off median "
+          f"{o['median_s']:.3f} s, p90 {o['p90_s']:.3f} s; auto / off: median {s['median_ratio']:.2f}, p90 "
+          f"{s['p90_ratio']:.2f}, per-design median {s['per_design_ratio_median']:.2f}; term built for "
+          f"{s['built']}, {s['touching']} touch themselves, {s['crossing_off']} cross themselves with off")
 
 
 def _print_mix(s):

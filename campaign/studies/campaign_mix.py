@@ -6,7 +6,9 @@ every candidate of every chain from the chain histories of a finished campaign (
 store) without solving anything, and checks itself against the accepted designs the
 store kept. :func:`time_mix` analyses a mix one design at a time and records, per
 design, the status, wall and CPU time, the phases and the counted work;
-:func:`summarize` turns those rows into the benchmark's tables.
+:func:`summarize` turns those rows into the benchmark's tables. :func:`time_self_contact`
+analyses every design with ``effects.self_contact`` auto and off side by side, and
+:func:`summarize_self_contact` gives the cost of self-contact on the mix.
 
 A mix is saved as JSON (floats round-trip exactly), so that two builds of the solver
 can be timed on the same designs (``benchmarks/bench_release_mix.py``).
@@ -160,6 +162,72 @@ def time_mix(mix, twins=False):
             row.update(twin_wall_s=twin["wall_s"], twin_cpu_s=twin["cpu_s"], twin_status=twin["status"])
         rows.append(row)
     return rows
+
+
+def time_self_contact(mix, repeats=1):
+    """Every design of ``mix`` analysed with ``effects.self_contact`` auto and off, alternating.
+
+    The two analyses of a design run back to back (which one goes first alternates from
+    design to design, and with ``repeats`` > 1 the faster of the repeats is kept), so a
+    changing machine load affects both alike.
+
+    Returns
+    -------
+    list of dict
+        Per design: ``auto`` and ``off`` rows of :func:`analyse_one`, plus whether the
+        term was built (``built``), the design touched itself with auto (``touches``) and
+        crossed itself with off (``crosses_off``).
+    """
+    scenes = mix.scene_objects()
+    switched = [{mode: s.with_changes(effects={"self_contact": mode}) for mode in ("auto", "off")} for s in scenes]
+    rows = []
+    for k, d in enumerate(mix.designs):
+        order = ("auto", "off") if k % 2 == 0 else ("off", "auto")
+        best, facts = {}, {}
+        for _ in range(repeats):
+            for mode in order:
+                scene = switched[d.scene][mode]
+                wall, cpu = time.perf_counter(), time.process_time()
+                result = analyze(scene, d.design)
+                cpu, wall = time.process_time() - cpu, time.perf_counter() - wall
+                if mode not in best or cpu < best[mode]["cpu_s"]:
+                    best[mode] = {"status": result.status.value, "cpu_s": cpu, "wall_s": wall,
+                                  "newton_iterations": int(result.newton_iterations)}
+                if mode == "auto":
+                    facts.update(built=bool(result.effects.get("self_contact")),
+                                 touches=result.touches_itself is not None)
+                else:
+                    facts.update(crosses_off=bool(result.crosses_itself))
+        rows.append({"chain": d.chain, "step": d.step, "auto": best["auto"], "off": best["off"], **facts})
+    return rows
+
+
+def summarize_self_contact(rows, clock="cpu_s"):
+    """Median and p90 time with self-contact auto and off, over the designs that did FE work.
+
+    A design did FE work when its ``off`` analysis was not ``infeasible`` (an infeasible
+    design is refused before any solve, the same way under both switches).
+
+    Returns
+    -------
+    dict
+        ``designs``, ``fe_designs``, ``auto`` and ``off`` (n, median, p90, mean, total),
+        ``median_ratio`` (auto median / off median), ``p90_ratio``, ``per_design_ratio_median``,
+        and counts of designs with the term built, touching themselves (auto) and
+        crossing themselves (off).
+    """
+    fe = [r for r in rows if r["off"]["status"] != "infeasible"]
+    auto, off = _stats([r["auto"][clock] for r in fe]), _stats([r["off"][clock] for r in fe])
+    ratio = [r["auto"][clock] / r["off"][clock] for r in fe if r["off"][clock] > 0]
+    out = {
+        "designs": len(rows), "fe_designs": len(fe), "clock": clock, "auto": auto, "off": off,
+        "median_ratio": auto["median_s"] / off["median_s"] if fe and off["median_s"] else None,
+        "p90_ratio": auto["p90_s"] / off["p90_s"] if fe and off["p90_s"] else None,
+        "per_design_ratio_median": float(np.median(ratio)) if ratio else None,
+        "built": sum(r["built"] for r in fe), "touching": sum(r["touches"] for r in fe),
+        "crossing_off": sum(r["crosses_off"] for r in fe),
+    }
+    return out
 
 
 def _stats(values):
