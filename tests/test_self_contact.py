@@ -556,3 +556,82 @@ def test_stick_and_slip_between_two_deforming_members():
     du_below = disps[-1][below, 0] - disps[first][below, 0]
     assert np.abs(du - du_below).max() < 0.05 * max(np.abs(du).max(), 1e-3) + 2e-3
 
+
+
+def _merged(nodes, cells, tol=1e-9):
+    """Nodes closer than ``tol`` merged into one (the first), cells renumbered."""
+    key = np.round(nodes / tol).astype(np.int64)
+    _, first, inverse = np.unique(key, axis=0, return_index=True, return_inverse=True)
+    rank = np.empty(len(first), dtype=np.int64)
+    rank[np.argsort(first)] = np.arange(len(first))
+    return nodes[np.sort(first)], rank[inverse.ravel()][cells]
+
+
+def _tributary(xs):
+    """Half the distance to each neighbour along a straight row of nodes at ``xs`` (mm)."""
+    order = np.argsort(xs)
+    spacing = np.diff(xs[order])
+    out = np.zeros(len(xs))
+    out[order[:-1]] += 0.5 * spacing
+    out[order[1:]] += 0.5 * spacing
+    return out
+
+
+def _slit_block(upper_cells, q=100.0, width=8.0, height=2.0, spine=2.0, gap=0.0011):
+    """One block 8 x 4 mm on frictionless rollers, cut by a horizontal slit from its right
+    end to x = ``spine`` (the slit 1.1 um wide, just above the touching-at-rest distance),
+    under a uniform nominal pressure ``q`` (MPa) on top. The lower face of the slit has
+    nodes 0.5 mm apart, the upper one ``(width - spine) / (2 upper_cells)``.
+
+    Returns the slit faces' pressures (nominal, MPa) at their nodes right of the slit tip,
+    the faces' node x, and the acting pairs at full load.
+    """
+    lower = rect_block(8, 4, width, height, y0=-height)
+    upper_left = rect_block(2, 4, spine, height, y0=gap)
+    upper_right = rect_block(upper_cells, 4, width - spine, height, x0=spine, y0=gap)
+    nodes, cells = join(lower, upper_left, upper_right)
+    nodes[(nodes[:, 0] <= spine + 1e-9) & (np.abs(nodes[:, 1] - gap) < 1e-12), 1] = 0.0  # the spine is solid
+    nodes, cells = _merged(nodes, cells)
+    fixed = np.zeros((len(nodes), 2), dtype=bool)
+    bottom = np.abs(nodes[:, 1] + height) < 1e-9
+    fixed[bottom, 1] = True
+    fixed[bottom & (np.abs(nodes[:, 0]) < 1e-9), 0] = True
+    scene = settings_scene(steps=4).with_changes(fidelity={"residual_tol": 1e-8})
+    top = np.flatnonzero(np.abs(nodes[:, 1] - (height + gap)) < 1e-9)
+    f_ext = np.zeros(2 * len(nodes))
+    f_ext[2 * top + 1] = -q * _tributary(nodes[top, 0]) * scene.thickness
+    system, _, disps, status, reason, _ = run_custom(nodes, cells, fixed, f_ext, scene)
+    assert status is Status.CONVERGED, reason
+    f_int = assemble(system.layout, disps[-1].ravel(), system.dNdX, system.weights, system.mu, system.lam,
+                     True)[1].reshape(-1, 2)
+    tip = np.flatnonzero((np.abs(nodes[:, 0] - spine) < 1e-9) & (np.abs(nodes[:, 1]) < 1e-12))
+    out = {}
+    for name, y, sign in (("lower", 0.0, 1.0), ("upper", gap, -1.0)):
+        face = np.flatnonzero((np.abs(nodes[:, 1] - y) < 1e-12) & (nodes[:, 0] > spine + 1e-9))
+        tributary = _tributary(nodes[np.concatenate([face, tip]), 0])[:len(face)]
+        # f_int at a slit-face node is the contact force it receives (nothing else acts there)
+        out[name] = (-sign * f_int[face, 1] / (tributary * scene.thickness), nodes[face, 0], tributary,
+                     f_int[face, 0] / (tributary * scene.thickness))
+    return out, system.self_contact.history[-1]
+
+
+@pytest.mark.parametrize("upper_cells, pointwise", [(6, 0.01), (4, 0.05)])
+def test_patch_test_a_slit_block_transmits_a_uniform_pressure(upper_cells, pointwise):
+    """Contact patch test: a block cut by a slit, pressed uniformly, deforms homogeneously
+    only if the closed slit carries the applied pressure q uniformly (frictionless, so no
+    shear). Checked at the nodes two cell radii or more from the slit tip (the tip is a
+    wedge whose first edges are neighbours, never pairs). Matching faces (both 0.5 mm):
+    within 1 % at every node (a penetration within delta = 1 um changes a column's 4 %
+    strain by at most 0.6 %). Non-matching faces (0.5 and 0.75 mm): node-to-segment
+    contact passes the patch test only approximately there (each node's share of the
+    pressure depends on where it projects): within 5 % pointwise and 0.5 % in the
+    resultant."""
+    q = 100.0
+    faces, level = _slit_block(upper_cells, q)
+    assert level.pairs > 0 and level.max_penetration <= 1e-3
+    for name, (pressure, x, tributary, shear) in faces.items():
+        away = x > 2.0 + 1.9  # two cell radii or more from the tip
+        np.testing.assert_allclose(pressure[away], q, rtol=pointwise, err_msg=f"{name} face")
+        resultant = np.sum(pressure[away] * tributary[away]) / np.sum(tributary[away])
+        assert abs(resultant - q) < 0.005 * q, name
+        assert np.abs(shear[away]).max() < 0.02 * q, name
