@@ -28,6 +28,8 @@ bitwise the same path as one without contact. On top of it, per increment:
    at the start of an increment and open at its end) is located the same way; its
    load is estimated by extrapolating the disc's contact force over the last two
    levels to zero.
+   The first touch of two members of the continuum (self-contact) is located the
+   same way, from the gaps of the pairs that act at the end of the increment.
 4. **Tunnelling and grazes.** A disc smaller than one increment's motion can pass
    through the boundary, and a contact can open and close between two levels; both
    leave every gap positive at the end. Each converged increment is swept (boundary
@@ -82,8 +84,10 @@ class ContactStepping(NewtonOnly):
         self.multipliers = [self.state.lam_n.copy(), self.state.lam_n.copy()]  # at the last two levels
         # onset_hi: least load with a change of the active set (a new contact or a lift-off);
         # onset_discs / release_discs: the discs that touched / let go there.
-        self.onset_hi, self.onset_discs, self.release_discs = None, None, None
+        # onset_self: the change at onset_hi is the first touch of two members.
+        self.onset_hi, self.onset_discs, self.release_discs, self.onset_self = None, None, None, False
         self.record = self.touched = self.released = None  # of the increment under review
+        self.touched_self = False
         self.selfc = _SelfHooks(system)
 
     def limit(self, level, target):
@@ -122,6 +126,7 @@ class ContactStepping(NewtonOnly):
         self.record = term.level_record(self.state)
         self.touched = touched = self.record.active & ~self.history[-1].active
         self.released = released = self.history[-1].active & ~self.record.active
+        self.touched_self = touched_self = self.selfc.first_touch()
         swept = term.swept(u, u_new, level, target, self.record.active)
         tunnelled = np.isfinite(swept)
         long_step = target - level > self.onset_step * (1.0 + 1e-9)
@@ -131,7 +136,7 @@ class ContactStepping(NewtonOnly):
             self.selfc.restore()
             _charge(system, time.perf_counter() - t1)
             raise IncrementFailed(Status.CONTACT_NOT_CONVERGED, "a disc passed through the boundary")
-        if (touched.any() or released.any() or tunnelled.any()) and long_step:
+        if (touched.any() or released.any() or tunnelled.any() or touched_self) and long_step:
             # Contact starts or ends inside this increment: redo it up to (about) the change.
             fraction = 1.0
             if touched.any():
@@ -140,10 +145,13 @@ class ContactStepping(NewtonOnly):
                 fraction = min(fraction, _release_fraction(self.factors, self.history, target, released))
             if tunnelled.any():
                 fraction = min(fraction, float(swept.min()))
+            if touched_self:
+                fraction = min(fraction, self.selfc.onset_fraction(term, u, target, saved))
             # Safeguard: a retry that touches again shrinks [level, onset_hi] by >= 20 %;
             # one that does not advances the level by at least an onset step.
             fraction = min(fraction, ONSET_SAFEGUARD)
             self.onset_hi, self.onset_discs, self.release_discs = target, touched | tunnelled, released
+            self.onset_self = touched_self
             self.state = saved
             self.selfc.restore()
             _charge(system, time.perf_counter() - t1)
@@ -152,7 +160,7 @@ class ContactStepping(NewtonOnly):
         return None
 
     def accept(self, run, u, level, step):
-        changed = self.touched.any() or self.released.any()
+        changed = self.touched.any() or self.released.any() or self.touched_self
         located = changed and self.onset_hi is not None
         if changed or (self.onset_hi is not None and level >= self.onset_hi):
             self.onset_hi = None  # the change is located (or passed without one)
@@ -172,6 +180,8 @@ class ContactStepping(NewtonOnly):
             if self.release_discs.any():
                 fraction = min(fraction, _release_fraction(self.factors, self.history, self.onset_hi,
                                                            self.release_discs))
+            if self.onset_self:
+                fraction = min(fraction, self.selfc.onset_fraction(self.term, u, self.onset_hi, self.state.copy()))
             _charge(run.system, time.perf_counter() - t2)
             return max(min(fraction, ONSET_SAFEGUARD) * (self.onset_hi - level), self.onset_step)
         return min(2.0 * step, 1.0 / run.n)
@@ -380,6 +390,48 @@ class _SelfHooks:
         self.restore()
         self.widen = u1
         return True
+
+    def first_touch(self):
+        """True if members act on each other at the end of the increment and did not at its start."""
+        if self.term is None or self.term.history[-1].pairs:
+            return False
+        last = self.system.self_state.last
+        return last is not None and bool(np.any(last.active))
+
+    def onset_fraction(self, disc_term, u0, target, disc_state):
+        """Fraction of the increment from ``u0`` to ``target`` at which the first of the pairs
+        that act at its end closes its gap (as :func:`_onset_fraction` does for discs).
+
+        The gaps at the start and at the linear predictor of the end (one Newton step from
+        ``u0``, every self-contact pair held open) are interpolated; 0.5 when that says
+        nothing. The pairs are those of the current state's last evaluation.
+        """
+        system, state = self.system, self.system.self_state
+        last = state.last
+        if last is None or not np.any(last.active):
+            return 0.5
+        keys = state.keys[last.active]
+        held = state.copy()
+        held.mode[:] = FROZEN_OFF
+        disc_term.prepare(disc_state, target)
+        system.self_state = held
+        try:
+            current = evaluate(system, u0, target, disc_state)
+            if not current.admissible:
+                return 0.5
+            du_free = solve(tangent_matrix(system, current), -current.residual, disc_term.symmetric, system.ordering)
+        except SingularSystem:
+            return 0.5
+        finally:
+            system.self_state = state
+        du = np.zeros_like(u0)
+        du[system.layout.free] = du_free
+        g0, g1 = self.term.gaps(u0, keys), self.term.gaps(u0 + du, keys)
+        closing = g1 < 0.0
+        if not np.any(closing):
+            return 0.5
+        open_gap = np.maximum(g0[closing], 0.0)
+        return float(np.min(open_gap / (open_gap - g1[closing])))
 
     def accept(self, u):
         if self.term is None:

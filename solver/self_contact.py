@@ -478,6 +478,13 @@ class SelfContactTerm:
                                       state.eligible, float(self.step_depth))
         return min(1.0, max(float(alpha), MIN_STEP_FRACTION))
 
+    def gaps(self, u, keys):
+        """Normal gaps (mm) of the pairs ``keys`` at ``u``: distance of the node to the edge's
+        line along its outward normal."""
+        x = self.reference + u.reshape(-1, 2)
+        s, m = keys // self.ne, keys % self.ne
+        return _line_gap_and_distance(x, s, self.boundary.edges[m, 0], self.boundary.edges[m, 1])[0]
+
     def _eligible(self, u, keys):
         """Pairs whose node is not deeper than ``depth`` behind the edge's line at ``u``."""
         x = self.reference + u.reshape(-1, 2)

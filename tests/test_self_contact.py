@@ -635,3 +635,55 @@ def test_patch_test_a_slit_block_transmits_a_uniform_pressure(upper_cells, point
         resultant = np.sum(pressure[away] * tributary[away]) / np.sum(tributary[away])
         assert abs(resultant - q) < 0.005 * q, name
         assert np.abs(shear[away]).max() < 0.02 * q, name
+
+
+def _arm_gap(nodes, cells, displacement):
+    """Vertical gap (mm) between the C's arms right of the spine, negative once they
+    overlap: the least height of a node of one arm above (below, for the lower arm's
+    nodes) the facing boundary of the other arm. Written out here from the deformed
+    boundary."""
+    from solver.contact import boundary_edges
+
+    x = nodes + displacement
+    arms = nodes[:, 0] > 8.0
+    upper, lower = arms & (nodes[:, 1] > 4.5), arms & (nodes[:, 1] < 4.5)
+    edges = boundary_edges(cells)
+
+    def heights(points, arm, pick):
+        """The arm's boundary height at each point's x: its top (pick=max) or bottom (min)."""
+        own = edges[arm[edges[:, 0]] & arm[edges[:, 1]]]
+        a, b = x[own[:, 0]], x[own[:, 1]]
+        out = np.full(len(points), np.nan)
+        for i, px in enumerate(points[:, 0]):
+            over = (np.minimum(a[:, 0], b[:, 0]) <= px) & (px <= np.maximum(a[:, 0], b[:, 0]))
+            if over.any():
+                span = np.where(b[over, 0] != a[over, 0], b[over, 0] - a[over, 0], 1.0)
+                out[i] = pick(a[over, 1] + (px - a[over, 0]) / span * (b[over, 1] - a[over, 1]))
+        return out
+
+    above = x[upper, 1] - heights(x[upper], lower, np.max)
+    below = heights(x[lower], upper, np.min) - x[lower, 1]
+    return float(np.nanmin(np.concatenate([above, below])))
+
+
+def test_the_first_self_contact_is_located_inside_the_increment():
+    """The load at which the C's arms first touch is bracketed by two converged levels at
+    most onset_tol / n apart, around the load at which they meet on the path without
+    self-contact (gap between the arms interpolated over fine levels, computed here)."""
+    scene, design = cshape("off", steps=40)
+    free = analyze(scene, design)
+    assert free.ok
+    gaps = np.array([_arm_gap(free.nodes, free.cells, d) for d in free.displacements])
+    k = int(np.argmax(gaps <= 0.0))
+    assert k > 0 and gaps[k - 1] > 0.0
+    lf = free.load_factors
+    meet = lf[k - 1] + gaps[k - 1] / (gaps[k - 1] - gaps[k]) * (lf[k] - lf[k - 1])
+    for steps in (5, 10):
+        scene, design = cshape("on", steps=steps)
+        result = analyze(scene, design)
+        assert result.ok
+        first = next(i for i, level in enumerate(result.self_contact) if level.pairs)
+        below, touched = result.load_factors[first - 1], result.load_factors[first]
+        assert touched - below <= scene.contact.onset_tol / steps * (1 + 1e-9)
+        # the linear interpolation over 1/40 steps is good to well below one onset step
+        assert below - 0.002 <= meet <= touched + 0.002, (below, meet, touched)
