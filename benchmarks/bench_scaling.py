@@ -1,6 +1,7 @@
 """Scaling of the campaign service with the synthetic evaluator.
 
-Four measurements (numbers go to docs/scaling.md):
+Three measurements (numbers go to docs/scaling.md; the store's checkpoint
+cost is measured by ``benchmarks/bench_store.py``):
 
 1. ``throughput``: evaluations per second of ``--serial`` and of
    ``mpirun -n 2`` (master evaluates in a thread beside a worker rank) for
@@ -13,8 +14,6 @@ Four measurements (numbers go to docs/scaling.md):
 3. ``useful``: consumed (useful) vs discarded speculative evaluations of 4
    chains on 1-7 workers, with the speculation cap (``parallel.min_useful_share``
    0.8, the default) and without it (0).
-4. ``store``: time of one atomic checkpoint (rewrite of the whole store) for
-   growing numbers of logged evaluations.
 
 Usage::
 
@@ -119,54 +118,6 @@ def overhead(ranks, cost=0.01, evals_per_worker=150):
     return rows
 
 
-def store_writes(sizes=(10_000, 100_000, 1_000_000)):
-    """Seconds per checkpoint for a store with ``n`` logged evaluations (8 chains)."""
-    sys.path.insert(0, ROOT)
-    import numpy as np
-
-    from campaign.service.store import CampaignState, ChainRecord, HDF5Store
-
-    rows = []
-    with tempfile.TemporaryDirectory() as d:
-        for n in sizes:
-            state = CampaignState({"status": "running"}, {"scenes": [], "targets": [], "files": {}}, [])
-            steps = n // 8
-            for c in range(8):
-                rec = ChainRecord(c, 0, 0, c, steps)
-                rec.history = {
-                    "step": list(range(steps)), "status": ["converged"] * steps,
-                    "objective": [1.0 / (i + 1) for i in range(steps)],
-                    "accepted": [i % 20 == 0 for i in range(steps)], "epoch": [0] * steps,
-                    **{k: [1.0] * steps for k in ("current_objective", "best_objective", "wall_time",
-                                                  "terms.total", "current.total", "best.total")},
-                    "n_converged": list(range(1, steps + 1)),
-                }
-                rec.accepted = [{"step": i, "objective": 1.0, "load": 1.0, "masks": np.ones((80, 5)),
-                                 "path": np.ones((21, 2))} for i in range(0, steps, 20)]
-                state.chains.append(rec)
-            log = state.evaluations.columns
-            for name, value in (("eval_id", 0), ("chain", 0), ("step", 0), ("status", "converged"),
-                                ("objective", 1.0), ("used", True), ("detail", False), ("worker", 1),
-                                ("t_submit", 0.0), ("t_start", 0.0), ("t_end", 0.0), ("message", "")):
-                log[name] = [value] * n
-            store = HDF5Store(os.path.join(d, f"s{n}.h5"))
-            t0 = time.perf_counter()
-            store.write(state)
-            rows.append({"evaluations": n, "write_s": time.perf_counter() - t0,
-                         "size_mb": os.path.getsize(store.path) / 1e6, "rss_mb": _rss_mb()})
-            del state, log, rec
-    return rows
-
-
-def _rss_mb():
-    """Resident memory of this process now (MB; Linux), the in-memory state of the master included."""
-    try:
-        with open("/proc/self/statm") as fh:
-            return int(fh.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 1e6
-    except OSError:
-        return float("nan")
-
-
 def useful(ranks, cost=0.02, chains=4, steps=60):
     """Useful (consumed) vs discarded evaluations with few chains, speculation capped and not.
 
@@ -198,7 +149,7 @@ def useful(ranks, cost=0.02, chains=4, steps=60):
 
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("what", nargs="*", default=["throughput", "overhead", "useful", "store"])
+    p.add_argument("what", nargs="*", default=["throughput", "overhead", "useful"])
     p.add_argument("--evals", type=int, default=160, help="evaluations of the throughput runs")
     p.add_argument("--prefetch", type=lambda v: v if v == "auto" else int(v), default="auto",
                    help="parallel.prefetch of the throughput runs (auto or N)")
@@ -228,11 +179,6 @@ def main(argv=None):
             print(f"{r['ranks']:5d}  {r['workers']:7d}  {r['min_useful_share']:3.1f}  {r['evaluations']:11d}  "
                   f"{r['useful']:6d}  {r['discarded']:9d}  {r['useful_share']:12.2f}  {r['acceptance']:10.2f}  "
                   f"{r['useful_per_s']:8.1f}  {r['evals_per_s']:5.1f}", flush=True)
-    if "store" in args.what:
-        results["store"] = store_writes()
-        for r in results["store"]:
-            print(f"checkpoint of {r['evaluations']:>9,d} evaluations: {r['write_s']:.2f} s, {r['size_mb']:.1f} MB, "
-                  f"process RSS {r['rss_mb']:.0f} MB", flush=True)
     if args.json:
         print(json.dumps(results, indent=2))
 

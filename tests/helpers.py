@@ -75,7 +75,7 @@ def steps_in(store):
     from campaign.service.store import HDF5Store
 
     try:
-        return sum(c.steps for c in HDF5Store(store).read().chains)
+        return sum(c.steps for c in HDF5Store(store).read(resume=True).chains)
     except Exception:  # noqa: BLE001 - not written yet
         return 0
 

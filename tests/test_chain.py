@@ -173,6 +173,27 @@ def test_resume_from_state_dict_reproduces_the_trajectory(stop_at, k):
     assert_same_state(full.state_dict(), resumed.state_dict())
 
 
+def test_a_chain_that_forgets_its_stored_history_continues_the_same_trajectory():
+    full = run(make_chain(steps=120), k=3)
+    part = run(make_chain(steps=70), k=3)
+    part.forget_history(25)  # a store holds the first 45 rows
+    assert part.history_start == 45 and list(part.history["step"]) == list(range(45, 70))
+    assert part.recent_statuses(25) == list(full.history["status"][45:70])
+    with pytest.raises(ValueError, match="25 kept"):
+        part.recent_statuses(26)  # a rule that needs more than was kept must not see a short window
+    state = pickle.loads(pickle.dumps(part.state_dict()))
+    assert state["history_start"] == 45
+    resumed = HillClimberChain.from_state_dict(state, SPACE, MUTATION, StepBudget(120))
+    run(resumed, k=3)
+    got = resumed.state_dict()
+    assert got.pop("history_start") == 45
+    expected = full.state_dict()
+    expected["history"] = {k: v[45:] for k, v in expected["history"].items()}
+    assert_same_state(expected, got)
+    with pytest.raises(ValueError, match="from step 44"):
+        HillClimberChain.from_state_dict({**state, "history_start": 44}, SPACE, MUTATION)
+
+
 def test_state_dict_is_plain_data():
     state = run(make_chain(steps=20)).state_dict()
     for key, value in state.items():

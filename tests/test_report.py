@@ -105,26 +105,48 @@ def _no_constants(name):
     raise AssertionError(f"report --json printed {name}: not strict JSON")
 
 
+def raw_batches(path):
+    """The journal's committed batches read by hand (docs/store.md): (history by chain, evaluation rows)."""
+    import io
+    import struct
+
+    history, n_eval = {}, 0
+    with h5py.File(path, "r", locking=False) as head, open(path + ".journal", "rb") as fh:
+        fh.seek(40)
+        while fh.tell() < head.attrs["journal_bytes"]:
+            magic, n, _ = struct.unpack("<8sQI", fh.read(20))
+            assert magic == b"CCMBATCH"
+            with h5py.File(io.BytesIO(fh.read(n)), "r") as batch:
+                n_eval += len(batch["evaluations/eval_id"])
+                chain = batch["history/chain"][()]
+                for name in ("step", "objective", "status", "accepted", "best_objective"):
+                    for c in np.unique(chain):
+                        history.setdefault(int(c), {}).setdefault(name, []).extend(batch["history"][name][chain == c])
+    return history, n_eval
+
+
 def raw_chains(path):
     """The chains as h5py reads them: attributes, history columns, best scalars and terms."""
     out = {}
+    history, n_eval = raw_batches(path)
     with h5py.File(path, "r", locking=False) as f:
         for name in f["chains"]:
             g = f["chains"][name]
+            h = history[int(g.attrs["chain_id"])]
             best = json.loads(g["best"].attrs["scalars"]) if "best" in g else {}
             out[int(g.attrs["chain_id"])] = {
                 "budget": int(g.attrs["budget"]),
                 "done": bool(g.attrs["done"]),
-                "steps": len(g["history/step"]),
-                "objective0": float(g["history/objective"][0]),
-                "statuses": Counter(s.decode() for s in g["history/status"][()]),
-                "accepted": int(np.count_nonzero(g["history/accepted"][()])),
+                "steps": len(h["step"]),
+                "objective0": float(h["objective"][0]),
+                "statuses": Counter(s.decode() for s in h["status"]),
+                "accepted": int(np.count_nonzero(h["accepted"])),
                 "best": best,
                 "terms": json.loads(g["best/terms"].attrs["scalars"]) if "best" in g else {},
                 "active_last": int(np.count_nonzero(g["detail/contact_active"][-1])) if "detail" in g else None,
             }
-        n_eval = len(f["evaluations/eval_id"])
         meta = json.loads(f.attrs["meta_json"])
+    assert meta["n_evaluations"] == n_eval
     return out, n_eval, meta
 
 
@@ -203,13 +225,32 @@ def test_chain_details_text_and_json(solver_store, capsys):
 
 
 def _digest_of_edited_copy(store, tmp_path, capsys, edit):
-    """``report --digest`` of a copy of ``store`` after ``edit(h5py.File)``."""
+    """``report --digest`` of a copy of ``store`` after ``edit(head, batches)``: the head and each
+    journal batch as h5py files open for writing (docs/store.md), reframed afterwards."""
+    import io
     import shutil
+    import struct
+    import zlib
 
     copy = str(tmp_path / f"edited{len(os.listdir(tmp_path))}.h5")
     shutil.copy(store, copy)
+    with h5py.File(store, "r", locking=False) as head, open(store + ".journal", "rb") as fh:
+        prefix = fh.read(40)
+        images = []
+        while fh.tell() < head.attrs["journal_bytes"]:
+            _, n, _ = struct.unpack("<8sQI", fh.read(20))
+            images.append(io.BytesIO(fh.read(n)))
+    batches = [h5py.File(image, "r+") for image in images]
     with h5py.File(copy, "r+", locking=False) as f:
-        edit(f)
+        edit(f, batches)
+        for batch in batches:
+            batch.close()
+        with open(copy + ".journal", "wb") as out:
+            out.write(prefix)
+            for image in images:
+                payload = image.getvalue()
+                out.write(struct.pack("<8sQI", b"CCMBATCH", len(payload), zlib.crc32(payload)) + payload)
+            f.attrs["journal_bytes"] = out.tell()
     capsys.readouterr()
     assert cli_report.main([copy, "--digest"]) == 0
     return capsys.readouterr().out.strip()
@@ -224,27 +265,36 @@ def _nudge(dataset, index=0):
 
 def test_digest_covers_the_deterministic_content_only(synthetic_store, tmp_path, capsys):
     """Timing fields change nothing; one ulp of any result changes the digest."""
-    reference = _digest_of_edited_copy(synthetic_store, tmp_path, capsys, lambda f: None)
+    reference = _digest_of_edited_copy(synthetic_store, tmp_path, capsys, lambda f, batches: None)
     assert len(reference) == 64 and set(reference) <= set("0123456789abcdef")
     chain = "chains/00000"
 
-    def timing(f):
-        for name in f["chains"]:
-            f[f"chains/{name}/history/wall_time"][...] = 1234.5
-        for column in ("t_submit", "t_start", "t_end"):
-            f[f"evaluations/{column}"][...] = 0.0
-        f["evaluations/worker"][...] = 7
-        f["evaluations/eval_id"][...] = f["evaluations/eval_id"][()][::-1]
+    def timing(f, batches):
+        for b in batches:
+            b["history/wall_time"][...] = 1234.5
+            for column in ("t_submit", "t_start", "t_end"):
+                b[f"evaluations/{column}"][...] = 0.0
+            b["evaluations/worker"][...] = 7
+            b["evaluations/eval_id"][...] = b["evaluations/eval_id"][()][::-1]
+        f.attrs["meta_json"] = json.dumps({**json.loads(f.attrs["meta_json"]), "elapsed_s": 1.0})
 
     assert _digest_of_edited_copy(synthetic_store, tmp_path, capsys, timing) == reference
-    with h5py.File(synthetic_store, "r", locking=False) as f:
-        used = int(np.flatnonzero(f["evaluations/used"][()] & np.isfinite(f["evaluations/objective"][()]))[0])
+
+    def first(batches, name):
+        """The first batch with a row in table ``name``."""
+        return next(b for b in batches if len(b[name]))
+
+    def consumed(batches):
+        b = first(batches, "evaluations/eval_id")
+        used = int(np.flatnonzero(b["evaluations/used"][()] & np.isfinite(b["evaluations/objective"][()]))[0])
+        _nudge(b["evaluations/objective"], used)
+
     for what, edit in enumerate((
-        lambda f: _nudge(f[f"{chain}/history/objective"], 1),
-        lambda f: _nudge(f[f"{chain}/best/path"], 3),
-        lambda f: _nudge(f[f"{chain}/accepted/masks"], 2),
-        lambda f: _nudge(f["evaluations/objective"], used),
-        lambda f: f[f"{chain}/history/status"].__setitem__(0, b"timeout"),
+        lambda f, batches: _nudge(first(batches, "history/step")["history/objective"], 1),
+        lambda f, batches: _nudge(f[f"{chain}/best/path"], 3),
+        lambda f, batches: _nudge(first(batches, "accepted/step")["accepted/masks"], 2),
+        lambda f, batches: consumed(batches),
+        lambda f, batches: first(batches, "history/step")["history/status"].__setitem__(0, b"timeout"),
     )):
         assert _digest_of_edited_copy(synthetic_store, tmp_path, capsys, edit) != reference, what
 
@@ -392,10 +442,10 @@ def test_campaign_figures_lines_and_bars(synthetic_store):
         (ax,) = fig.axes
         assert ax.get_xlabel() == "step" and "objective" in ax.get_ylabel()
         assert len(ax.get_lines()) == 2 * len(state.chains) + 2
-        with h5py.File(synthetic_store, "r", locking=False) as f:
-            first = f["chains"][sorted(f["chains"])[0]]
-            best, steps = first["history/best_objective"][()], first["history/step"][()]
-            statuses = Counter(v.decode() for n in f["chains"] for v in f["chains"][n]["history/status"][()])
+        history, _ = raw_batches(synthetic_store)
+        first = history[min(history)]
+        best, steps = np.array(first["best_objective"]), np.array(first["step"])
+        statuses = Counter(v.decode() for h in history.values() for v in h["status"])
         drawn = ax.get_lines()[1]
         np.testing.assert_array_equal(drawn.get_xdata(), steps)
         np.testing.assert_array_equal(drawn.get_ydata(), np.where(np.isfinite(best), best, np.nan))

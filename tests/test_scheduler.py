@@ -350,3 +350,36 @@ def test_speculation_is_capped_so_that_at_least_80_percent_of_evaluations_are_us
     _, uncapped, _ = run_campaign(fixed, ShuffledTransport(ev, 16, seed=3))
     assert digest(capped.read()) == digest(uncapped.read())  # speculation never changes results
     assert useful_share_of(capped.read()) >= 0.8 > useful_share_of(uncapped.read())
+
+
+def test_checkpoints_after_every_result_give_the_same_campaign_and_keep_only_recent_rows(tmp_path):
+    """Each checkpoint appends to the store what changed; the master keeps no stored row."""
+    from campaign.service.store import HDF5Store
+
+    config = campaign(tmp_path, synthetic={"fault": "raise", "fault_fraction": 0.2}, stopping={"steps": 25},
+                      circuit_breaker={"window": 10})
+    ev = SyntheticEvaluator.from_config(config.data["synthetic"])
+    _, once, _ = run_campaign(config, ShuffledTransport(ev, 3, seed=2))
+    store = HDF5Store(tmp_path / "often.h5")
+    state = new_state(config)
+    sched = Scheduler(build_drivers(config, state), ShuffledTransport(ev, 5, seed=3), state, store, "auto",
+                      checkpoint_interval_s=0.0)
+    kept = []
+    write = store.write
+
+    def noting_write(s):
+        steps = max(len(d.chain.history["step"]) for d in sched.drivers.values())  # before the checkpoint
+        write(s)
+        kept.append((len(s.evaluations.columns["eval_id"]), len(s.evaluations.held), steps))
+        store.last_write_s = 0.0  # no stretching of the interval: a checkpoint after every poll
+
+    store.write = noting_write
+    assert sched.run(lambda: None) == COMPLETE
+    assert len(kept) > 30, len(kept)
+    # in memory after a checkpoint: only outcomes not yet consumed, and the breaker's window of steps
+    assert all(rows == held for rows, held, _ in kept) and max(h for _, h, _ in kept) > 0
+    assert max(steps for *_, steps in kept[:-1]) <= 10 + 5  # the window + at most one poll's results
+    back = store.read()
+    assert digest(back) == digest(once.read())
+    assert sorted(back.evaluations.columns["eval_id"]) == list(range(len(back.evaluations)))
+    assert back.meta["n_evaluations"] == len(back.evaluations) == sched.next_eval_id

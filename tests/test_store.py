@@ -1,16 +1,20 @@
-"""The results store: exact round trips, atomic publication, readers beside a writer, locks, digest."""
+"""The results store: exact round trips, appended checkpoints, kill -9, readers beside a writer, locks, digest."""
 
+import copy
 import json
+import math
 import os
+import random
 import socket
 import subprocess
 import sys
-import textwrap
+import time
 
 import h5py
 import numpy as np
 import pytest
 
+from campaign.service import scheduler
 from campaign.service import store as store_mod
 from campaign.service.digest import digest
 from campaign.service.store import CampaignState, ChainRecord, EvalLog, HDF5Store, MemoryStore, RunLock, StoreError
@@ -79,90 +83,203 @@ def assert_same(a, b):
 
 def test_round_trip_is_exact(store):
     state = sample_state()
+    expected = copy.deepcopy(state)
     assert not store.exists()
     store.write(state)
     back = store.read()
     assert store.exists()
-    assert back.meta == state.meta and back.inputs["files"] == state.inputs["files"]
-    assert [tuple(x) for x in back.inputs["scenes"]] == state.inputs["scenes"]
-    rec, got = state.chains[0], back.chains[0]
+    assert back.meta == {**expected.meta, "n_evaluations": 5} and back.inputs["files"] == expected.inputs["files"]
+    assert [tuple(x) for x in back.inputs["scenes"]] == expected.inputs["scenes"]
+    rec, got = expected.chains[0], back.chains[0]
     for name in ("chain_id", "scene", "target", "replica", "budget", "done", "stop_reason"):
         assert getattr(got, name) == getattr(rec, name)
     assert_same(rec.state, got.state)
     assert_same(rec.best, got.best)
     assert_same(rec.detail, got.detail)
     assert_same(rec.accepted, got.accepted)
-    for name, col in state.evaluations.arrays().items():
+    for name, col in expected.evaluations.arrays().items():
         assert_same(col, back.evaluations.arrays()[name])
     assert_same(rec.history, got.history)
-    assert got.steps == 2
-    assert digest(back) == digest(state)
+    assert got.steps == 2 and len(back.evaluations) == 5
+    assert digest(back) == digest(expected)
 
 
-def test_digest_ignores_timing_and_workers_but_not_results():
-    base = digest(sample_state())
-    timing = sample_state()
-    cols = timing.evaluations.columns
-    cols["worker"] = [7] * len(cols["worker"])
-    cols["t_end"] = [99.0] * len(cols["t_end"])
-    cols["eval_id"] = [100 + i for i in cols["eval_id"]]
-    cols["message"] = ["other"] * len(cols["message"])
-    timing.chains[0].history["wall_time"][1] = 123.0
-    timing.meta["elapsed_s"] = 77.0
-    assert digest(timing) == base
-    unused = sample_state()
-    unused.evaluations.columns["objective"][4] = -1.0  # a discarded speculative evaluation
-    assert digest(unused) == base
-    changed = sample_state()
-    changed.evaluations.columns["objective"][1] = 1.0000000000000002  # a consumed one, by one ulp
-    assert digest(changed) != base
-    path = sample_state()
-    path.chains[0].accepted[0]["path"][2, 1] += 1e-15
-    assert digest(path) != base
+def more_rows(state, steps=(2, 3), n_eval=4):
+    """Append to a written ``state`` what a later checkpoint adds: history rows with a new
+    column, an accepted design, evaluations; the chain state follows."""
+    rec = state.chains[0]
+    last = rec.last_history_row()
+    for step in steps:
+        row = {**last, "step": step, "status": "converged", "objective": 2.0 - 0.1 * step, "accepted": True,
+               "current_objective": 2.0 - 0.1 * step, "terms.shape_a": 0.5, "n_converged": last["n_converged"] + 1}
+        scheduler._append_row(rec.history, row)
+        last = row
+        rec.accepted.append({"step": step, "objective": row["objective"], "load": 90.0 + step,
+                             "masks": np.full((3, 5), float(step)), "path": np.ones((5, 2)) * step})
+    k = len(state.evaluations)
+    for i in range(n_eval):
+        state.evaluations.append(eval_id=k + i, chain=0, step=2 + i, status="converged", objective=1.0 + i,
+                                 used=True, detail=False, worker=1, t_submit=0.0, t_start=0.0, t_end=0.0, message="")
+    rec.state = {**rec.state, "step": 2 + len(steps), "history_start": 2,
+                 "history": {"status": np.array(["converged"] * len(steps)), "step": np.array(steps)}}
 
 
-def test_a_write_killed_midway_leaves_the_last_checkpoint(tmp_path, monkeypatch):
+def test_checkpoints_append_and_the_writer_keeps_only_new_rows(store):
+    state = sample_state()
+    whole = copy.deepcopy(state)
+    store.write(state)
+    # what was written is gone from the writer's memory; its counters say how much is stored
+    rec = state.chains[0]
+    assert rec.history == {} and rec.accepted == [] and len(state.evaluations.columns["eval_id"]) == 0
+    assert (rec.steps, rec.accepted_stored, len(state.evaluations)) == (2, 1, 5)
+    more_rows(state)
+    state.evaluations.held = {state.evaluations.numbers[-1]}  # an outcome not consumed yet stays in memory
+    state.meta["status"] = "complete"
+    store.write(state)
+    assert len(state.evaluations.columns["eval_id"]) == 1 and len(state.evaluations) == 9
+    back = store.read()
+    got = back.chains[0]
+    assert back.meta["status"] == "complete" and back.meta["n_evaluations"] == 8
+    assert got.history["step"] == [0, 1, 2, 3] and got.steps == 4
+    assert got.history["terms.shape_a"][:2] == [math.nan] * 2 or np.isnan(got.history["terms.shape_a"][:2]).all()
+    assert got.history["terms.shape_a"][2:] == [0.5, 0.5] and got.history["n_converged"] == [1, 1, 2, 3]
+    assert [a["step"] for a in got.accepted] == [0, 2, 3] and got.accepted[2]["load"] == 93.0
+    assert back.evaluations.columns["eval_id"] == list(range(8))
+    # the full read puts every step back into the chain state; the head alone keeps the recent ones
+    np.testing.assert_array_equal(got.state["history"]["step"], [0, 1, 2, 3])
+    assert "history_start" not in got.state
+    assert list(got.state["history"]["status"]) == got.history["status"]
+    head = store.read(resume=True)
+    assert head.chains[0].history == {} and head.chains[0].steps == 4 and len(head.evaluations) == 8
+    assert head.chains[0].state["history_start"] == 2 and head.chains[0].last_history_row()["n_converged"] == 3
+    assert head.chains[0].last_accepted_step == 3
+    whole.chains[0].state = got.state
+    assert digest(back) != digest(whole)  # the second checkpoint's rows are in it
+
+
+def test_a_head_that_was_never_published_leaves_the_last_checkpoint(tmp_path, monkeypatch):
     s = HDF5Store(tmp_path / "c.h5")
-    first = sample_state(3)
-    s.write(first)
+    state = sample_state(3)
+    s.write(state)
+    more_rows(state)
+    size = os.path.getsize(s.journal_path)
 
-    def crash(f, state):
-        f.create_dataset("half", data=np.zeros(10))
-        raise KeyboardInterrupt  # the process dies while writing the temporary file
+    def crash(*args):
+        raise KeyboardInterrupt  # the process dies after appending the batch, before the rename
 
-    monkeypatch.setattr(store_mod, "_write_state", crash)
+    monkeypatch.setattr(store_mod.os, "replace", crash)
     with pytest.raises(KeyboardInterrupt):
-        s.write(sample_state(9))
+        s.write(state)
     monkeypatch.undo()
-    assert len(s.read().evaluations) == 3
+    assert os.path.getsize(s.journal_path) > size  # the batch is there ...
+    with open(s.journal_path, "ab") as fh:
+        fh.write(b"CCMBATCH\x07")  # ... and half of another frame
+    back = HDF5Store(s.path).read()  # ... but not counted by the head
+    assert len(back.evaluations) == 3 and back.chains[0].steps == 2
     assert any(n.startswith("c.h5.tmp-") for n in os.listdir(tmp_path))
     s.remove_stale_temporaries()
-    assert os.listdir(tmp_path) == ["c.h5"]
+    assert sorted(os.listdir(tmp_path)) == ["c.h5", "c.h5.journal"]
+    # a resumed writer cuts the uncommitted bytes off and appends after the committed ones
+    again = HDF5Store(s.path)
+    state = again.read(resume=True)
+    more_rows(state, steps=(2,), n_eval=2)
+    again.write(state)
+    back = again.read()
+    assert back.chains[0].history["step"] == [0, 1, 2] and back.evaluations.columns["eval_id"] == [0, 1, 2, 3, 4]
+
+
+WRITER = """
+import sys, time; sys.path.insert(0, {tests!r})
+from test_store import sample_state, more_rows
+from campaign.service.store import HDF5Store
+s = HDF5Store({path!r})
+if s.exists():
+    state = s.read(resume=True)
+else:
+    state = sample_state(1)
+    s.write(state)
+print("writing", flush=True)
+for i in range({batches}):
+    step = state.chains[0].steps
+    more_rows(state, steps=(step,), n_eval=200)
+    s.write(state)
+    time.sleep({pause})
+print("ok")
+"""
+
+
+def check_consistent(state):
+    """A store read at any moment: rows and counters agree, no row missing or doubled."""
+    rec = state.chains[0]
+    assert state.evaluations.columns["eval_id"] == list(range(len(state.evaluations)))
+    assert len(state.evaluations) == state.meta["n_evaluations"] == 1 + 200 * (rec.steps - 2)
+    assert rec.history["step"] == list(range(rec.steps)) and len(rec.accepted) == rec.steps - 1
+    assert len(rec.state["history"]["step"]) == rec.steps
 
 
 def test_readers_never_disturb_the_writer(tmp_path):
-    """A separate process rewrites the store 60 times while this one reads it in a loop."""
+    """A separate process appends 30 checkpoints while this one reads the store in a loop."""
     path = tmp_path / "live.h5"
-    HDF5Store(path).write(sample_state(1))
-    writer = textwrap.dedent(f"""
-        import sys; sys.path.insert(0, {os.path.dirname(__file__)!r})
-        from test_store import sample_state
-        from campaign.service.store import HDF5Store
-        s = HDF5Store({str(path)!r})
-        for i in range(60):
-            s.write(sample_state(200 + i))
-        print("ok")
-    """)
+    writer = WRITER.format(tests=os.path.dirname(__file__), path=str(path), batches=30, pause=0.0)
     proc = subprocess.Popen([sys.executable, "-c", writer], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True, env={**os.environ, "HDF5_USE_FILE_LOCKING": "TRUE"})
     sizes = set()
     while proc.poll() is None:
-        with h5py.File(path, "r") as f:  # a plain reader, default HDF5 locking on
-            sizes.add(len(f["evaluations/eval_id"]))
-        sizes.add(len(HDF5Store(path).read().evaluations))
+        if not path.exists():
+            continue
+        with h5py.File(path, "r") as f:  # a plain reader of the head, default HDF5 locking on
+            f.attrs["journal_bytes"]
+        state = HDF5Store(path).read()
+        check_consistent(state)
+        sizes.add(len(state.evaluations))
     out, err = proc.communicate(timeout=60)
-    assert proc.returncode == 0 and out.strip() == "ok", err
-    assert sizes <= {1} | set(range(200, 260))  # only ever a complete checkpoint
+    assert proc.returncode == 0 and out.split() == ["writing", "ok"], err
+    assert len(sizes) > 3  # it did read while the writer wrote
+    check_consistent(HDF5Store(path).read())
+
+
+def test_kill_9_of_the_writer_at_random_moments_leaves_a_store_that_resumes(tmp_path):
+    path = tmp_path / "k.h5"
+    rng = random.Random(5)
+    steps_seen = []
+    for _ in range(5):
+        writer = WRITER.format(tests=os.path.dirname(__file__), path=str(path), batches=10**6, pause=0.0)
+        proc = subprocess.Popen([sys.executable, "-c", writer], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                text=True)
+        assert proc.stdout.readline().strip() == "writing", proc.stderr.read()
+        time.sleep(rng.uniform(0.0, 0.3))
+        proc.kill()
+        proc.wait()
+        state = HDF5Store(path).read()
+        check_consistent(state)
+        steps_seen.append(state.chains[0].steps)
+    assert steps_seen == sorted(steps_seen) and steps_seen[-1] > steps_seen[0]  # each run appended more
+
+
+def test_a_store_of_schema_version_1_is_read_and_resumed(tmp_path):
+    """The single-snapshot layout of version 1: read whole; a resumed writer journals all of it."""
+    old = sample_state()
+    expected = copy.deepcopy(old)
+    path = tmp_path / "v1.h5"
+    with h5py.File(path, "w") as f:
+        store_mod._write_identity(f, old.meta, old.inputs)
+        f.attrs["schema_version"] = 1
+        store_mod._write_columns(f.create_group("evaluations"), old.evaluations.arrays())
+        rec = old.chains[0]
+        g = f.create_group("chains/00000")
+        for key in ("chain_id", "scene", "target", "replica", "budget", "done", "stop_reason"):
+            g.attrs[key] = getattr(rec, key)
+        store_mod._write_columns(g.create_group("history"),
+                                 {k: store_mod._column_array(v, store_mod._kind(v)) for k, v in rec.history.items()})
+        store_mod._write_columns(g.create_group("accepted"), store_mod._ragged_columns(rec.accepted))
+        for name in ("best", "detail", "state"):
+            store_mod._write_tree(g.create_group(name), getattr(rec, name))
+    s = HDF5Store(path)
+    assert digest(s.read()) == digest(expected)
+    state = s.read(resume=True)
+    s.write(state)
+    back = HDF5Store(path).read()
+    assert digest(back) == digest(expected) and h5py.File(path).attrs["schema_version"] == 2
 
 
 def test_wrong_schema_or_foreign_file_is_refused(tmp_path):

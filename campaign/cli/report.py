@@ -9,8 +9,10 @@ MPI, pool and interrupted-then-resumed runs of the same campaign);
 ``--follow`` refreshes while a campaign writes the store.
 
 Reading never disturbs a running campaign: the writer only ever replaces the
-store whole (atomic rename) and never opens it, and every read opens the
-published file read-only, without HDF5 file locks, and closes it again.
+store's head whole (atomic rename) and appends to its journal past the
+committed length the head names, and every read opens the published head
+read-only, without HDF5 file locks, reads the journal up to that length and
+closes both again.
 """
 
 from __future__ import annotations
@@ -153,9 +155,9 @@ def write_report_files(state, s, directory, chain_id=None, term=None, store_path
 def follow(args, sleep=time.sleep, clock=time.monotonic):
     """Re-read the store whenever the writer publishes a new snapshot, until the campaign stops.
 
-    Each refresh stats the path and, if a new file was renamed into place,
-    opens it read-only, reads it whole and closes it: the writer never waits
-    for this reader and this reader never sees a half-written file. Stops when
+    Each refresh stats the path and, if a new head was renamed into place,
+    reads it and the journal rows it commits: the writer never waits for this
+    reader and this reader never sees a half-written row. Stops when
     the store reaches a final status, when its writer is gone, or on Ctrl-C.
     """
     from campaign.service.store import HDF5Store, StoreError

@@ -143,7 +143,7 @@ def _prepare_locked(config, store, lock, args):
             config.source,
         )
     if resumed:
-        state = store.read()
+        state = store.read(resume=True)  # the head only: rows stay in the journal
         check_resumable(state, config)
         warn_on_version_change(state)
         update_for_resume(state, config)

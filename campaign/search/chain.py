@@ -196,6 +196,7 @@ class HillClimberChain:
         self.migrations = []  # (checkpoint, donor chain) of every migration
         self.hold = None  # propose no step >= hold (a portfolio checkpoint not yet decided)
         self._history = {c: [] for c in HISTORY_COLUMNS}
+        self._history_start = 0  # step of the first row in _history (earlier ones were forgotten)
         # Not part of the state: in-flight bookkeeping, rebuilt by proposing again.
         self._proposed = 0  # next step to propose
         self._horizon = 0  # one past the highest step ever proposed
@@ -226,7 +227,7 @@ class HillClimberChain:
 
     @property
     def history(self):
-        """One row per consumed step, as arrays of length ``step``.
+        """One row per consumed step, as arrays of length ``step - history_start``.
 
         ``step`` (int), ``status`` (str), ``objective`` (float, NaN when
         rejected), ``current_objective`` and ``best_objective`` after the step
@@ -244,9 +245,36 @@ class HillClimberChain:
             "epoch": np.array(h["epoch"], dtype=np.int64),
         }
 
+    @property
+    def history_start(self):
+        """Step of the first row of :attr:`history` (0 unless :meth:`forget_history` dropped rows)."""
+        return self._history_start
+
     def recent_statuses(self, n):
-        """Statuses of the last ``n`` consumed steps (fewer early on), oldest first."""
-        return self._history["status"][-n:] if n > 0 else []
+        """Statuses of the last ``n`` consumed steps (fewer early on), oldest first.
+
+        Raises
+        ------
+        ValueError
+            If :meth:`forget_history` kept fewer than ``n`` of them.
+        """
+        if n <= 0:
+            return []
+        if n > len(self._history["status"]) and self._history_start > 0:
+            raise ValueError(f"chain {self.chain_id}: {n} recent steps asked, {len(self._history['status'])} kept")
+        return self._history["status"][-n:]
+
+    def forget_history(self, keep):
+        """Drop all but the last ``keep`` rows of :attr:`history` (a caller that stored them).
+
+        Nothing the chain decides on depends on the dropped rows; stopping
+        rules that read recent steps (:meth:`recent_statuses`) need ``keep``
+        at least their window.
+        """
+        drop = max(0, len(self._history["step"]) - max(0, int(keep)))
+        if drop:
+            self._history = {c: v[drop:] for c, v in self._history.items()}
+            self._history_start += drop
 
     def rng(self, step):
         """Generator of the mutation at ``step``: a pure function of (seed, chain, step)."""
@@ -422,6 +450,7 @@ class HillClimberChain:
             "best_terms": dict(self.best_terms or {}),
             "counts": dict(self.counts),
             "history": self.history,
+            **({"history_start": self._history_start} if self._history_start else {}),
             "portfolio_checkpoint": self.portfolio_checkpoint,
             "migrations": np.array(self.migrations, dtype=np.int64).reshape(-1, 2),
         }
@@ -457,7 +486,9 @@ class HillClimberChain:
             "accepted": [bool(v) for v in h["accepted"]],
             "epoch": [int(v) for v in h["epoch"]],
         }
-        if len(chain._history["step"]) != chain.step:
-            raise ValueError(f"chain state has {len(chain._history['step'])} history rows for {chain.step} steps")
+        chain._history_start = int(state.get("history_start", 0))
+        if chain._history_start + len(chain._history["step"]) != chain.step:
+            raise ValueError(f"chain state has {len(chain._history['step'])} history rows from step "
+                             f"{chain._history_start} for {chain.step} steps")
         chain._proposed = chain._horizon = chain.step
         return chain

@@ -79,13 +79,21 @@ class CircuitBreaker(StoppingRule):
 
     def __init__(self, window=50, max_failure_fraction=0.95):
         self.window, self.max_failure_fraction = int(window), float(max_failure_fraction)
+        self._counted = {}  # id(chain) -> (chain, step, failures): done() is asked many times a step
         self.reason = (f"{BREAKER_REASON}: at least {self.max_failure_fraction:.0%} of the last {self.window} "
                        "consumed steps failed")
 
     def failures(self, chain):
         """Failed steps among the chain's last ``window`` consumed ones (None while fewer were consumed)."""
+        step = getattr(chain, "step", None)  # consumed steps never change: count once per step
+        cached = self._counted.get(id(chain))
+        if step is not None and cached is not None and cached[0] is chain and cached[1] == step:
+            return cached[2]
         recent = chain.recent_statuses(self.window)
-        return None if len(recent) < self.window else sum(s != OK for s in recent)
+        failed = None if len(recent) < self.window else sum(s != OK for s in recent)
+        if step is not None:
+            self._counted[id(chain)] = (chain, step, failed)
+        return failed
 
     def done(self, chain):
         failed = self.failures(chain)
@@ -137,6 +145,7 @@ class ChainDriver:
         self.detail_pending = False
         self._best_step = chain.best_step
         self.portfolio = None  # PortfolioGroups shared by the chains, if the campaign has one
+        self.history_keep = 0  # recent steps the chain must keep in memory (the circuit breaker's window)
 
     @property
     def chain_id(self):
@@ -170,7 +179,7 @@ class ChainDriver:
             self.arrived[ev.step] = row
             self.recent[ev.step] = (cand, ev)
         for step in report.consumed:
-            log.columns["used"][self.arrived.pop(step)] = True
+            log.mark_used(self.arrived.pop(step))
             self.step_extra[step] = (self.recent[step][1].terms, wall_time)
         if report.discarded:
             gone = set(report.discarded)
@@ -194,15 +203,20 @@ class ChainDriver:
         """Move this checkpoint's accepted designs into the record; refresh history and state."""
         self.record.state = self.chain.state_dict()
         history = self.record.state["history"]
-        accepted = np.flatnonzero(history["accepted"])
-        for step in accepted[accepted >= (self.record.accepted[-1]["step"] + 1 if self.record.accepted else 0)]:
+        start = self.chain.history_start
+        accepted = np.flatnonzero(history["accepted"]) + start
+        for step in accepted[accepted > self.record.last_accepted_step]:
             if int(step) in self.recent:
                 self.record.accepted.append(_design_entry(*self.recent[int(step)]))
-        extend_history(self.record.history, history, self.step_extra)
+        extend_history(self.record, history, self.step_extra, start)
         self.record.done = bool(self.chain.done)
         self.record.stop_reason = self.chain.stop_reason or ""
         self.recent = {s: v for s, v in self.recent.items() if s >= self.chain.step}  # arrived early
         self.step_extra = {}
+
+    def stored(self):
+        """The store holds this checkpoint: the chain forgets all but its recent history."""
+        self.chain.forget_history(self.history_keep)
 
     def needs_detail(self):
         best = self.record.best
@@ -249,8 +263,11 @@ def _design_entry(cand, ev, terms=None):
     return entry
 
 
-def extend_history(columns, history, step_extra):
-    """Append the steps consumed since the last checkpoint to the store's history columns.
+def extend_history(record, history, step_extra, start=0):
+    """Append the steps consumed since the last checkpoint to ``record.history``.
+
+    ``history`` is the chain's history from step ``start`` on (it must hold
+    every step the record has not).
 
     Besides the chain's own columns: ``terms.<name>`` (the candidate's
     objective terms), ``current.<name>`` and ``best.<name>`` (those of the
@@ -258,14 +275,15 @@ def extend_history(columns, history, step_extra):
     counts) and ``wall_time`` (campaign seconds when consumed). Earlier steps
     are kept as they are (their terms are no longer in memory).
     """
-    start = len(columns.get("step", ()))
-    last = {k: v[-1] for k, v in columns.items()} if start else {}
+    columns = record.history
+    last = record.last_history_row()
     current = {k[len("current."):]: v for k, v in last.items() if k.startswith("current.")}
     best = {k[len("best."):]: v for k, v in last.items() if k.startswith("best.")}
     counts = {k: v for k, v in last.items() if k.startswith("n_")}
     prev_best = last.get("best_objective", math.inf)
-    for i in range(start, len(history["step"])):
-        terms, wall = step_extra.get(i, (None, math.nan))
+    for step in range(record.steps, start + len(history["step"])):
+        i = step - start
+        terms, wall = step_extra.get(step, (None, math.nan))
         terms = {k: float(v) for k, v in (terms or {}).items()}
         status = str(history["status"][i])
         counts[f"n_{status}"] = counts.get(f"n_{status}", 0) + 1
@@ -281,11 +299,12 @@ def extend_history(columns, history, step_extra):
         row.update({f"current.{k}": v for k, v in current.items()})
         row.update({f"best.{k}": v for k, v in best.items()})
         row.update(counts)
-        _append_row(columns, row, i)
+        _append_row(columns, row)
 
 
-def _append_row(columns, row, i):
+def _append_row(columns, row):
     """Add one row; a new column is back-filled, a missing cell filled (see fill_value)."""
+    i = len(columns["step"]) if columns else 0
     for key in row:
         if key not in columns:
             columns[key] = [fill_value(key)] * i
@@ -330,7 +349,8 @@ class Scheduler:
         self.checkpoint_interval_s = checkpoint_interval_s
         self.load = dict.fromkeys(transport.workers, 0)
         self.inflight = {}  # eval_id -> (driver, task, worker, t_submit wall, t_submit monotonic)
-        self.next_eval_id = int(max(state.evaluations.columns["eval_id"], default=-1)) + 1
+        self.next_eval_id = max(int(state.meta.get("next_eval_id", 0)),
+                                int(max(state.evaluations.columns["eval_id"], default=-1)) + 1)
         self.t0 = time.monotonic()
         self.cpu0 = time.process_time()
         self.elapsed_before = elapsed_before
@@ -521,15 +541,14 @@ class Scheduler:
 
     def _log(self, ev, task, worker, t_submit):
         log = self.state.evaluations
-        log.append(
+        row = log.append(
             eval_id=task.eval_id, chain=task.chain_id, step=task.step, status=ev.status,
             objective=math.nan if ev.objective is None else float(ev.objective), used=False,
             detail=task.detail, worker=int(worker), t_submit=t_submit,
             t_start=float(ev.extra.get("t_start", math.nan)), t_end=float(ev.extra.get("t_end", math.nan)),
             message=str(ev.extra.get("message", "")),
         )
-        return len(log) - 1
-
+        return row
     # -- checkpoint and view ----------------------------------------------
     def elapsed(self):
         """Campaign seconds so far, earlier runs included."""
@@ -543,7 +562,7 @@ class Scheduler:
         meta["status"] = status
         meta["elapsed_s"] = self.elapsed()
         meta["updated"] = time.time()
-        meta["n_evaluations"] = len(self.state.evaluations)
+        meta["next_eval_id"] = self.next_eval_id
         meta["message"] = self.message
         meta["reproducible"] = meta.get("reproducible", True) and not self._wall_clock_used()
         meta["strikes"] = {k: n for k, n in meta["strikes"].items() if not self._strike_settled(k)}
@@ -552,10 +571,17 @@ class Scheduler:
                 wall_s=time.monotonic() - self.t0, master_cpu_s=time.process_time() - self.cpu0,
                 evaluations=self.finished_this_run, checkpoint_write_s=getattr(self.store, "last_write_s", 0.0),
             )
-        self.store.write(self.state)
+        # Mid-run, outcomes that arrived but are not consumed yet stay in memory (their ``used``
+        # may change); a final checkpoint writes them as they are.
+        self.state.evaluations.held = ({row for d in self.drivers.values() for row in d.arrived.values()}
+                                       if status == "running" else set())
+        self.store.write(self.state)  # appends the new rows and drops them from memory
+        for d in self.drivers.values():
+            d.stored()
 
     def _wall_clock_used(self):
-        """Did the wall clock decide a consumed outcome or a best design's re-analysis?"""
+        """Did the wall clock decide a consumed outcome (among the rows in memory, i.e. those
+        since the last checkpoint: the flag is sticky) or a best design's re-analysis?"""
         cols = self.state.evaluations.columns
         if any(u and s in WALL_CLOCK for u, s in zip(cols["used"], cols["status"])):
             return True
@@ -627,7 +653,9 @@ def build_drivers(config, state, settings=None):
         else:
             chain = HillClimberChain.from_state_dict(rec.state, space, s.mutation, stopping, s.restart)
         rec.budget = int(s.stopping.step_limit)
-        drivers.append(ChainDriver(chain, rec))
+        driver = ChainDriver(chain, rec)
+        driver.history_keep = cb["window"] if cb["enabled"] else 0
+        drivers.append(driver)
     if getattr(s, "portfolio", None) is not None:
         from campaign.search.portfolio import PortfolioGroups
 

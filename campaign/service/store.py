@@ -1,40 +1,77 @@
-"""The results store: one HDF5 file, published atomically, written by the master only.
+"""The results store: a compact head beside an append-only journal, written by the master only.
 
-The master keeps the whole campaign in memory as a :class:`CampaignState`
-and, at every checkpoint, writes it to ``STORE.tmp-<pid>``, flushes and
-fsyncs it, and renames it over ``STORE`` (then fsyncs the directory). So:
+A store ``STORE`` is two files:
 
-* after ``kill -9`` at any moment, ``STORE`` is the last complete checkpoint
-  (the half-written temporary file is ignored and removed by the next run);
-* a reader (``report``) opens only published, closed files and never takes a
-  lock the writer needs: the writer never reopens ``STORE``;
+* ``STORE``, the *head*: one HDF5 file with what is small and replaced as a
+  whole at each checkpoint (metadata, input files, per chain its identity,
+  chain state, best design, detail and last history row) and the committed
+  length of the journal. Published atomically: written to ``STORE.tmp-<pid>``,
+  flushed, fsynced and renamed over ``STORE`` (then the directory is fsynced).
+* ``STORE.journal``: the rows that only grow (the evaluation log, the chains'
+  history rows and accepted designs). Each checkpoint appends one *batch*,
+  the rows since the previous checkpoint as an HDF5 file image, framed by a
+  magic word, its length and its CRC-32; fsyncs it; and only then publishes
+  the head that counts it.
+
+So a checkpoint costs time proportional to what changed (the new rows and
+the head, whose size does not grow with the history), and the master keeps
+in memory only rows not yet written (and the chains' recent steps the
+circuit breaker reads). And:
+
+* after ``kill -9`` at any moment, the head is the last complete checkpoint,
+  and the journal bytes past its committed length (a batch whose head was
+  never published) are ignored by readers and cut off by the next writer;
+* a reader (``report``) reads the head, then the journal up to the head's
+  committed length; the writer only ever appends past it (and renames a new
+  head into place), so a reader never sees a half-written row and never
+  takes a lock the writer needs;
 * no ``h5clear``, SWMR or file locking is needed, which also suits NFS.
 
-Why not SWMR: with h5py 3.16 / HDF5 2.0.0 here, a SWMR reader could not open
-a 2-D resizable dataset of a live or killed writer ("invalid dataset size,
-likely file corruption"), and a killed SWMR file cannot be reopened for
-writing without ``h5clear`` (not shipped with h5py). See ``docs/store.md``.
+Why not SWMR or resizable datasets written in place: with h5py 3.16 /
+HDF5 2.0.0 here, a SWMR reader could not open a 2-D resizable dataset of a
+live or killed writer ("invalid dataset size, likely file corruption"), a
+killed SWMR file cannot be reopened without ``h5clear`` (not shipped with
+h5py), and without SWMR a ``kill -9`` while HDF5 updates its chunk index or
+object headers in place can leave a file that does not open at all. The
+journal's batches are immutable HDF5 images: HDF5's format and library
+throughout, no in-place update. See ``docs/store.md``.
 
 Two implementations share one interface (``exists``, ``read``, ``write``):
-:class:`HDF5Store` and :class:`MemoryStore` (for tests).
+:class:`HDF5Store` and :class:`MemoryStore` (for tests). ``write(state)``
+appends what ``state`` holds that is not yet stored and then drops those
+rows from ``state``; ``read()`` returns the whole campaign, ``read(resume=True)``
+only the head (what a resumed run needs).
 """
 
 from __future__ import annotations
 
+import bisect
 import copy
+import io
 import json
 import math
 import os
 import socket
+import struct
 import time
+import uuid
+import zlib
 from dataclasses import dataclass, field
 
 import numpy as np
 
 #: Version of the layout below; bump on any incompatible change.
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
+#: Older layouts this build still reads (1: the whole campaign in one snapshot).
+LEGACY_SCHEMA_VERSIONS = (1,)
 #: Value of the root attribute ``format``.
 FORMAT = "ccm-campaign-store"
+#: Start of ``STORE.journal``, followed by the 32-character journal id the head names.
+JOURNAL_MAGIC = b"CCMJRNL1"
+#: Start of each batch frame: magic, payload length (bytes), CRC-32 of the payload.
+BATCH_MAGIC = b"CCMBATCH"
+_FRAME = struct.Struct("<8sQI")
+_JOURNAL_HEADER = len(JOURNAL_MAGIC) + 32
 
 #: Columns of the per-evaluation log: name -> numpy dtype ("str" = text).
 EVAL_COLUMNS = {
@@ -54,21 +91,66 @@ EVAL_COLUMNS = {
 
 
 class EvalLog:
-    """Append-only, column-oriented per-evaluation log."""
+    """Column-oriented per-evaluation log; in memory only the rows not yet stored.
 
-    def __init__(self, columns=None):
+    Parameters
+    ----------
+    columns : dict of sequence, optional
+        Rows already in the store, kept in memory (a full read).
+    stored : int
+        Further rows in the store that are not in memory (a writer's log).
+
+    Attributes
+    ----------
+    columns : dict of list
+        The rows in memory.
+    held : set of int
+        Row numbers (from :meth:`append`) not to write yet: outcomes that
+        arrived but are not consumed, whose ``used`` flag may still change.
+    """
+
+    def __init__(self, columns=None, stored=0):
         self.columns = {name: list(columns[name]) if columns else [] for name in EVAL_COLUMNS}
+        self.in_store = len(self.columns["eval_id"])  # leading rows of columns already stored
+        self.stored = int(stored) + self.in_store  # rows in the store
+        self.numbers = list(range(self.in_store))  # row number of each row in memory, ascending
+        self.held = set()
 
     def __len__(self):
-        return len(self.columns["eval_id"])
+        """Rows of the campaign: stored ones and those in memory not yet stored."""
+        return self.stored + len(self.numbers) - self.in_store
 
     def append(self, **row):
+        """Add one row; returns its row number (for :meth:`mark_used`)."""
         for name in EVAL_COLUMNS:
             self.columns[name].append(row[name])
+        number = self.numbers[-1] + 1 if self.numbers else self.stored
+        self.numbers.append(number)
+        return number
+
+    def mark_used(self, number):
+        """Set ``used`` of a row still in memory (held rows are)."""
+        i = bisect.bisect_left(self.numbers, number)
+        if i == len(self.numbers) or self.numbers[i] != number:
+            raise KeyError(f"evaluation row {number} is no longer in memory")
+        self.columns["used"][i] = True
 
     def arrays(self):
-        """Columns as numpy arrays (text columns as object arrays of str)."""
+        """Columns in memory as numpy arrays (text columns as object arrays of str)."""
         return {name: _column_array(values, EVAL_COLUMNS[name]) for name, values in self.columns.items()}
+
+    def unstored(self):
+        """Indices (into the columns) of the rows to write now: not stored and not held."""
+        return [i for i in range(self.in_store, len(self.numbers)) if self.numbers[i] not in self.held]
+
+    def _dropped(self, written):
+        """Forget the stored rows: those already in the store and ``written``."""
+        gone = set(written) | set(range(self.in_store))
+        keep = [i for i in range(len(self.numbers)) if i not in gone]
+        self.columns = {name: [values[i] for i in keep] for name, values in self.columns.items()}
+        self.numbers = [self.numbers[i] for i in keep]
+        self.stored += len(written)
+        self.in_store = 0
 
 
 @dataclass
@@ -81,21 +163,34 @@ class ChainRecord:
     budget : int
         Step budget the chain runs to.
     history : dict of list
-        Columns with one entry per consumed step: ``step``, ``status``,
-        ``objective``, ``accepted``, ``current_objective``, ``best_objective``,
-        ``epoch``, ``wall_time``, ``terms.<term>``, ``current.<term>``,
-        ``best.<term>`` and cumulative ``n_<status>`` counts. Always
-        rectangular: a cell a step did not have is NaN (counts: 0).
+        Columns with one entry per consumed step, from step ``history_offset``
+        on (all steps after a full read): ``step``, ``status``, ``objective``,
+        ``accepted``, ``current_objective``, ``best_objective``, ``epoch``,
+        ``wall_time``, ``terms.<term>``, ``current.<term>``, ``best.<term>``
+        and cumulative ``n_<status>`` counts. Always rectangular: a cell a
+        step did not have is NaN (counts: 0).
     accepted : list of dict
-        Every accepted design: ``step``, ``objective``, ``masks``, ``load``, ``path``.
+        Accepted designs, from the ``accepted_offset``-th on: ``step``,
+        ``objective``, ``masks``, ``load``, ``path``.
     best : dict or None
         ``step``, ``objective``, ``terms``, ``masks``, ``load``, ``path``.
     detail : dict or None
         Mesh, displacements and contact history of the best design (arrays).
     state : dict or None
-        ``chain.state_dict()`` at the checkpoint, for resume.
+        ``chain.state_dict()`` at the checkpoint, for resume. After a full
+        read its ``history`` holds every step; the head keeps only the
+        chain's recent steps (``history_start`` says from which step).
     done : bool
     stop_reason : str
+    history_offset, history_stored : int
+        Step of the first history row in memory; history rows in the store.
+    history_last : dict or None
+        The last stored history row, every column seen so far (to continue
+        the cumulative columns when the stored rows are not in memory).
+    accepted_offset, accepted_stored : int
+        The same for accepted designs.
+    accepted_last_step : int
+        Step of the last stored accepted design (-1: none).
     """
 
     chain_id: int
@@ -110,11 +205,28 @@ class ChainRecord:
     state: dict | None = None
     done: bool = False
     stop_reason: str = ""
+    history_offset: int = 0
+    history_stored: int = 0
+    history_last: dict | None = None
+    accepted_offset: int = 0
+    accepted_stored: int = 0
+    accepted_last_step: int = -1
 
     @property
     def steps(self):
-        """Consumed steps recorded in the history."""
-        return len(self.history.get("step", ()))
+        """Consumed steps recorded in the history (stored or in memory)."""
+        return self.history_offset + len(self.history.get("step", ()))
+
+    @property
+    def last_accepted_step(self):
+        """Step of the last accepted design recorded (-1: none)."""
+        return int(self.accepted[-1]["step"]) if self.accepted else self.accepted_last_step
+
+    def last_history_row(self):
+        """The last history row recorded (every column seen so far), or {}."""
+        if self.history.get("step"):
+            return {k: v[-1] for k, v in self.history.items()}
+        return dict(self.history_last or {})
 
 
 def fill_value(column):
@@ -150,60 +262,209 @@ class StoreError(RuntimeError):
     """The store cannot be used as asked (locked, wrong schema, unreadable)."""
 
 
+# -- batches: what one checkpoint appends -----------------------------------------
+@dataclass
+class Batch:
+    """The rows one checkpoint appends.
+
+    Attributes
+    ----------
+    evaluations : dict of ndarray
+        Evaluation rows, :data:`EVAL_COLUMNS`.
+    rows : list of int
+        Their indices in the writer's :class:`EvalLog` columns.
+    history : dict
+        ``chain_id -> {column: list}``: new history rows.
+    accepted : dict
+        ``chain_id -> list of dict``: new accepted designs.
+    """
+
+    evaluations: dict
+    rows: list
+    history: dict
+    accepted: dict
+
+    def __len__(self):
+        return (len(self.rows) + sum(len(h.get("step", ())) for h in self.history.values())
+                + sum(len(a) for a in self.accepted.values()))
+
+
+def collect_batch(state):
+    """The rows of ``state`` not yet stored (nothing is changed)."""
+    log = state.evaluations
+    rows = log.unstored()
+    evaluations = {name: _column_array([log.columns[name][i] for i in rows], kind)
+                   for name, kind in EVAL_COLUMNS.items()}
+    history, accepted = {}, {}
+    for rec in state.chains:
+        start = rec.history_stored - rec.history_offset
+        if len(rec.history.get("step", ())) > start:
+            history[rec.chain_id] = {k: v[start:] for k, v in rec.history.items()}
+        start = rec.accepted_stored - rec.accepted_offset
+        if len(rec.accepted) > start:
+            accepted[rec.chain_id] = rec.accepted[start:]
+    return Batch(evaluations, rows, history, accepted)
+
+
+def _after(rec, batch):
+    """Counters of ``rec`` in the store once ``batch`` is in it."""
+    new = batch.history.get(rec.chain_id, {})
+    last = dict(rec.history_last or {})
+    if rec.history:  # in memory: every column the record has seen
+        last.update({k: fill_value(k) for k in rec.history})
+    if new.get("step"):
+        last.update({k: v[-1] for k, v in new.items()})
+    elif rec.history.get("step"):
+        last.update(rec.last_history_row())
+    acc = batch.accepted.get(rec.chain_id, [])
+    return {
+        "history_stored": rec.steps,
+        "history_last": last or None,
+        "accepted_stored": rec.accepted_offset + len(rec.accepted),
+        "accepted_last_step": int(acc[-1]["step"]) if acc else rec.last_accepted_step,
+    }
+
+
+def commit_batch(state, batch):
+    """Drop from ``state`` the rows now stored (rows and designs are kept only in the store)."""
+    for rec in state.chains:
+        after = _after(rec, batch)
+        rec.history = {}
+        rec.accepted = []
+        rec.history_offset = after["history_stored"]
+        rec.accepted_offset = after["accepted_stored"]
+        for key, value in after.items():
+            setattr(rec, key, value)
+    state.evaluations._dropped(batch.rows)
+
+
+def _head_meta(state, batch):
+    return {**state.meta, "n_evaluations": state.evaluations.stored + len(batch.rows)}
+
+
 # -- implementations --------------------------------------------------------
 class MemoryStore:
-    """Keeps deep copies in memory; same behaviour as :class:`HDF5Store`."""
+    """Keeps deep copies of the head and of every batch; same behaviour as :class:`HDF5Store`."""
 
     def __init__(self):
-        self._state = None
+        self._head = None
+        self._batches = []
         self.writes = 0
 
     def exists(self):
-        return self._state is not None
+        return self._head is not None
 
-    def read(self):
-        if self._state is None:
+    def read(self, resume=False):
+        if self._head is None:
             raise StoreError("memory store is empty")
-        return copy.deepcopy(self._state)
+        head = copy.deepcopy(self._head)
+        return head if resume else _assemble(head, copy.deepcopy(self._batches))
 
     def write(self, state):
-        self._state = copy.deepcopy(state)
+        batch = collect_batch(state)
+        head = CampaignState(copy.deepcopy(_head_meta(state, batch)), copy.deepcopy(state.inputs), [],
+                             EvalLog(stored=state.evaluations.stored + len(batch.rows)))
+        for rec in state.chains:
+            after = _after(rec, batch)
+            head.chains.append(copy.deepcopy(ChainRecord(
+                rec.chain_id, rec.scene, rec.target, rec.replica, rec.budget, best=rec.best, detail=rec.detail,
+                state=rec.state, done=rec.done, stop_reason=rec.stop_reason,
+                history_offset=after["history_stored"], accepted_offset=after["accepted_stored"], **after)))
+        if len(batch):
+            self._batches.append(copy.deepcopy(batch))
+        self._head = head
+        commit_batch(state, batch)
         self.writes += 1
 
 
 class HDF5Store:
-    """An HDF5 file rewritten atomically at every checkpoint (see module docstring)."""
+    """``STORE`` (head, replaced atomically) and ``STORE.journal`` (appended); see the module docstring."""
 
     def __init__(self, path):
         self.path = os.fspath(path)
+        self.journal_path = self.path + ".journal"
         self.last_write_s = 0.0
+        self._journal = None  # (id, committed bytes, batches) of the head last read or written
 
     def exists(self):
         return os.path.exists(self.path)
 
-    def read(self):
+    def read(self, resume=False):
+        """The whole campaign; with ``resume``, only the head (rows stay in the journal)."""
+        for _ in range(5):
+            head, journal = self._read_head()
+            if journal is None:  # an older single-snapshot layout
+                return head
+            try:
+                if resume:
+                    _check_journal(self.journal_path, journal)
+                    self._journal = journal
+                    return head
+                batches = list(_read_journal(self.journal_path, journal))
+            except _JournalReplaced:
+                time.sleep(0.05)  # a new campaign replaces the store (--overwrite): read the new head
+                continue
+            self._journal = journal
+            return _assemble(head, batches)
+        raise StoreError(f"{self.journal_path}: does not belong to {self.path} (an interrupted --overwrite?); "
+                         "start over with --overwrite")
+
+    def _read_head(self):
         import h5py
 
         try:
             with h5py.File(self.path, "r", locking=False) as f:
-                return _read_state(f)
+                version = _schema_version(f)
+                if version in LEGACY_SCHEMA_VERSIONS:
+                    return _read_state_v1(f), None
+                return _read_head(f)
         except (OSError, KeyError) as err:
             raise StoreError(f"{self.path}: not a readable campaign store ({err})") from None
 
     def write(self, state):
+        """Append the rows ``state`` holds that are not yet stored, publish the head, drop those rows."""
         import h5py
 
         t0 = time.perf_counter()
         directory = os.path.dirname(os.path.abspath(self.path))
         os.makedirs(directory, exist_ok=True)
+        batch = collect_batch(state)
+        journal = self._append(batch, directory)
         tmp = f"{self.path}.tmp-{os.getpid()}"
         with h5py.File(tmp, "w", locking=False) as f:
-            _write_state(f, state)
+            _write_head(f, state, batch, journal)
             f.flush()
             os.fsync(f.id.get_vfd_handle())
         os.replace(tmp, self.path)
         _fsync_dir(directory)
+        self._journal = journal
+        commit_batch(state, batch)
         self.last_write_s = time.perf_counter() - t0
+
+    def _append(self, batch, directory):
+        """Append ``batch`` to the journal (a new journal for a new campaign); returns the new journal info."""
+        if self._journal is None:  # a new campaign: the old store (if any, --overwrite) goes first
+            for old in (self.path, self.journal_path):
+                if os.path.exists(old):
+                    os.remove(old)
+            jid = uuid.uuid4().hex
+            with open(self.journal_path, "wb") as fh:
+                fh.write(JOURNAL_MAGIC + jid.encode())
+                fh.flush()
+                os.fsync(fh.fileno())
+            _fsync_dir(directory)
+            self._journal = (jid, _JOURNAL_HEADER, 0)
+        jid, end, batches = self._journal
+        if not len(batch):
+            return self._journal
+        payload = _encode_batch(batch)
+        with open(self.journal_path, "r+b") as fh:
+            fh.truncate(end)  # a batch appended by a killed writer whose head was never published
+            fh.seek(end)
+            fh.write(_FRAME.pack(BATCH_MAGIC, len(payload), zlib.crc32(payload)) + payload)
+            fh.flush()
+            os.fsync(fh.fileno())
+        return jid, end + _FRAME.size + len(payload), batches + 1
 
     def remove_stale_temporaries(self):
         """Delete ``STORE.tmp-*`` left by a killed writer."""
@@ -224,6 +485,45 @@ def _fsync_dir(directory):
         pass
     finally:
         os.close(fd)
+
+
+class _JournalReplaced(Exception):
+    """The journal is not the one the head names (a new campaign is being written)."""
+
+
+def _check_journal(path, journal):
+    """Raise :class:`_JournalReplaced` or StoreError unless ``path`` is the journal ``journal`` names."""
+    jid, end, _ = journal
+    try:
+        with open(path, "rb") as fh:
+            header = fh.read(_JOURNAL_HEADER)
+            size = os.fstat(fh.fileno()).st_size
+    except FileNotFoundError:
+        raise StoreError(f"{path}: missing (the store's rows are kept there)") from None
+    if header != JOURNAL_MAGIC + jid.encode():
+        raise _JournalReplaced
+    if size < end:
+        raise StoreError(f"{path}: shorter ({size} bytes) than its head says ({end}); the store is damaged")
+
+
+def _read_journal(path, journal):
+    """Decoded batches of ``path`` up to the committed length of ``journal``."""
+    _check_journal(path, journal)
+    jid, end, count = journal
+    out = []
+    with open(path, "rb") as fh:
+        fh.seek(_JOURNAL_HEADER)
+        pos = _JOURNAL_HEADER
+        while pos < end:
+            magic, n, crc = _FRAME.unpack(fh.read(_FRAME.size))
+            payload = fh.read(n)
+            if magic != BATCH_MAGIC or len(payload) != n or zlib.crc32(payload) != crc:
+                raise StoreError(f"{path}: batch {len(out)} at byte {pos} is damaged")
+            out.append(_decode_batch(payload))
+            pos += _FRAME.size + n
+    if pos != end or len(out) != count:
+        raise StoreError(f"{path}: {len(out)} batches in {pos} bytes, the head says {count} in {end}")
+    return out
 
 
 # -- run lock ---------------------------------------------------------------
@@ -297,34 +597,162 @@ def _alive(pid):
     return True
 
 
+
 # -- HDF5 layout ------------------------------------------------------------
-def _write_state(f, state):
-    f.attrs["format"] = FORMAT
-    f.attrs["schema_version"] = SCHEMA_VERSION
-    f.attrs["meta_json"] = json.dumps(state.meta, sort_keys=True)
-    for key in ("status", "config_sha256", "physics_sha256", "name"):
-        if key in state.meta:
-            f.attrs[key] = state.meta[key]
-    f.create_dataset("config/text", data=state.meta.get("config_text", ""), dtype=_str_dtype())
-    f.create_dataset("config/resolved_json", data=state.meta.get("config_json", ""), dtype=_str_dtype())
-    _write_inputs(f.create_group("inputs"), state.inputs)
-    _write_columns(f.create_group("evaluations"), state.evaluations.arrays())
-    chains = f.create_group("chains")
-    for rec in state.chains:
-        _write_chain(chains.create_group(f"{rec.chain_id:05d}"), rec)
-
-
-def _read_state(f):
+def _schema_version(f):
     if f.attrs.get("format") != FORMAT:
         raise StoreError("not a ccm-campaign store (no 'format' attribute)")
     version = int(f.attrs["schema_version"])
-    if version != SCHEMA_VERSION:
+    if version != SCHEMA_VERSION and version not in LEGACY_SCHEMA_VERSIONS:
         raise StoreError(f"store schema version {version}, this build reads {SCHEMA_VERSION}")
+    return version
+
+
+def _write_identity(f, meta, inputs):
+    f.attrs["format"] = FORMAT
+    f.attrs["schema_version"] = SCHEMA_VERSION
+    f.attrs["meta_json"] = json.dumps(meta, sort_keys=True)
+    for key in ("status", "config_sha256", "physics_sha256", "name"):
+        if key in meta:
+            f.attrs[key] = meta[key]
+    f.create_dataset("config/text", data=meta.get("config_text", ""), dtype=_str_dtype())
+    f.create_dataset("config/resolved_json", data=meta.get("config_json", ""), dtype=_str_dtype())
+    _write_inputs(f.create_group("inputs"), inputs)
+
+
+def _write_head(f, state, batch, journal):
+    """The head of ``state`` once ``batch`` is appended to ``journal``."""
+    _write_identity(f, _head_meta(state, batch), state.inputs)
+    f.attrs["journal_id"], f.attrs["journal_bytes"], f.attrs["journal_batches"] = journal
+    chains = f.create_group("chains")
+    for rec in state.chains:
+        g = chains.create_group(f"{rec.chain_id:05d}")
+        for key in ("chain_id", "scene", "target", "replica", "budget", "done", "stop_reason"):
+            g.attrs[key] = getattr(rec, key)
+        after = _after(rec, batch)
+        for key in ("history_stored", "accepted_stored", "accepted_last_step"):
+            g.attrs[key] = after[key]
+        g.attrs["history_last_json"] = json.dumps(after["history_last"])
+        for name in ("best", "detail", "state"):
+            if getattr(rec, name) is not None:
+                _write_tree(g.create_group(name), getattr(rec, name))
+
+
+def _read_head(f):
+    meta = json.loads(f.attrs["meta_json"])
+    inputs = _read_inputs(f["inputs"])
+    journal = (_text(f.attrs["journal_id"]), int(f.attrs["journal_bytes"]), int(f.attrs["journal_batches"]))
+    chains = []
+    for name in sorted(f["chains"]):
+        g = f["chains"][name]
+        a = g.attrs
+        history, accepted = int(a["history_stored"]), int(a["accepted_stored"])
+        chains.append(ChainRecord(
+            chain_id=int(a["chain_id"]), scene=int(a["scene"]), target=int(a["target"]),
+            replica=int(a["replica"]), budget=int(a["budget"]),
+            best=_read_tree(g["best"]) if "best" in g else None,
+            detail=_read_tree(g["detail"]) if "detail" in g else None,
+            state=_read_tree(g["state"]) if "state" in g else None,
+            done=bool(a["done"]), stop_reason=_text(a["stop_reason"]),
+            history_offset=history, history_stored=history, history_last=json.loads(a["history_last_json"]),
+            accepted_offset=accepted, accepted_stored=accepted, accepted_last_step=int(a["accepted_last_step"]),
+        ))
+    return CampaignState(meta, inputs, chains, EvalLog(stored=int(meta.get("n_evaluations", 0)))), journal
+
+
+def _encode_batch(batch):
+    """``batch`` as the bytes of an HDF5 file: ``evaluations/``, ``history/`` and ``accepted/`` tables.
+
+    The history and accepted designs of all chains are one table each, with
+    a ``chain`` column (a group per chain would cost a dataset per column
+    and chain at every checkpoint); ``history@columns_json`` lists each
+    chain's own columns, so a chain never gains another chain's column.
+    """
+    import h5py
+
+    out = io.BytesIO()
+    with h5py.File(out, "w", locking=False) as f:
+        _write_columns(f.create_group("evaluations"), batch.evaluations)
+        ids = sorted(batch.history)
+        own = {str(c): list(batch.history[c]) for c in ids}
+        union = list(dict.fromkeys(k for c in ids for k in batch.history[c]))
+        table = {"chain": np.concatenate([np.full(len(batch.history[c]["step"]), c, dtype=np.int64) for c in ids]
+                                         or [np.zeros(0, dtype=np.int64)])}
+        for key in union:
+            kind = _kind(next(batch.history[c][key] for c in ids if key in batch.history[c]))
+            cells = [v for c in ids
+                     for v in batch.history[c].get(key, [fill_value(key)] * len(batch.history[c]["step"]))]
+            table[key] = _column_array(cells, kind)
+        g = f.create_group("history")
+        g.attrs["columns_json"] = json.dumps(own)
+        _write_columns(g, table)
+        designs = [(c, d) for c in sorted(batch.accepted) for d in batch.accepted[c]]
+        columns = _ragged_columns([d for _, d in designs])
+        columns["chain"] = np.array([c for c, _ in designs], dtype=np.int64)
+        _write_columns(f.create_group("accepted"), columns)
+    return out.getvalue()
+
+
+def _decode_batch(payload):
+    import h5py
+
+    with h5py.File(io.BytesIO(payload), "r", locking=False) as f:
+        evaluations = {name: _from_h5(f["evaluations"][name][()], EVAL_COLUMNS[name]) for name in EVAL_COLUMNS}
+        table = _read_columns(f["history"])
+        own = json.loads(f["history"].attrs["columns_json"])
+        accepted_columns = _read_columns(f["accepted"])
+    history = {}
+    for c, keys in own.items():
+        rows = table["chain"] == int(c)
+        history[int(c)] = {k: table[k][rows] for k in keys}
+    accepted = {}
+    for c, design in zip(accepted_columns["chain"], _ragged_rows(accepted_columns)):
+        accepted.setdefault(int(c), []).append(design)
+    return Batch(evaluations, [], history, accepted)
+
+
+def _assemble(head, batches):
+    """The whole campaign: ``head`` (from :func:`_read_head`) with the rows of ``batches`` put back."""
+    if batches:
+        log = {name: np.concatenate([b.evaluations[name] for b in batches]) for name in EVAL_COLUMNS}
+        head.evaluations = EvalLog({name: values.tolist() for name, values in log.items()})
+    for rec in head.chains:
+        rec.history = _concat_history([b.history[rec.chain_id] for b in batches if rec.chain_id in b.history])
+        rec.accepted = [d for b in batches for d in b.accepted.get(rec.chain_id, [])]
+        rec.history_offset = rec.accepted_offset = 0
+        if rec.state is not None and isinstance(rec.state.get("history"), dict):
+            rec.state.pop("history_start", None)
+            recent = rec.state["history"]
+            for key, values in recent.items():
+                if key in rec.history:
+                    values = np.asarray(values)
+                    rec.state["history"][key] = np.array(rec.history[key], dtype=str if values.dtype.kind in "US"
+                                                         else values.dtype)
+    return head
+
+
+def _concat_history(parts):
+    """History columns of consecutive batches as one dict of lists (cells a batch lacks filled)."""
+    keys = list(dict.fromkeys(k for part in parts for k in part))
+    sizes = [len(part["step"]) for part in parts]
+    out = {}
+    for key in keys:
+        pieces = [np.asarray(part[key]) if key in part else np.full(n, fill_value(key))
+                  for part, n in zip(parts, sizes)]
+        out[key] = np.concatenate(pieces).tolist()
+    return out
+
+
+def _read_state_v1(f):
+    """A store of schema version 1 (the whole campaign in one snapshot), as rows not yet in a journal."""
     meta = json.loads(f.attrs["meta_json"])
     inputs = _read_inputs(f["inputs"])
     columns = {name: _from_h5(f["evaluations"][name][()], EVAL_COLUMNS[name]) for name in EVAL_COLUMNS}
-    chains = [_read_chain(f["chains"][name]) for name in sorted(f["chains"])]
-    return CampaignState(meta, inputs, chains, EvalLog(columns))
+    log = EvalLog()
+    for i in range(len(columns["eval_id"])):
+        log.append(**{name: plain_scalar(columns[name][i]) for name in EVAL_COLUMNS})
+    chains = [_read_chain_v1(f["chains"][name]) for name in sorted(f["chains"])]
+    return CampaignState(meta, inputs, chains, log)
 
 
 def _write_inputs(g, inputs):
@@ -343,20 +771,7 @@ def _read_inputs(g):
     return out
 
 
-def _write_chain(g, rec):
-    for key in ("chain_id", "scene", "target", "replica", "budget", "done", "stop_reason"):
-        g.attrs[key] = getattr(rec, key)
-    _write_columns(g.create_group("history"), {k: _column_array(v, _kind(v)) for k, v in rec.history.items()})
-    _write_columns(g.create_group("accepted"), _ragged_columns(rec.accepted))
-    if rec.best is not None:
-        _write_tree(g.create_group("best"), rec.best)
-    if rec.detail is not None:
-        _write_tree(g.create_group("detail"), rec.detail)
-    if rec.state is not None:
-        _write_tree(g.create_group("state"), rec.state)
-
-
-def _read_chain(g):
+def _read_chain_v1(g):
     a = g.attrs
     return ChainRecord(
         chain_id=int(a["chain_id"]), scene=int(a["scene"]), target=int(a["target"]),
