@@ -604,7 +604,10 @@ class SelfContactTerm:
             stick_slip = float((np.abs(ev.trial - state.lam_t) / eps_t)[stick].max(initial=0.0))
             lam_t = np.where(touching & state.anchored, ev.tau, 0.0)
             fresh = touching & ~state.anchored  # anchored where it touched, at this solution
-            state.xi0 = np.where(fresh, ev.xi, state.xi0)
+            xi0 = np.where(fresh, ev.xi, state.xi0)
+            new, old, carried = self._handover(u, state, fresh, touching)
+            xi0[new], lam_t[new] = carried, state.lam_t[old]
+            state.xi0 = xi0
             state.anchored = touching
         s, m, w, _ = self.pair_arrays(state)
         old = self._nodal(u, state, s, m, w, state.lam_n, state.lam_t)
@@ -617,6 +620,52 @@ class SelfContactTerm:
             and change <= self.settings.multiplier_tol * scale + force_tol
         )
         return SelfAugmentation(bool(converged), penetration, stick_slip, float(change / max(scale, change, 1e-300)))
+
+    def _handover(self, u, state, fresh, touching):
+        """Stick anchors carried over to the next master edge.
+
+        A node sliding past the end of its master edge starts a new pair on the
+        neighbouring edge. Where such a fresh pair has, for the same node, an anchored
+        pair on the edge before (or after) it that no longer touches, the new pair takes
+        over that pair's tangential multiplier and its anchor, the material point at
+        xi0' on the old edge expressed as a parameter of the new edge's line (distance
+        along the old edge from the shared vertex over the new edge's length; exact
+        for collinear edges).
+
+        Returns
+        -------
+        new, old : ndarray of int
+            Indices of the fresh pairs and of the pairs they take over from.
+        xi0 : ndarray
+            The new pairs' anchors (-).
+        """
+        empty = np.zeros(0, dtype=np.int64)
+        candidates = np.flatnonzero(fresh)
+        if len(candidates) == 0:
+            return empty, empty, np.zeros(0)
+        ne, edges = self.ne, self.boundary.edges
+        following = next_edges(edges)
+        preceding = np.full(ne, -1, dtype=np.int64)
+        linked = following >= 0
+        preceding[following[linked]] = np.flatnonzero(linked)
+        s, m = state.keys[candidates] // ne, state.keys[candidates] % ne
+        x = self.reference + u.reshape(-1, 2)
+        length = np.linalg.norm(x[edges[:, 1]] - x[edges[:, 0]], axis=1)
+        found_new, found_old, found_xi = [], [], []
+        for neighbour, before in ((preceding[m], True), (following[m], False)):
+            keys = s * ne + neighbour
+            where = np.minimum(np.searchsorted(state.keys, keys), len(state.keys) - 1)
+            hit = (neighbour >= 0) & (state.keys[where] == keys) & state.anchored[where] & ~touching[where]
+            old = where[hit]
+            ratio = length[neighbour[hit]] / length[m[hit]]
+            # before: the old edge ends where the new one starts; after: it starts where the new one ends
+            xi = -(1.0 - state.xi0[old]) * ratio if before else 1.0 + state.xi0[old] * ratio
+            found_new.append(candidates[hit])
+            found_old.append(old)
+            found_xi.append(xi)
+        new, old, xi = (np.concatenate(v) for v in (found_new, found_old, found_xi))
+        new, first = np.unique(new, return_index=True)  # one predecessor per new pair
+        return new, old[first], xi[first]
 
     def _nodal(self, u, state, s, m, w, lam_n, lam_t):
         """Nodal forces of given multipliers with the gap gradients at ``u`` (N)."""

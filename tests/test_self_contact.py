@@ -687,3 +687,54 @@ def test_the_first_self_contact_is_located_inside_the_increment():
         assert touched - below <= scene.contact.onset_tol / steps * (1 + 1e-9)
         # the linear interpolation over 1/40 steps is good to well below one onset step
         assert below - 0.002 <= meet <= touched + 0.002, (below, meet, touched)
+
+
+def test_a_sliding_node_keeps_its_stick_anchor_on_the_next_master_edge():
+    """A node sliding past the end of its master edge onto the next (collinear) edge keeps
+    its tangential multiplier and its anchor: the trial traction of the new pair
+    continues the old pair's (without the hand-over it would restart from zero)."""
+    nodes, cells = join(rect_block(6, 1, 6.0, 1.0), rect_block(5, 1, 6.0, 1.0, x0=0.3, y0=1.05))
+    fixed = np.zeros((len(nodes), 2), dtype=bool)
+    fixed[:3] = True
+    continuum = Continuum(np.arange(len(cells)), np.arange(len(nodes)), nodes, cells, fixed, 0, 0, 0.0)
+    term = sc.self_contact_term(settings_scene(mu=0.3), continuum)
+    term.bind(dof_layout(cells, fixed))
+    upper = nodes[:, 1] > 1.02
+
+    def moved(dx):  # the upper strip 10 um into the lower one, slid by dx along x
+        u = np.zeros_like(nodes)
+        u[upper] = [dx, -0.06]
+        return u.ravel()
+
+    state = term.initial_state()
+    for dx in (0.0, 0.05):  # touch (anchors), then an elastic slip (a tangential multiplier)
+        state = term.search(state, moved(dx))
+        term.prepare(state)
+        term.augment(moved(dx), state, 1e-6)
+    before = state.copy()
+    u3 = moved(0.2)  # the upper face's nodes pass the lower face's vertices (0.5 mm apart)
+    state = term.search(state, u3)
+    term.prepare(state)
+    term.augment(u3, state, 1e-6)
+    ne, edges = term.ne, term.boundary.edges
+    x = nodes + u3.reshape(-1, 2)
+    eps_t = term.eps_t_factor * term.penalty
+
+    def trial(s, m, xi0, lam_t):
+        z = np.concatenate([x[s], x[edges[m, 0]], x[edges[m, 1]]])[None]
+        return lam_t + eps_t * sc._gap_derivatives_numpy(z, False, np.array([xi0]), hessian=False)[0][0]
+
+    handed = 0
+    for q in np.flatnonzero(state.anchored & ~np.isin(state.keys, before.keys[before.anchored])):
+        s, m = divmod(int(state.keys[q]), ne)
+        olds = [p for p in np.flatnonzero(before.anchored) if before.keys[p] // ne == s]
+        old = [p for p in olds if edges[before.keys[p] % ne, 1] == edges[m, 0]
+               or edges[before.keys[p] % ne, 0] == edges[m, 1]]
+        if not old or state.anchored[np.searchsorted(state.keys, before.keys[old[0]])]:
+            continue
+        p = old[0]
+        expected = trial(s, before.keys[p] % ne, before.xi0[p], before.lam_t[p])
+        assert abs(expected) > 1.0, "the old pair carried a tangential traction"
+        assert trial(s, m, state.xi0[q], state.lam_t[q]) == pytest.approx(expected, rel=1e-9)
+        handed += 1
+    assert handed >= 2
