@@ -34,7 +34,7 @@ def write_config(tmp_path, name="c", steps=40, cost=0.002, replicas=2, **section
             "replicas": replicas,
         },
         "stopping": {"steps": steps},
-        "synthetic": {"cost_s": cost, "jitter": 0.5},
+        "synthetic": {"cost_s": cost, "jitter": 0.5, "work": "sleep"},  # exact wall time, no CPU taken on a loaded machine
         "store": {"checkpoint_interval_s": 0.2},
         "progress": {"mode": "quiet"},
         "output": str(tmp_path / f"{name}.h5"),
@@ -53,6 +53,20 @@ def digest_of(store, capsys):
     return value
 
 
+def reference_store(cfg):
+    """A serial run of ``cfg`` with instant evaluations, for its digest: how long a synthetic
+    evaluation takes is not part of the physics, so the digest is that of ``cfg``."""
+    with open(cfg) as fh:
+        data = yaml.safe_load(fh)
+    data["synthetic"] = {**data.get("synthetic", {}), "cost_s": 0.0}
+    data["output"] = data["output"][: -len(".h5")] + "-ref.h5"
+    path = cfg[: -len(".yaml")] + "-ref.yaml"
+    with open(path, "w") as fh:
+        yaml.safe_dump(data, fh)
+    assert cli_run.main([path, "--serial"]) == 0
+    return data["output"]
+
+
 def ccm(*args, **kw):
     return subprocess.run([*CAMPAIGN, *args], capture_output=True, text=True, timeout=TIMEOUT, **kw)
 
@@ -65,6 +79,11 @@ def test_serial_and_process_pool_give_the_same_store(tmp_path, capsys):
     assert cli_run.main([cfg, "--processes", "2", "--output", pool]) == 0
     assert digest_of(out, capsys) == digest_of(pool, capsys)
     assert HDF5Store(pool).read().meta["runs"][-1]["transport"] == "processes"
+    futures = str(tmp_path / "futures.h5")  # the same pool behind the concurrent.futures contract
+    assert cli_run.main([cfg, "--processes", "2", "--executor", "futures", "--output", futures]) == 0
+    assert digest_of(out, capsys) == digest_of(futures, capsys)
+    assert HDF5Store(futures).read(resume=True).meta["runs"][-1]["executor"] == "ProcessPoolExecutor"
+    assert cli_run.main([cfg, "--serial", "--executor", "futures", "--output", futures]) == 2
 
 
 def test_existing_store_is_never_overwritten_without_asking(tmp_path, capsys):
@@ -119,8 +138,7 @@ def test_report_summary_and_json(tmp_path, capsys):
 
 def test_kill_9_then_resume_gives_the_uninterrupted_digest(tmp_path, capsys):
     cfg, out = write_config(tmp_path, steps=100, cost=0.03, replicas=1)
-    reference = str(tmp_path / "ref.h5")
-    assert cli_run.main([cfg, "--output", reference]) == 0
+    reference = reference_store(cfg)
     proc = subprocess.Popen([*CAMPAIGN, cfg, "--serial"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     try:
         assert wait_for(lambda: steps_in(out) >= 8)
@@ -146,8 +164,7 @@ def test_kill_9_at_20_random_moments_then_resume_gives_the_uninterrupted_digest(
     import random
 
     cfg, out = write_config(tmp_path, steps=150, cost=0.01, replicas=1, store={"checkpoint_interval_s": 0.05})
-    reference = str(tmp_path / "ref.h5")
-    assert cli_run.main([cfg, "--output", reference]) == 0
+    reference = reference_store(cfg)
     rng = random.Random(20)
     progress = []
     for moment in range(20):
@@ -184,8 +201,7 @@ def test_sigterm_checkpoints_and_exits_resumable(tmp_path, capsys):
 def test_a_second_sigint_stops_at_once_and_leaves_a_store_that_resumes_to_the_same_digest(tmp_path, capsys,
                                                                                            gap_s):
     cfg, out = write_config(tmp_path, steps=40, cost=0.01, replicas=1)
-    reference = str(tmp_path / "ref.h5")
-    assert cli_run.main([cfg, "--output", reference]) == 0
+    reference = reference_store(cfg)
     proc = subprocess.Popen([*CAMPAIGN, cfg], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     assert wait_for(lambda: steps_in(out) >= 5)
     proc.send_signal(signal.SIGINT)
@@ -252,8 +268,7 @@ def test_circuit_breaker_verdict_is_the_same_serial_and_on_a_process_pool(tmp_pa
 
 def test_a_killed_worker_process_is_replaced_and_the_campaign_completes_unchanged(tmp_path, capsys):
     cfg, out = write_config(tmp_path, steps=100, cost=0.06, replicas=1)  # ~6 s on the pool: the kill lands mid-run
-    reference = str(tmp_path / "ref.h5")
-    assert cli_run.main([cfg, "--output", reference]) == 0
+    reference = reference_store(cfg)
     proc = subprocess.Popen([*CAMPAIGN, cfg, "--processes", "2"], stdout=subprocess.DEVNULL,
                             stderr=subprocess.PIPE, text=True)
     try:
@@ -303,6 +318,24 @@ def test_a_candidate_that_kills_its_worker_is_quarantined(tmp_path, capsys):
     cols = state.evaluations.columns
     assert [s for s, step in zip(cols["status"], cols["step"]) if step == 3] == ["crashed", "crashed"]
     assert state.meta["strikes"] == {} and state.meta["reproducible"] is True  # no clock involved
+
+
+def test_a_candidate_that_kills_its_worker_stops_a_futures_run_with_a_checkpoint(tmp_path, capsys):
+    """ProcessPoolExecutor cannot say which task killed its process: every task in flight comes
+    back lost and is sent again on a new executor; once one candidate saw 4 breaks the run
+    stops with exit 5 and a checkpoint, and a resume on the built-in pool quarantines it."""
+    cfg, out = one_chain(tmp_path, "exit")
+    run = ccm(cfg, "--processes", "1", "--executor", "futures")
+    assert run.returncode == cli_run.EXIT_WORKER_LOST, run.stderr
+    assert run.stderr.count("starting a new executor") == 3 and "same candidate" in run.stderr
+    assert "--executor futures --resume" in run.stderr
+    state = HDF5Store(out).read()
+    assert state.status == "worker_lost" and state.chains[0].steps == 3
+    assert list(state.evaluations.columns["status"]).count("lost") >= 4
+    reference = str(tmp_path / "ref.h5")
+    assert cli_run.main([cfg, "--processes", "1", "--output", reference]) == 0
+    assert cli_run.main([cfg, "--processes", "1", "--resume"]) == 0
+    assert digest_of(out, capsys) == digest_of(reference, capsys)
 
 
 @pytest.mark.slow  # ~50 s on a loaded 2-core machine: two worker processes restarted

@@ -21,7 +21,7 @@ from campaign.cli import report as cli_report
 from campaign.cli import run as cli_run
 from campaign.service.store import HDF5Store
 from helpers import CAMPAIGN, ROOT, steps_in, wait_for
-from test_campaign_cli import breaker_config, digest_of, write_config
+from test_campaign_cli import breaker_config, digest_of, reference_store, write_config
 
 pytestmark = pytest.mark.mpi
 
@@ -105,6 +105,12 @@ def test_serial_n2_and_n3_give_the_same_digest(tmp_path, capsys):
         last = HDF5Store(store).read().meta["runs"][-1]
         assert last["transport"] == "mpi" and last["mpi_size"] == n
         assert last["master_evaluates"] is (n == 2)
+    store = str(tmp_path / "futures.h5")  # the same ranks behind mpi4py.futures.MPICommExecutor
+    run = mpirun(3, cfg, "--output", store, "--executor", "futures")
+    assert run.returncode == 0, run.stderr
+    digests["-n 3 futures"] = digest_of(store, capsys)
+    last = HDF5Store(store).read(resume=True).meta["runs"][-1]
+    assert (last["transport"], last["executor"], last["mpi_size"]) == ("mpi", "MPICommExecutor", 3)
     assert len(set(digests.values())) == 1, digests
 
 
@@ -122,8 +128,7 @@ def test_circuit_breaker_verdict_is_the_same_for_any_rank_count(tmp_path, capsys
 
 def test_kill_9_of_the_master_then_resume(tmp_path, capsys):
     cfg, out = write_config(tmp_path, steps=100, cost=0.03, replicas=1)
-    reference = str(tmp_path / "ref.h5")
-    assert cli_run.main([cfg, "--output", reference]) == 0
+    reference = reference_store(cfg)
     proc = popen(2, cfg)
     try:
         assert wait_for(lambda: steps_in(out) >= 8)
@@ -160,8 +165,7 @@ def test_a_silent_worker_rank_ends_the_run_with_a_checkpoint_and_exit_5(tmp_path
     # 2 chains x 300 steps: the live worker alone needs far longer than the heartbeat
     # timeout, so the run cannot end before the master notices the frozen rank.
     cfg, out = write_config(tmp_path, steps=300, cost=0.02, replicas=1, parallel={"heartbeat_timeout_s": 3.0})
-    reference = str(tmp_path / "ref.h5")
-    assert cli_run.main([cfg, "--output", reference]) == 0
+    reference = reference_store(cfg)
     proc = popen(3, cfg)
     try:
         assert wait_for(lambda: steps_in(out) >= 5)

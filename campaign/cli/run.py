@@ -6,7 +6,9 @@ Modes (all give identical stores, compare ``ccm-campaign report STORE --digest``
   ranks evaluate; with two ranks the master evaluates too;
 * ``ccm-campaign CONFIG.yaml --processes N``: the same on N spawned local processes;
 * ``ccm-campaign CONFIG.yaml --serial`` (also plain runs outside ``mpirun``
-  and ``mpirun -n 1``): everything in this process, ``mpi4py`` never imported.
+  and ``mpirun -n 1``): everything in this process, ``mpi4py`` never imported;
+* ``--executor futures`` with ``--processes N`` or under ``mpirun``: the same on
+  ``concurrent.futures.ProcessPoolExecutor`` / ``mpi4py.futures.MPICommExecutor``.
 
 Exit codes: 0 complete (or nothing to do), 1 internal error, 2 bad config or
 usage, 3 interrupted by SIGTERM/SIGINT with a checkpoint written (resumable:
@@ -50,6 +52,11 @@ def build_parser():
     mode.add_argument("--serial", action="store_true", help="run everything in this process (no MPI)")
     mode.add_argument("--processes", type=int, metavar="N", help="evaluate on N local spawned processes")
     mode.add_argument("--mpi", action="store_true", help="use MPI even if no launcher was detected")
+    p.add_argument("--executor", choices=("builtin", "futures"), default="builtin",
+                   help="evaluation engine of --processes and MPI runs: builtin (pipes / isend-Iprobe: a crashing "
+                        "candidate is quarantined, a hung evaluation killed, silent ranks noticed; the default) or "
+                        "futures (the concurrent.futures contract: ProcessPoolExecutor, mpi4py.futures."
+                        "MPICommExecutor; docs/scaling.md)")
     p.add_argument("--steps", type=int, metavar="N", help="override every chain's step budget")
     p.add_argument("--resume", action="store_true", help="continue the campaign in the store to its budgets")
     p.add_argument("--overwrite", action="store_true", help="replace an existing store")
@@ -67,7 +74,11 @@ def main(argv=None):
     if args.processes is not None and args.processes < 1:
         print("ccm-campaign: --processes: must be >= 1", file=sys.stderr)
         return EXIT_USAGE
-    if args.mpi or (not args.serial and args.processes is None and launcher_size() > 1):
+    mpi = args.mpi or (not args.serial and args.processes is None and launcher_size() > 1)
+    if args.executor == "futures" and args.processes is None and not mpi:
+        print("ccm-campaign: --executor futures: needs --processes N or an MPI launch", file=sys.stderr)
+        return EXIT_USAGE
+    if mpi:
         return _main_mpi(args)
     return _main_local(args)
 
@@ -186,7 +197,7 @@ def check_resumable(state, config):
 # -- local runs ---------------------------------------------------------------
 def _main_local(args):
     from campaign.service.evaluator import build_evaluator
-    from campaign.service.transport import PoolTransport, SerialTransport
+    from campaign.service.transport import ExecutorTransport, PoolTransport, SerialTransport, process_pool_executor
 
     prep = _prepare_or_report(args)
     if isinstance(prep, int):
@@ -196,9 +207,13 @@ def _main_local(args):
     try:
         evaluator = build_evaluator(config)
         evaluator.warm_up()  # in the master first, so the numba cache is written once
-        if args.processes is not None:
-            transport = PoolTransport(config, args.processes, deadline, prefetch(config, "processes"),
-                                      config.data["evaluation"]["kill_after_s"])
+        kill_after = config.data["evaluation"]["kill_after_s"]
+        if args.processes is not None and args.executor == "futures":
+            transport = ExecutorTransport(process_pool_executor(config, args.processes, deadline), args.processes,
+                                          prefetch(config, "processes"), kill_after, name="ProcessPoolExecutor",
+                                          kind="processes")
+        elif args.processes is not None:
+            transport = PoolTransport(config, args.processes, deadline, prefetch(config, "processes"), kill_after)
         else:
             transport = SerialTransport(evaluator, deadline)
     except BaseException:
@@ -256,6 +271,8 @@ def _main_mpi(args):
     kind, value = payload
     if kind == "exit":
         return value if rank == 0 else EXIT_OK
+    if args.executor == "futures":
+        return _mpi_futures(comm, prep if rank == 0 else None, value, args)
     if rank == 0:
         return _mpi_master(comm, prep, args)
     return _mpi_worker(comm, value)
@@ -302,6 +319,34 @@ def _mpi_master(comm, prep, args):
                                  prefetch(config, "mpi"), config.data["evaluation"]["kill_after_s"],
                                  par["heartbeat_timeout_s"])
         return run_master(prep, transport, args)
+    except BaseException:
+        traceback.print_exc()
+        sys.stderr.flush()
+        comm.Abort(EXIT_ERROR)
+
+
+def _mpi_futures(comm, prep, config, args):
+    """Every rank: the campaign on ``mpi4py.futures.MPICommExecutor`` (rank 0 the master, the others serve)."""
+    from mpi4py.futures import MPICommExecutor
+
+    from campaign.service.evaluator import build_evaluator
+    from campaign.service.transport import ExecutorTransport, executor_initializer, ignore_stop_signals
+
+    deadline = config.data["evaluation"]["deadline_s"]
+    try:
+        if prep is None:
+            ignore_stop_signals()
+        else:
+            build_evaluator(config).warm_up()  # the numba cache is written once, before the workers load it
+        comm.Barrier()
+        with MPICommExecutor(comm, root=0, initializer=executor_initializer, initargs=(config, deadline)) as ex:
+            if ex is None:
+                return EXIT_OK  # a worker: served until the master shut the executor down
+            # MPI cannot replace a rank: a broken executor ends the run (max_fruitless=0), checkpointed
+            transport = ExecutorTransport(lambda: ex, comm.Get_size() - 1, prefetch(config, "mpi"),
+                                          config.data["evaluation"]["kill_after_s"], max_fruitless=0,
+                                          name="MPICommExecutor", kind="mpi", comm=comm)
+            return run_master(prep, transport, args)
     except BaseException:
         traceback.print_exc()
         sys.stderr.flush()
@@ -415,6 +460,7 @@ def _resume_command(prep, transport, args):
     """The command that continues this campaign, as the user would type it."""
     launch = f"mpirun -n {transport.comm.Get_size()} " if transport.kind == "mpi" else ""
     mode = f" --processes {len(transport.workers)}" if transport.kind == "processes" else ""
+    mode += " --executor futures" if args.executor == "futures" else ""
     output = f" --output {args.output}" if args.output else ""
     return f"{launch}ccm-campaign {prep.config.source}{mode}{output} --resume"
 

@@ -1,6 +1,6 @@
-"""Where evaluations run: in-process, on a spawn pool, or on MPI ranks.
+"""Where evaluations run: in-process, on a spawn pool, on MPI ranks, or on any concurrent.futures executor.
 
-All three transports offer the same small interface to the scheduler:
+All transports offer the same small interface to the scheduler:
 
 ``workers``
     ids of the evaluation slots (an MPI rank, a pool process, or 0 in-process);
@@ -283,6 +283,166 @@ def _next_pool_task(conn):
         return conn.recv()
     except (EOFError, OSError):
         return None
+
+
+# -- any concurrent.futures executor --------------------------------------------
+class ExecutorTransport:
+    """The transport interface on the standard ``concurrent.futures.Executor`` contract.
+
+    ``send`` submits :func:`executor_task` and keeps the future; ``poll``
+    waits for the first futures to finish (``concurrent.futures.wait``) and
+    returns their outcomes in completion order; ``close`` cancels what has not
+    started and shuts the executor down. The scheduler on top keeps the
+    deterministic consumption order, so any engine that implements the
+    contract gives the same campaign: ``ProcessPoolExecutor`` locally,
+    ``mpi4py.futures.MPICommExecutor``/``MPIPoolExecutor`` under MPI.
+
+    Workers are ``n`` slots of one task each (``capacity`` with prefetch),
+    numbered 1..n; the executor decides which process runs a task. What the
+    contract does not say, this class cannot know: which process a task runs
+    on, when it started, or which task a dying process was running. So
+
+    * a task whose future fails because the executor broke (a worker process
+      died: ``BrokenExecutor``) comes back as ``lost`` and is sent again on a
+      new executor; once one candidate was in flight at more than
+      ``max_fruitless`` breaks the transport gives up (:attr:`lost`), so a
+      candidate that kills its worker ends the run with a checkpoint (exit 5)
+      instead of being quarantined as ``crashed`` as :class:`PoolTransport`
+      does (which task killed the process is not known);
+    * a future that has not finished ``kill_after_s`` after it was submitted
+      is taken for hung: it comes back as ``hung`` and the transport gives up
+      (a running call cannot be cancelled through the contract).
+
+    Parameters
+    ----------
+    make_executor : callable
+        ``make_executor() -> Executor`` whose workers run ``executor_task``
+        (see :func:`executor_initializer`); called again after a break.
+    n : int
+        Worker slots.
+    kind : str
+        ``processes`` or ``mpi`` (with ``comm``), as the run is recorded.
+    """
+
+    def __init__(self, make_executor, n, capacity=1, kill_after_s=900.0, max_fruitless=3, name="executor",
+                 kind="processes", comm=None):
+        self.make_executor, self.capacity, self.kill_after_s = make_executor, capacity, kill_after_s
+        self.max_fruitless, self.name, self.kind, self.comm = max_fruitless, name, kind, comm
+        self.executor = make_executor()
+        self.workers = list(range(1, n + 1))
+        self.futures = {}  # future -> (worker, task, monotonic submit time)
+        self.lost = []
+        self.breaks = {}  # candidate -> breaks of the executor while it was in flight
+        self._sent = {}  # eval_id -> Task, until its outcome is returned
+        self.restarts = 0
+
+    def send(self, worker, task):
+        self._sent[task.eval_id] = task
+        self.futures[self.executor.submit(executor_task, task, worker)] = (worker, task, time.monotonic())
+
+    def poll(self, timeout):
+        from concurrent.futures import FIRST_COMPLETED, wait
+
+        from campaign.service.evaluator import HUNG, LOST, failed_evaluation
+
+        if not self.futures:
+            time.sleep(min(timeout, 0.001))
+            return []
+        done, _ = wait(list(self.futures), timeout=timeout, return_when=FIRST_COMPLETED)
+        out, broken = [], False
+        for fut in done:
+            worker, task, _ = self.futures.pop(fut)
+            error = fut.exception()
+            if error is None:
+                out.append((worker, fut.result()))
+            else:  # the executor broke under this task (or another one)
+                broken = True
+                out.append((worker, failed_evaluation(task, LOST, f"{self.name}: {type(error).__name__}: {error}",
+                                                      worker)))
+        if broken:
+            self._restart(out)
+        for _, ev in out:
+            self._sent.pop(ev.extra.get("eval_id"), None)
+        now = time.monotonic()
+        for fut, (worker, task, t0) in list(self.futures.items()):
+            if now - t0 > self.kill_after_s and not self.lost:
+                self.lost.append(f"{self.name}: an evaluation ran past evaluation.kill_after_s = "
+                                 f"{self.kill_after_s:g} s (a running call cannot be stopped)")
+                out.append((worker, failed_evaluation(task, HUNG, self.lost[-1], worker)))
+                del self.futures[fut]
+        return out
+
+    def _restart(self, out):
+        """A new executor after a break; the tasks still held on the old one come back as lost."""
+        from campaign.service.evaluator import LOST, failed_evaluation
+
+        for fut, (worker, task, _) in self.futures.items():
+            out.append((worker, failed_evaluation(task, LOST, f"{self.name} broke", worker)))
+        lost = [ev.extra["eval_id"] for _, ev in out if ev.status == LOST]
+        in_flight = [t for t in self._sent.values() if t.eval_id in lost]
+        for task in in_flight:
+            key = (task.chain_id, task.step, task.parent, task.detail)
+            self.breaks[key] = self.breaks.get(key, 0) + 1
+        self.futures = {}
+        self.executor.shutdown(wait=False, cancel_futures=True)
+        worst = max(self.breaks.values(), default=0)
+        if worst > self.max_fruitless:
+            self.lost.append(f"{self.name}: a worker process died {worst} times while the same candidate was "
+                             "in flight (a candidate that kills its worker?); giving up")
+            return
+        self.restarts += 1
+        print(f"ccm-campaign: {self.name}: a worker died; starting a new executor", file=sys.stderr, flush=True)
+        self.executor = self.make_executor()
+
+    def close(self, grace_s=10.0):
+        for fut in self.futures:
+            fut.cancel()
+        running = [f for f in self.futures if not f.done()]
+        if running:
+            from concurrent.futures import wait
+
+            wait(running, timeout=grace_s)
+        clean = all(f.done() for f in running)
+        self.executor.shutdown(wait=clean, cancel_futures=True)
+        return clean
+
+    def describe(self):
+        out = {"transport": self.kind, "workers": len(self.workers), "executor": self.name}
+        if self.comm is not None:
+            out.update(mpi_size=self.comm.Get_size(), master_evaluates=False, **mpi_library())
+        return out
+
+
+#: The evaluator of an executor's worker process (built by :func:`executor_initializer`).
+_WORKER = {}
+
+
+def executor_initializer(config, deadline_s):
+    """Initializer of an executor's worker processes: pin threads, build and warm the evaluator."""
+    ignore_stop_signals()
+    pin_threads()
+    from campaign.service.evaluator import build_evaluator
+
+    evaluator = build_evaluator(config)
+    evaluator.warm_up()
+    _WORKER.update(evaluator=evaluator, deadline_s=deadline_s)
+
+
+def executor_task(task, worker):
+    """What an executor runs for one task (a module-level function, so it pickles by name)."""
+    return run_task(_WORKER["evaluator"], task, _WORKER["deadline_s"], worker)
+
+
+def process_pool_executor(config, n, deadline_s):
+    """``make_executor`` for :class:`ExecutorTransport`: a spawn ``ProcessPoolExecutor`` of ``n`` processes."""
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
+
+    def make():
+        return ProcessPoolExecutor(n, mp_context=mp.get_context("spawn"), initializer=executor_initializer,
+                                   initargs=(config, deadline_s))
+
+    return make
 
 
 # -- MPI --------------------------------------------------------------------
