@@ -383,3 +383,85 @@ def test_checkpoints_after_every_result_give_the_same_campaign_and_keep_only_rec
     assert digest(back) == digest(once.read())
     assert sorted(back.evaluations.columns["eval_id"]) == list(range(len(back.evaluations)))
     assert back.meta["n_evaluations"] == len(back.evaluations) == sched.next_eval_id
+
+
+# -- the scheduler on the concurrent.futures Executor contract ------------------------
+@pytest.fixture
+def thread_executor_worker(monkeypatch):
+    """Executor tasks evaluate in this process (a thread pool: no spawn, no signals)."""
+    from campaign.service import transport
+
+    def install(evaluator):
+        monkeypatch.setitem(transport._WORKER, "evaluator", evaluator)
+        monkeypatch.setitem(transport._WORKER, "deadline_s", None)
+
+    return install
+
+
+def test_an_executor_transport_gives_the_serial_campaign(tmp_path, thread_executor_worker):
+    from concurrent.futures import ThreadPoolExecutor
+
+    from campaign.service.transport import ExecutorTransport
+
+    config = campaign(tmp_path, synthetic={"fault": "raise", "fault_fraction": 0.2})
+    ev = SyntheticEvaluator.from_config(config.data["synthetic"])
+    thread_executor_worker(ev)
+    _, serial, _ = run_campaign(config, SerialTransport(ev, None))
+    transport = ExecutorTransport(lambda: ThreadPoolExecutor(3), 3, capacity=2)
+    outcome, store, _ = run_campaign(config, transport)
+    assert outcome == COMPLETE and transport.close(5.0)
+    assert digest(store.read()) == digest(serial.read())
+
+
+def test_a_broken_executor_is_replaced_and_a_candidate_that_keeps_breaking_it_stops_the_run(
+        tmp_path, thread_executor_worker, monkeypatch):
+    from concurrent.futures import BrokenExecutor, ThreadPoolExecutor
+
+    from campaign.service import transport as transport_mod
+    from campaign.service.scheduler import WORKER_LOST
+
+    config = campaign(tmp_path, stopping={"steps": 12})
+    ev = SyntheticEvaluator()
+    thread_executor_worker(ev)
+    _, serial, _ = run_campaign(config, SerialTransport(ev, None))
+    calls = {"n": 0}
+    real_task = transport_mod.executor_task
+
+    def breaks_twice(task, worker):  # the first two calls break the executor, like a dying process
+        calls["n"] += 1
+        if calls["n"] <= 2:
+            raise BrokenExecutor("a worker process died")
+        return real_task(task, worker)
+
+    monkeypatch.setattr(transport_mod, "executor_task", breaks_twice)
+    t = transport_mod.ExecutorTransport(lambda: ThreadPoolExecutor(2), 2)
+    outcome, store, _ = run_campaign(config, t)
+    assert outcome == COMPLETE and t.restarts >= 1 and not t.lost
+    assert digest(store.read()) == digest(serial.read())  # lost tasks were sent again at no cost
+
+    def chain0_step3_always_breaks(task, worker):
+        if (task.chain_id, task.step) == (0, 3):
+            raise BrokenExecutor("a worker process died")
+        return real_task(task, worker)
+
+    monkeypatch.setattr(transport_mod, "executor_task", chain0_step3_always_breaks)
+    t = transport_mod.ExecutorTransport(lambda: ThreadPoolExecutor(2), 2, max_fruitless=3)
+    outcome, store, sched = run_campaign(config, t)
+    assert outcome == WORKER_LOST and t.restarts == 3 and "same candidate" in sched.message
+    assert store.read().chains[0].steps == 3  # checkpointed up to the candidate
+
+
+def test_an_executor_evaluation_past_kill_after_s_stops_the_run_as_hung(tmp_path, thread_executor_worker):
+    from concurrent.futures import ThreadPoolExecutor
+
+    from campaign.service.scheduler import WORKER_LOST
+    from campaign.service.transport import ExecutorTransport
+
+    config = campaign(tmp_path, synthetic={"fault": "hang", "fault_fraction": 0.1, "fault_sleep_s": 2.0})
+    ev = SyntheticEvaluator.from_config(config.data["synthetic"])
+    thread_executor_worker(ev)
+    t = ExecutorTransport(lambda: ThreadPoolExecutor(2), 2, kill_after_s=0.3)
+    outcome, store, sched = run_campaign(config, t)
+    state = store.read()
+    assert outcome == WORKER_LOST and "kill_after_s" in sched.message
+    assert "hung" in state.evaluations.columns["status"] and len(state.meta["strikes"]) == 1
