@@ -28,6 +28,9 @@ MIN_STEP = 1e-4
 MAX_LINE_SEARCH = 12
 #: Keep a factorisation while each iteration shrinks the residual at least this much.
 REUSE_CONTRACTION = 0.2
+#: Stall test (``scene.limits.newton_stall``): the residual counts as reduced when it
+#: falls below this fraction of the smallest one so far.
+STALL_REDUCTION = 0.9
 
 
 @dataclass
@@ -129,11 +132,15 @@ def is_symmetric(system):
     return all(term is None or term.symmetric for term in (system.contact, system.self_contact))
 
 
-def newton(system, u, load_factor, contact_state, tol, max_iterations, deadline, counter, fallback=None):
+def newton(system, u, load_factor, contact_state, tol, max_iterations, deadline, counter, fallback=None,
+           stall=0):
     """Solve one increment from the start ``u`` (not modified).
 
     ``fallback`` is the last converged state, used when ``u`` (a prediction) is
-    inadmissible.
+    inadmissible. With ``stall`` > 0 the increment fails as soon as ``stall``
+    iterations in a row have not brought the residual norm below ``STALL_REDUCTION``
+    of the smallest of the iterations before them (at a limit point or in a cycle the
+    remaining iterations would be spent for nothing).
 
     Returns
     -------
@@ -159,6 +166,7 @@ def newton(system, u, load_factor, contact_state, tol, max_iterations, deadline,
     symmetric = is_symmetric(system)
     variational = symmetric
     factor, with_tangent = system.factor, True
+    norms = [np.linalg.norm(current.residual)]  # after each iteration, the start first
     for iteration in range(max_iterations):
         if _converged(current, tol):
             _keep_factor_if_cheap(system, iteration)
@@ -182,8 +190,15 @@ def newton(system, u, load_factor, contact_state, tol, max_iterations, deadline,
             first = system.self_contact.step_limit(u, du, system.self_state)  # no deep pass-through
         u, current, step = _line_search(system, u, du, current, load_factor, contact_state, variational, first)
         with_tangent = False
-        if step < 1.0 or np.linalg.norm(current.residual) > REUSE_CONTRACTION * norm0:
+        norms.append(np.linalg.norm(current.residual))
+        if step < 1.0 or norms[-1] > REUSE_CONTRACTION * norm0:
             factor = None
+        if stall and _stalled(norms, stall) and not _converged(current, tol):
+            raise IncrementFailed(
+                Status.NOT_CONVERGED,
+                f"Newton stalled: {stall} iterations did not reduce the residual below "
+                f"{STALL_REDUCTION:g} of {min(norms[1:-stall]):.3g} N",
+            )
     if _converged(current, tol):
         _keep_factor_if_cheap(system, max_iterations)
         return u, current
@@ -192,6 +207,15 @@ def newton(system, u, load_factor, contact_state, tol, max_iterations, deadline,
         f"Newton did not converge in {max_iterations} iterations "
         f"(residual {np.linalg.norm(current.residual):.3g} N > {tol:.3g} N)",
     )
+
+
+def _stalled(norms, window):
+    """The last ``window`` residual norms all stay above ``STALL_REDUCTION`` of the best before them.
+
+    ``norms[0]`` (the start of the increment) is left out: the first iterate of a large
+    increment often has a far larger residual than its start while Newton is on course.
+    """
+    return len(norms) > window + 1 and min(norms[-window:]) > STALL_REDUCTION * min(norms[1:-window])
 
 
 #: Residuals below this fraction of the internal-force norm are round-off.

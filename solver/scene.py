@@ -82,6 +82,15 @@ class Limits:
     #: Newton iterations allowed per analysis, per nominal load step (at least 10 steps'
     #: worth); 0: no budget.
     newton_budget_per_step: int = 100
+    #: Newton gives up an increment (it is cut back) when the smallest residual of this
+    #: many iterations in a row is not below ``STALL_REDUCTION`` of the smallest before
+    #: them; 0: off (every increment may use ``fidelity.max_newton_iterations``).
+    newton_stall: int = 10
+    #: Failed increments allowed while the load level advances by less than
+    #: ``stall_progress`` of a nominal step: the one that reaches it ends the analysis
+    #: (a limit point under load control); 0: no such budget.
+    max_stalled_failures: int = 6
+    stall_progress: float = 0.125  #: fraction of a nominal load step that counts as progress
 
 
 @dataclass(frozen=True)
@@ -222,6 +231,9 @@ LIMIT_RULES = {
     "deadline": ("num", 0.0, 86_400.0),
     "max_failed_increments": ("int", 0, 100_000),
     "newton_budget_per_step": ("int", 0, 100_000),
+    "newton_stall": ("int", 0, 200),
+    "max_stalled_failures": ("int", 0, 100_000),
+    "stall_progress": ("num", 0.0, 1.0),
 }
 
 

@@ -4,8 +4,9 @@
 nominal level k/n (so the nominal levels are always path points whatever cut-backs
 happened in between); Newton starts from the secant predictor of the last two
 levels; a failed increment is halved (cut-back), a converged one lets the next grow
-back by doubling, capped at 1/n; an increment cap, a cut-back cap and the deadline
-end the loop with a status.
+back by doubling, capped at 1/n; an increment cap, a cut-back cap, the counted work
+budgets of ``scene.limits`` (failed increments, Newton iterations, failures without
+progress of the load) and the deadline end the loop with a status.
 
 How one increment is solved, and what is checked around it, is the strategy's part
 (the methods of :class:`NewtonOnly`): :class:`NewtonOnly` solves it by Newton alone,
@@ -78,7 +79,7 @@ class LoadRun:
             raise BudgetSpent(f"the work budget of {budget} Newton iterations is spent")
         return newton(
             self.system, start, target, contact_state, self.tol, self.scene.fidelity.max_newton_iterations,
-            self.deadline, self.counter, fallback=fallback,
+            self.deadline, self.counter, fallback=fallback, stall=self.scene.limits.newton_stall,
         )[0]
 
 
@@ -181,6 +182,7 @@ def step_loads(system, scene, deadline, strategy, control=None):
         return LoadPath(factors, displacements, status, _stopped(level, why), run.counter[0], list(strategy.history))
 
     step, cuts, increments, level = 1.0 / n, 0, 0, 0.0
+    stalled, anchor = 0, 0.0  # failed increments since the level last advanced by stall_progress / n
     while level < 1.0 - 1e-12:
         increments += 1
         if increments > n + scene.limits.max_increments:
@@ -197,6 +199,10 @@ def step_loads(system, scene, deadline, strategy, control=None):
             budget = scene.limits.max_failed_increments
             if budget and system.failed_increments >= budget:
                 return stop(failure.status, f"{failure.reason}; {budget} failed increments, the budget")
+            stalled += 1
+            if scene.limits.max_stalled_failures and stalled >= scene.limits.max_stalled_failures:
+                return stop(failure.status, f"{failure.reason}; {stalled} failed increments while the load "
+                                            f"advanced by less than {scene.limits.stall_progress:g} of a step")
             cuts += 1
             step = (target - level) / 2.0
             if cuts > scene.limits.max_cutbacks or step < MIN_INCREMENT / n:
@@ -210,6 +216,8 @@ def step_loads(system, scene, deadline, strategy, control=None):
             step = retry
             continue
         level, u = target, u_new
+        if level >= anchor + scene.limits.stall_progress / n - 1e-12:
+            stalled, anchor = 0, level
         factors.append(level)
         displacements.append(u.copy())
         cuts = 0

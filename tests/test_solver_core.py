@@ -243,3 +243,46 @@ def test_failed_increment_budget_counts_every_failed_solve(small_scene):
     assert result.newton_iterations == 3 and result.work["failed_increments"] == 3
     unlimited = analyze(scene.with_changes(limits={"max_failed_increments": 0}), Design(np.zeros((0, 5)), 50.0))
     assert unlimited.newton_iterations > 3  # without the budget the cut-back cap decides
+
+
+# --- failing fast: the Newton stall test and failures without load progress ---------
+
+
+def test_a_stalled_newton_solve_ends_after_its_window_of_iterations():
+    # 1e8 N on a slender strip: Newton never brings the residual of the first
+    # increment below its first iterate: the test fires after that one and a window of k more.
+    scene, _, _ = cantilever_scene(30, 4, 1.0, load_steps=10)
+    design = Design(np.zeros((0, 5)), 1.0e8)
+    for window in (4, 10):
+        limited = scene.with_changes(fidelity={"max_newton_iterations": 200},
+                                     limits={"newton_stall": window, "max_failed_increments": 1})
+        result = analyze(limited, design, deadline=1e9)
+        assert result.status is Status.NOT_CONVERGED and result.newton_iterations == window + 1
+        assert f"Newton stalled: {window} iterations" in result.reason and result.load_reached == 0.0
+    unlimited = analyze(limited.with_changes(limits={"newton_stall": 0}), design, deadline=1e9)
+    assert unlimited.newton_iterations > 10 and "stalled" not in unlimited.reason
+
+
+def test_a_slowly_but_surely_converging_design_is_not_cut_back():
+    # The strip at 3 kN needs about 15 Newton iterations an increment with a residual
+    # that rises for several iterations before it falls: the stall test must not fire.
+    scene, _, _ = cantilever_scene(30, 4, 1.0, load_steps=10)
+    design = Design(np.zeros((0, 5)), 3000.0)
+    default = analyze(scene, design, deadline=1e9)
+    off = analyze(scene.with_changes(limits={"newton_stall": 0, "max_stalled_failures": 0}), design, deadline=1e9)
+    assert off.status is Status.CONVERGED and off.newton_iterations > 10 * scene.fidelity.load_steps
+    assert default.status is Status.CONVERGED and default.work["failed_increments"] == 0
+    assert default.newton_iterations == off.newton_iterations and np.array_equal(default.path, off.path)
+
+
+def test_failures_without_load_progress_end_the_analysis(small_scene):
+    # Two voids and 6 kN: the boundary crosses itself near half the load; every retry
+    # fails there again while the level creeps on by tiny accepted steps.
+    design = Design([[5.0, 5.0, 2.0, 0, 0], [12.0, 5.0, 2.0, 0, 0]], 6000.0)
+    stalled = analyze(small_scene, design, deadline=1e9)
+    budget = small_scene.limits.max_stalled_failures
+    assert stalled.status is not Status.CONVERGED and stalled.work["failed_increments"] == budget
+    assert f"{budget} failed increments while the load advanced by less than" in stalled.reason
+    free = analyze(small_scene.with_changes(limits={"max_stalled_failures": 0}), design, deadline=1e9)
+    assert free.status is stalled.status and free.work["failed_increments"] > budget
+    assert free.load_reached - stalled.load_reached < small_scene.limits.stall_progress / small_scene.fidelity.load_steps
