@@ -1,7 +1,7 @@
 """Counted work budgets of failing analyses on a campaign mix, variants side by side.
 
-    python benchmarks/bench_fail_fast.py MIX.json [--variant NAME=JSON ...] [--only-fe]
-        [--sample N] [--json OUT.json]
+    python benchmarks/bench_fail_fast.py MIX.json [--variant NAME=JSON ...]
+        [--sample N | --stratified FAILED CONVERGED] [--json OUT.json]
 
 ``MIX.json`` is written by ``ccm-campaign bench --from-store STORE --save-mix MIX.json``.
 Each variant is a ``limits`` mapping applied to the mix's scene (``--variant
@@ -13,6 +13,8 @@ budgets decide), so a loaded machine slows every variant alike. Printed per vari
 evaluations by status, the failed analyses' share of the CPU time, the converged share,
 Newton iterations, and against the baseline the designs whose status changed and the
 largest path difference of designs converged in both (0 where the budgets did not bite).
+``--stratified`` picks designs recorded as failed and as converged separately and
+weights the shares by the strata's sizes in the mix (failures are few but costly).
 """
 
 from __future__ import annotations
@@ -65,12 +67,25 @@ def run(mix, variants):
     return rows
 
 
+def stratified(mix, n_failed, n_converged):
+    """Evenly spaced designs recorded as failed and as converged, and their weights
+    (designs of the stratum in the mix / designs picked), so that weighted sums
+    estimate the whole mix's (which has few failures, but costly ones)."""
+    picked, weights = [], []
+    for statuses, count in ((FAILED, n_failed), (("converged",), n_converged)):
+        stratum = mix.with_designs(d for d in mix.designs if d.status in statuses)
+        chosen = stratum.subset(count).designs
+        picked += chosen
+        weights += [len(stratum.designs) / len(chosen)] * len(chosen)
+    return mix.with_designs(picked), weights
+
+
 def summarize(rows, names):
     base = names[0]
     out = {}
     for name in names:
-        results = [r[name] for r in rows]
-        total = sum(x["cpu_s"] for x in results)
+        results = [dict(r[name], weight=r.get("weight", 1.0)) for r in rows]
+        total = sum(x["weight"] * x["cpu_s"] for x in results)
         failed = [x for x in results if x["status"] in FAILED]
         converged = [x for x in results if x["status"] == "converged"]
         by_status = {}
@@ -91,14 +106,15 @@ def summarize(rows, names):
                 diffs.append(diff)
         out[name] = {
             "designs": len(results), "by_status": by_status, "cpu_s": total,
-            "failed_share": sum(x["cpu_s"] for x in failed) / total if total else 0.0,
-            "converged_share": len(converged) / len(results) if results else 0.0,
+            "failed_share": sum(x["weight"] * x["cpu_s"] for x in failed) / total if total else 0.0,
+            "converged_share": (sum(x["weight"] for x in converged) / sum(x["weight"] for x in results)
+                                if results else 0.0),
             "failed_mean_cpu_s": float(np.mean([x["cpu_s"] for x in failed])) if failed else 0.0,
             "failed_mean_iterations": float(np.mean([x["iterations"] for x in failed])) if failed else 0.0,
             "converged_mean_cpu_s": float(np.mean([x["cpu_s"] for x in converged])) if converged else 0.0,
             "status_changes": changed,
-            "converged_both": len(diffs), "paths_identical": identical,
-            "paths_other_points": sum(np.isinf(diffs)),
+            "converged_both": len(diffs), "paths_identical": int(identical),
+            "paths_other_points": int(np.sum(np.isinf(diffs))),
             "largest_path_difference_mm": max([d for d in diffs if np.isfinite(d)], default=0.0),
         }
     return out
@@ -121,12 +137,23 @@ def main(argv=None):
     parser.add_argument("mix")
     parser.add_argument("--variant", action="append", type=parse_variant, default=[])
     parser.add_argument("--sample", type=int, default=None, help="at most this many designs, evenly spaced")
+    parser.add_argument("--stratified", nargs=2, type=int, metavar=("FAILED", "CONVERGED"),
+                        help="this many designs recorded as failed and as converged, evenly spaced, "
+                             "each weighted by its stratum's share of the mix")
     parser.add_argument("--json", help="write the rows and the summary here")
     args = parser.parse_args(argv)
     variants = args.variant or [("off", OFF), ("defaults", {})]
     mix = Mix.load(args.mix)
-    mix = Mix(mix.scenes, [d for d in mix.designs if d.status != "infeasible"]).subset(args.sample)
+    mix = mix.with_designs(d for d in mix.designs if d.status != "infeasible")
+    weights = None
+    if args.stratified:
+        mix, weights = stratified(mix, *args.stratified)
+    else:
+        mix = mix.subset(args.sample)
     rows = run(mix, variants)
+    if weights is not None:
+        for row, weight in zip(rows, weights):
+            row["weight"] = weight
     summary = summarize(rows, [name for name, _ in variants])
     print_summary(summary)
     if args.json:

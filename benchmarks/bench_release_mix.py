@@ -32,7 +32,8 @@ import numpy as np
 from solver import Design, Scene, analyze
 from solver.yamlio import parse_yaml_text
 mix = json.load(open(sys.argv[1]))
-scenes = [Scene.from_mapping(parse_yaml_text(t, s), source=s) for s, t in mix["scenes"]]
+scenes = [Scene.from_mapping(parse_yaml_text(t, s), source=s).with_changes(**mix.get("overrides", {}))
+          for s, t in mix["scenes"]]
 for sc in scenes:
     analyze(sc, Design(np.zeros((0, 5)), 1.0))
     analyze(sc, Design(np.array([[0.5 * (sc.mesh.bounds[0] + sc.mesh.bounds[2]),

@@ -86,10 +86,11 @@ class Limits:
     #: many iterations in a row is not below ``STALL_REDUCTION`` of the smallest before
     #: them; 0: off (every increment may use ``fidelity.max_newton_iterations``).
     newton_stall: int = 10
-    #: Failed increments allowed while the load level advances by less than
-    #: ``stall_progress`` of a nominal step: the one that reaches it ends the analysis
-    #: (a limit point under load control); 0: no such budget.
-    max_stalled_failures: int = 6
+    #: Increments failing after an accepted one (a run of halvings counts once) allowed
+    #: while the load level advances by less than ``stall_progress`` of a nominal step:
+    #: the one that reaches it ends the analysis (a limit point under load control);
+    #: 0: no such budget.
+    max_stalled_failures: int = 4
     stall_progress: float = 0.125  #: fraction of a nominal load step that counts as progress
 
 

@@ -182,7 +182,7 @@ def step_loads(system, scene, deadline, strategy, control=None):
         return LoadPath(factors, displacements, status, _stopped(level, why), run.counter[0], list(strategy.history))
 
     step, cuts, increments, level = 1.0 / n, 0, 0, 0.0
-    stalled, anchor = 0, 0.0  # failed increments since the level last advanced by stall_progress / n
+    stalled, anchor = 0, 0.0  # failures after an accepted increment since the level advanced stall_progress / n
     while level < 1.0 - 1e-12:
         increments += 1
         if increments > n + scene.limits.max_increments:
@@ -199,9 +199,9 @@ def step_loads(system, scene, deadline, strategy, control=None):
             budget = scene.limits.max_failed_increments
             if budget and system.failed_increments >= budget:
                 return stop(failure.status, f"{failure.reason}; {budget} failed increments, the budget")
-            stalled += 1
+            stalled += cuts == 0  # a run of halvings of one increment counts once (max_cutbacks caps it)
             if scene.limits.max_stalled_failures and stalled >= scene.limits.max_stalled_failures:
-                return stop(failure.status, f"{failure.reason}; {stalled} failed increments while the load "
+                return stop(failure.status, f"{failure.reason}; {stalled} increments failed while the load "
                                             f"advanced by less than {scene.limits.stall_progress:g} of a step")
             cuts += 1
             step = (target - level) / 2.0

@@ -34,6 +34,21 @@ def test_replayed_candidates_reproduce_the_recorded_objectives(store):
         assert ev.objective == pytest.approx(by_chain[d.chain]["objective"][d.step], rel=0, abs=0)
 
 
+def test_replay_follows_the_portfolio_migrations(tmp_path):
+    cfg, out = write_config(tmp_path, name="p", steps=30, replicas=3, portfolio={"every": 10, "replace": 1})
+    assert cli_run.main([cfg, "--serial"]) == 0
+    config, histories = store_histories(out)
+    assert sum(len(h["migrations"]) for h in histories) > 0  # else this test shows nothing
+    mix = replay(config, histories)  # checks itself against every accepted design
+    evaluator = SyntheticEvaluator(cost_s=0.0)
+    for d in mix.designs:
+        task = Task(0, d.chain, d.step, d.design.masks, d.design.load, d.scene, config.chain_specs()[d.chain].target)
+        assert evaluator(task, None).objective == pytest.approx(histories[d.chain]["objective"][d.step], rel=0, abs=0)
+    without = [dict(h, migrations=[]) for h in histories]
+    with pytest.raises(ValueError, match="differs"):
+        replay(config, without)
+
+
 def test_a_store_that_does_not_match_the_chain_is_refused(store):
     config, histories = store_histories(store)
     step, masks, load = histories[0]["accepted"][-1]

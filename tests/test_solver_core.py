@@ -281,8 +281,20 @@ def test_failures_without_load_progress_end_the_analysis(small_scene):
     design = Design([[5.0, 5.0, 2.0, 0, 0], [12.0, 5.0, 2.0, 0, 0]], 6000.0)
     stalled = analyze(small_scene, design, deadline=1e9)
     budget = small_scene.limits.max_stalled_failures
-    assert stalled.status is not Status.CONVERGED and stalled.work["failed_increments"] == budget
-    assert f"{budget} failed increments while the load advanced by less than" in stalled.reason
+    assert stalled.status is not Status.CONVERGED
+    assert f"{budget} increments failed while the load advanced by less than" in stalled.reason
     free = analyze(small_scene.with_changes(limits={"max_stalled_failures": 0}), design, deadline=1e9)
-    assert free.status is stalled.status and free.work["failed_increments"] > budget
+    assert free.status is stalled.status and "16 failed increments, the budget" in free.reason
+    assert stalled.work["failed_increments"] < free.work["failed_increments"]
     assert free.load_reached - stalled.load_reached < small_scene.limits.stall_progress / small_scene.fidelity.load_steps
+
+
+def test_a_run_of_halvings_of_one_increment_counts_once_against_progress(small_scene):
+    # One Newton iteration cannot meet a round-off tolerance: the first increment is
+    # halved until max_cutbacks ends it, one run that the progress budget counts once.
+    scene = small_scene.with_changes(fidelity={"max_newton_iterations": 1, "residual_tol": 1e-14},
+                                     limits={"max_failed_increments": 0, "max_stalled_failures": 2})
+    result = analyze(scene, Design(np.zeros((0, 5)), 500.0), deadline=1e9)
+    assert result.status is Status.NOT_CONVERGED and result.load_reached == 0.0
+    assert result.work["failed_increments"] == scene.limits.max_cutbacks + 1
+    assert "increments failed while the load" not in result.reason

@@ -333,7 +333,9 @@ def store_histories(path):
     config = CampaignConfig(state.meta["config_source"], state.meta["config_text"],
                             _json.loads(state.meta["config_json"]), files)
     histories = [{"status": rec.history.get("status", []), "objective": rec.history.get("objective", []),
-                  "accepted": [(a["step"], a["masks"], a["load"]) for a in rec.accepted]}
+                  "accepted": [(a["step"], a["masks"], a["load"]) for a in rec.accepted],
+                  "migrations": np.asarray((rec.state or {}).get("migrations", np.zeros((0, 2))),
+                                           dtype=np.int64).reshape(-1, 2).tolist()}
                  for rec in state.chains]
     return config, histories
 

@@ -19,7 +19,7 @@ from __future__ import annotations
 import json
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -54,23 +54,32 @@ class Mix:
 
     scenes: list  # of (source, YAML text)
     designs: list  # of MixDesign
+    #: Scene settings the campaign overrides in every analysis (``evaluation.rest_overlap``),
+    #: as ``Scene.with_changes`` sections, e.g. ``{"contact": {"rest_overlap": "drop"}}``.
+    overrides: dict = field(default_factory=dict)
 
     def scene_objects(self):
-        return [Scene.from_mapping(parse_yaml_text(text, source), source=source) for source, text in self.scenes]
+        scenes = [Scene.from_mapping(parse_yaml_text(text, source), source=source) for source, text in self.scenes]
+        return [scene.with_changes(**self.overrides) for scene in scenes]
+
+    def with_designs(self, designs):
+        """The same scenes and overrides with other designs."""
+        return replace(self, designs=list(designs))
 
     def subset(self, count):
         """At most ``count`` designs, evenly spaced over the mix (keeps the order)."""
         if count is None or count >= len(self.designs):
             return self
         index = np.unique(np.linspace(0, len(self.designs) - 1, count).round().astype(int))
-        return Mix(self.scenes, [self.designs[i] for i in index])
+        return self.with_designs(self.designs[i] for i in index)
 
     def save(self, path):
         rows = [{"chain": d.chain, "step": d.step, "scene": d.scene, "status": d.status,
                  "load": float(d.design.load), "masks": np.asarray(d.design.masks, float).tolist()}
                 for d in self.designs]
         with open(path, "w", encoding="utf-8") as fh:
-            json.dump({"format": MIX_FORMAT, "scenes": [list(s) for s in self.scenes], "designs": rows}, fh)
+            json.dump({"format": MIX_FORMAT, "scenes": [list(s) for s in self.scenes], "designs": rows,
+                       "overrides": self.overrides}, fh)
 
     @classmethod
     def load(cls, path):
@@ -81,7 +90,7 @@ class Mix:
         designs = [MixDesign(r["chain"], r["step"], r["scene"],
                              Design(np.asarray(r["masks"], float).reshape(-1, 5), float(r["load"])), r["status"])
                    for r in data["designs"]]
-        return cls([tuple(s) for s in data["scenes"]], designs)
+        return cls([tuple(s) for s in data["scenes"]], designs, data.get("overrides", {}))
 
 
 def replay(config, histories):
@@ -92,7 +101,8 @@ def replay(config, histories):
     config : campaign.service.config.CampaignConfig
     histories : list of dict
         Per chain (in chain-id order): ``status`` and ``objective`` per consumed
-        step, and ``accepted``: the accepted designs as (step, masks, load).
+        step, ``accepted``: the accepted designs as (step, masks, load), and
+        optionally ``migrations``: the portfolio's (checkpoint, donor chain) pairs.
 
     Returns
     -------
@@ -104,29 +114,58 @@ def replay(config, histories):
         If a rebuilt accepted design differs from the recorded one (the store was
         written by an incompatible chain or mutation).
     """
+    from campaign.search.portfolio import Migration
     from campaign.service.config import chain_settings
 
     settings = chain_settings(config)
     scene_paths = config.data["chains"]["scenes"]
-    designs = []
-    for spec, history in zip(config.chain_specs(), histories):
+    specs = list(config.chain_specs())
+    chains, done, designs = {}, {}, {}
+    for spec in specs:
         chain = HillClimberChain(spec.chain_id, config.seed, settings.spaces[spec.scene], settings.mutation,
                                  settings.initial[spec.scene], settings.stopping, settings.restart)
         chain.stopping = None  # the recorded history decides how far to go
-        recorded = {int(step): (masks, load) for step, masks, load in history["accepted"]}
-        for status, objective in zip(history["status"], history["objective"]):
-            (cand,) = chain.propose(1)
-            designs.append(MixDesign(spec.chain_id, cand.step, spec.scene, cand.design, str(status)))
-            value = None if objective is None or not math.isfinite(objective) else float(objective)
-            chain.tell([Evaluation(spec.chain_id, cand.step, str(status), value, None, {}, cand.parent)])
-            if cand.step in recorded:
-                masks, load = recorded[cand.step]
-                if not (np.array_equal(np.asarray(masks).reshape(-1, 5), cand.design.masks)
-                        and float(load) == float(cand.design.load)):
-                    raise ValueError(f"chain {spec.chain_id} step {cand.step}: the replayed design differs "
-                                     "from the accepted one in the store")
+        chains[spec.chain_id], done[spec.chain_id], designs[spec.chain_id] = chain, 0, []
+    # The portfolio moves a chain to another's best design once both consumed `checkpoint`
+    # steps: replay every chain to each checkpoint in turn, then apply what was recorded.
+    moves = sorted((int(c), i, int(donor)) for i, h in enumerate(histories)
+                   for c, donor in h.get("migrations", []))
+    checkpoints = sorted({c for c, _, _ in moves}) + [math.inf]
+    for checkpoint in checkpoints:
+        for spec, history in zip(specs, histories):
+            done[spec.chain_id] = _replay_until(spec, chains[spec.chain_id], history, done[spec.chain_id],
+                                                checkpoint, designs[spec.chain_id])
+        for c, i, donor in moves:
+            if c == checkpoint:
+                source = chains[donor]
+                chains[specs[i].chain_id].adopt(source.best_design, source.best_objective, source.best_terms,
+                                                Migration(specs[i].chain_id, donor, c, source.best_objective))
     scenes = [(p, config.files[p]) for p in scene_paths]
-    return Mix(scenes, designs)
+    mode = (config.data.get("evaluation") or {}).get("rest_overlap", "scene")
+    overrides = {} if mode in (None, "scene") else {"contact": {"rest_overlap": mode}}
+    return Mix(scenes, [d for spec in specs for d in designs[spec.chain_id]], overrides)
+
+
+def _replay_until(spec, chain, history, start, checkpoint, out):
+    """Replay recorded steps ``start``... of one chain until it consumed ``checkpoint`` steps;
+    appends the candidates to ``out`` and returns the index of the next recorded step."""
+    recorded = {int(step): (masks, load) for step, masks, load in history["accepted"]}
+    outcomes = list(zip(history["status"], history["objective"]))
+    index = start
+    while index < len(outcomes) and index < checkpoint:
+        status, objective = outcomes[index]
+        (cand,) = chain.propose(1)
+        out.append(MixDesign(spec.chain_id, cand.step, spec.scene, cand.design, str(status)))
+        value = None if objective is None or not math.isfinite(objective) else float(objective)
+        chain.tell([Evaluation(spec.chain_id, cand.step, str(status), value, None, {}, cand.parent)])
+        if cand.step in recorded:
+            masks, load = recorded[cand.step]
+            if not (np.array_equal(np.asarray(masks).reshape(-1, 5), cand.design.masks)
+                    and float(load) == float(cand.design.load)):
+                raise ValueError(f"chain {spec.chain_id} step {cand.step}: the replayed design differs "
+                                 "from the accepted one in the store")
+        index += 1
+    return index
 
 
 def analyse_one(scene, design):
