@@ -34,8 +34,9 @@ def test_replayed_candidates_reproduce_the_recorded_objectives(store):
         assert ev.objective == pytest.approx(by_chain[d.chain]["objective"][d.step], rel=0, abs=0)
 
 
-def test_replay_follows_the_portfolio_migrations(tmp_path):
-    cfg, out = write_config(tmp_path, name="p", steps=30, replicas=3, portfolio={"every": 10, "replace": 1})
+def test_replay_follows_the_portfolio_migrations_and_the_analysis_overrides(tmp_path):
+    cfg, out = write_config(tmp_path, name="p", steps=30, replicas=3, portfolio={"every": 10, "replace": 1},
+                            evaluation={"rest_overlap": "drop"})
     assert cli_run.main([cfg, "--serial"]) == 0
     config, histories = store_histories(out)
     assert sum(len(h["migrations"]) for h in histories) > 0  # else this test shows nothing
@@ -44,6 +45,8 @@ def test_replay_follows_the_portfolio_migrations(tmp_path):
     for d in mix.designs:
         task = Task(0, d.chain, d.step, d.design.masks, d.design.load, d.scene, config.chain_specs()[d.chain].target)
         assert evaluator(task, None).objective == pytest.approx(histories[d.chain]["objective"][d.step], rel=0, abs=0)
+    mix.save(tmp_path / "mix.json")
+    assert Mix.load(tmp_path / "mix.json").scene_objects()[0].contact.rest_overlap == "drop"  # as the campaign
     without = [dict(h, migrations=[]) for h in histories]
     with pytest.raises(ValueError, match="differs"):
         replay(config, without)
