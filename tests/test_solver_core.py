@@ -160,7 +160,9 @@ def test_kernel_flags_inverted_cells_without_raising(concave_mesh):
 def test_excessive_load_returns_a_status():
     scene, _, _ = cantilever_scene(30, 4, 1.0, load_steps=10)
     result = analyze(scene, Design(np.zeros((0, 5)), 1.0e8))
-    assert result.status in (Status.NOT_CONVERGED, Status.INVERTED_ELEMENT, Status.SINGULAR_SYSTEM)
+    # The strip may fold onto itself on the way (self-contact is "auto"): a contact failure.
+    assert result.status in (Status.NOT_CONVERGED, Status.INVERTED_ELEMENT, Status.SINGULAR_SYSTEM,
+                             Status.CONTACT_NOT_CONVERGED, Status.CONTACT_CHATTERING)
     assert result.reason
     assert np.all(np.isfinite(result.path)) and result.load_reached < 1.0
 
