@@ -159,7 +159,7 @@ def test_kernel_flags_inverted_cells_without_raising(concave_mesh):
 
 def test_excessive_load_returns_a_status():
     scene, _, _ = cantilever_scene(30, 4, 1.0, load_steps=10)
-    result = analyze(scene, Design(np.zeros((0, 5)), 1.0e8))
+    result = analyze(scene, Design(np.zeros((0, 5)), 1.0e8), deadline=1e9)  # counted work decides
     # The strip may fold onto itself on the way (self-contact is "auto"): a contact failure.
     assert result.status in (Status.NOT_CONVERGED, Status.INVERTED_ELEMENT, Status.SINGULAR_SYSTEM,
                              Status.CONTACT_NOT_CONVERGED, Status.CONTACT_CHATTERING)
