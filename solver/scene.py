@@ -83,8 +83,9 @@ class Limits:
     #: worth); 0: no budget.
     newton_budget_per_step: int = 100
     #: Newton gives up an increment (it is cut back) when the smallest residual of this
-    #: many iterations in a row is not below ``STALL_REDUCTION`` of the smallest before
-    #: them; 0: off (every increment may use ``fidelity.max_newton_iterations``).
+    #: many iterations in a row is not below ``STALL_REDUCTION`` of the smallest of the
+    #: iterations before them (solver.newton); 0: off (every increment may use
+    #: ``fidelity.max_newton_iterations``).
     newton_stall: int = 10
     #: Increments failing after an accepted one (a run of halvings counts once) allowed
     #: while the load level advances by less than ``stall_progress`` of a nominal step:
