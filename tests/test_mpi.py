@@ -159,14 +159,15 @@ def rank_pid(rank, marker):
     return None
 
 
-def test_a_silent_worker_rank_ends_the_run_with_a_checkpoint_and_exit_5(tmp_path, capsys):
+@pytest.mark.parametrize("executor", ["builtin", "futures"])
+def test_a_silent_worker_rank_ends_the_run_with_a_checkpoint_and_exit_5(tmp_path, capsys, executor):
     """A frozen rank (SIGSTOP: no results, no heartbeats), as a dead rank looks under a launcher
     that does not tear the job down: the master checkpoints and ends the job instead of waiting."""
     # 2 chains x 300 steps: the live worker alone needs far longer than the heartbeat
     # timeout, so the run cannot end before the master notices the frozen rank.
     cfg, out = write_config(tmp_path, steps=300, cost=0.02, replicas=1, parallel={"heartbeat_timeout_s": 3.0})
     reference = reference_store(cfg)
-    proc = popen(3, cfg)
+    proc = popen(3, cfg, "--executor", executor)
     try:
         assert wait_for(lambda: steps_in(out) >= 5)
         os.kill(rank_pid(2, cfg), signal.SIGSTOP)

@@ -330,22 +330,29 @@ def _mpi_futures(comm, prep, config, args):
     from mpi4py.futures import MPICommExecutor
 
     from campaign.service.evaluator import build_evaluator
-    from campaign.service.transport import ExecutorTransport, executor_initializer, ignore_stop_signals
+    from campaign.service.transport import (ExecutorTransport, executor_initializer, heartbeat_watch,
+                                            ignore_stop_signals, start_heartbeat)
 
     deadline = config.data["evaluation"]["deadline_s"]
+    heartbeat_s = config.data["parallel"]["heartbeat_timeout_s"]
+    beat = None
     try:
         if prep is None:
             ignore_stop_signals()
+            beat = start_heartbeat(comm, heartbeat_s)  # on COMM_WORLD, beside the executor's communicator
         else:
             build_evaluator(config).warm_up()  # the numba cache is written once, before the workers load it
         comm.Barrier()
         with MPICommExecutor(comm, root=0, initializer=executor_initializer, initargs=(config, deadline)) as ex:
             if ex is None:
+                if beat:
+                    beat.stop()
                 return EXIT_OK  # a worker: served until the master shut the executor down
             # MPI cannot replace a rank: a broken executor ends the run (max_fruitless=0), checkpointed
             transport = ExecutorTransport(lambda: ex, comm.Get_size() - 1, prefetch(config, "mpi"),
                                           config.data["evaluation"]["kill_after_s"], max_fruitless=0,
-                                          name="MPICommExecutor", kind="mpi", comm=comm)
+                                          name="MPICommExecutor", kind="mpi", comm=comm,
+                                          watch=heartbeat_watch(comm, heartbeat_s))
             return run_master(prep, transport, args)
     except BaseException:
         traceback.print_exc()

@@ -311,7 +311,10 @@ class ExecutorTransport:
       does (which task killed the process is not known);
     * a future that has not finished ``kill_after_s`` after it was submitted
       is taken for hung: it comes back as ``hung`` and the transport gives up
-      (a running call cannot be cancelled through the contract).
+      (a running call cannot be cancelled through the contract);
+    * with ``watch`` (a :class:`HeartbeatWatch` under MPI), a worker rank
+      silent for its timeout makes the transport give up; its task stays in
+      flight (which one it was is not known) and is proposed again on resume.
 
     Parameters
     ----------
@@ -325,9 +328,9 @@ class ExecutorTransport:
     """
 
     def __init__(self, make_executor, n, capacity=1, kill_after_s=900.0, max_fruitless=3, name="executor",
-                 kind="processes", comm=None):
+                 kind="processes", comm=None, watch=None):
         self.make_executor, self.capacity, self.kill_after_s = make_executor, capacity, kill_after_s
-        self.max_fruitless, self.name, self.kind, self.comm = max_fruitless, name, kind, comm
+        self.max_fruitless, self.name, self.kind, self.comm, self.watch = max_fruitless, name, kind, comm, watch
         self.executor = make_executor()
         self.workers = list(range(1, n + 1))
         self.futures = {}  # future -> (worker, task, monotonic submit time)
@@ -345,6 +348,8 @@ class ExecutorTransport:
 
         from campaign.service.evaluator import HUNG, LOST, failed_evaluation
 
+        if self.watch is not None and not self.lost:
+            self.lost += self.watch.silent()
         if not self.futures:
             time.sleep(min(timeout, 0.001))
             return []
@@ -411,6 +416,37 @@ class ExecutorTransport:
         if self.comm is not None:
             out.update(mpi_size=self.comm.Get_size(), master_evaluates=False, **mpi_library())
         return out
+
+
+class HeartbeatWatch:
+    """Master side of the :class:`Heartbeat` of worker ranks that serve an MPI executor.
+
+    The heartbeats travel on ``comm`` (``COMM_WORLD``), apart from the
+    executor's own communicator; :meth:`silent` drains them and names the
+    ranks not heard from for ``timeout_s``.
+    """
+
+    def __init__(self, comm, timeout_s):
+        self.comm, self.timeout_s = comm, timeout_s
+        self.last_seen = dict.fromkeys(range(1, comm.Get_size()), time.monotonic())
+
+    def silent(self):
+        from mpi4py import MPI
+
+        status = MPI.Status()
+        while self.comm.Iprobe(source=MPI.ANY_SOURCE, tag=TAG_HEARTBEAT, status=status):
+            self.comm.recv(source=status.Get_source(), tag=TAG_HEARTBEAT)
+            self.last_seen[status.Get_source()] = time.monotonic()
+        now = time.monotonic()
+        return [f"worker rank {r} is dead: nothing heard for parallel.heartbeat_timeout_s = {self.timeout_s:g} s"
+                for r, t in sorted(self.last_seen.items()) if now - t > self.timeout_s]
+
+
+def heartbeat_watch(comm, timeout_s):
+    """A :class:`HeartbeatWatch`, or None where :func:`start_heartbeat` sends none (no ``MPI_THREAD_MULTIPLE``)."""
+    from mpi4py import MPI
+
+    return HeartbeatWatch(comm, timeout_s) if MPI.Query_thread() == MPI.THREAD_MULTIPLE else None
 
 
 #: The evaluator of an executor's worker process (built by :func:`executor_initializer`).
