@@ -198,9 +198,11 @@ def test_accuracy_command_end_to_end(tmp_path, capsys):
     docs = tmp_path / "accuracy.md"
     code = accuracy_main([config_path("scenes", "small.yaml"), "--quick", "--mesh", "none", "--parents", "1,0,1",
                           "--json", "--quiet", "--figures", str(tmp_path / "fig"), "--docs", str(docs),
-                          "--robustness", "30"])
+                          "--robustness", "30", "--save", str(tmp_path / "saved.json")])
     assert code == 0
     report = json.loads(capsys.readouterr().out)
+    saved = json.loads((tmp_path / "saved.json").read_text())
+    assert saved["rows"] == report["rows"] and saved["robustness"] == report["robustness"]
     assert len(report["designs"]) >= 3 and report["contact_designs"]
     assert report["robustness"]["designs"] > 0 and set(report["robustness"]["tried"]) == set(PRESETS)
     assert [r["group"] for r in report["rows"]][0] == "reference"
@@ -211,9 +213,46 @@ def test_accuracy_command_end_to_end(tmp_path, capsys):
     assert "### Presets" in text and "![accuracy_pareto](fig/accuracy_pareto.png)" in text
 
 
+def test_robustness_stops_a_candidate_at_its_first_failure_and_tries_the_next(monkeypatch):
+    """Each candidate is analysed design by design until one fails; the first that
+    converges on all becomes the preset."""
+    import solver
+    from types import SimpleNamespace
+
+    calls = []
+    fails = {("draft", 1), ("draft", 2), ("standard", 0)}  # (quadrature label, design index)
+
+    def fake_analyze(scene, design, deadline=None):
+        calls.append((scene.fidelity.quadrature, design))
+        bad = (_LABELS[scene.fidelity.quadrature], design) in fails
+        return SimpleNamespace(ok=not bad, status=SimpleNamespace(value="not_converged" if bad else "converged"),
+                               reason="stalled" if bad else "")
+
+    _LABELS = {1: "draft", 3: "draft", 6: "standard", 12: "standard", 25: "paper"}
+    monkeypatch.setattr(solver, "analyze", fake_analyze)
+    rows = [{"group": "grid", "label": f"q{q}", "failures": 0, "changes": {"fidelity": {"quadrature": q}}}
+            for q in (1, 3, 6, 12, 25)]
+    candidates = {"draft": [rows[0], rows[1]], "standard": [rows[2], rows[3]], "paper": [rows[4]]}
+    monkeypatch.setattr(accuracy, "preset_candidates", lambda rows, rules=None: candidates)
+    monkeypatch.setattr(accuracy, "_preset_entry", lambda report, row: row["label"])
+    samples = [SimpleNamespace(label=f"d{i}", design=i) for i in range(4)]
+    base = Scene.from_yaml(config_path("scenes", "small.yaml"))
+    report = accuracy.robust_presets({"rows": rows, "presets": {}, "base_fidelity": {}}, base, samples)
+    tried = report["robustness"]["tried"]
+    # q1 and q3 are both "draft" quadratures here: q1 fails on design 1 after 2 analyses, q3 likewise.
+    assert [(t["label"], t["failures"], t["checked"]) for t in tried["draft"]] == [
+        ("grid: q1", ["d1"], 2), ("grid: q3", ["d1"], 2)]
+    assert report["presets"]["draft"] is None
+    assert [(t["failures"], t["checked"]) for t in tried["standard"]] == [(["d0"], 1), (["d0"], 1)]
+    assert tried["paper"] == [{"label": "grid: q25", "failures": [], "checked": 4, "why": ""}]
+    assert report["presets"]["paper"] == "q25"
+    assert len(calls) == 2 + 2 + 1 + 1 + 4
+    assert "not_converged: stalled" in tried["draft"][0]["why"]
+
+
 @pytest.mark.parametrize("args", [["--parents", "1,2"], ["--parents", "0,0,0"], ["--mesh", "2,1"],
                                   ["--mesh", "x"], ["--targets", "/nonexistent"],
-                                  ["--groups", "turn,bogus"], ["--groups", ""]])
+                                  ["--groups", "turn,bogus"], ["--groups", ""], ["--save", "/nonexistent/r.json"]])
 def test_accuracy_refuses_bad_options(args, capsys):
     assert accuracy_main([config_path("scenes", "small.yaml"), *args]) == 2
     err = capsys.readouterr().err.strip()

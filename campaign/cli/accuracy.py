@@ -52,6 +52,9 @@ def build_parser():
     parser.add_argument("--from-json", metavar="FILE",
                         help="re-render a report saved with --json (front and presets by the current rules) "
                              "instead of measuring")
+    parser.add_argument("--save", metavar="FILE",
+                        help="write the report as JSON to FILE after the sweep and again after the robustness "
+                             "stage (resume the stage with --from-json FILE)")
     parser.add_argument("--quiet", action="store_true", help="no progress on stderr")
     return parser
 
@@ -85,10 +88,14 @@ def main(argv=None):
         report = accuracy.run_study(scene, space, targets, args.seed, args.quick, levels, progress, parents, groups)
         shown = argv if argv is not None else sys.argv[1:]
         report["command"] = ("ccm-campaign accuracy " + " ".join(_quoted(a) for a in shown)).strip()
+    if args.save:
+        _save(report, args.save)
     if args.robustness and report["rows"]:
         samples = accuracy.robustness_designs(scene, space, args.robustness)
         accuracy.robust_presets(report, scene, samples, None if args.quiet else
                                 (lambda m: print(f"accuracy {m}", file=sys.stderr)))
+        if args.save:
+            _save(report, args.save)
     if len(report["designs"]) == 0:
         print(f"ccm-campaign accuracy: no feasible design of {scene.name} found", file=sys.stderr)
         return 1
@@ -130,6 +137,8 @@ def _checked(args):
             levels = (0,)
         if not levels or not all(1 <= k <= 8 for k in levels) or list(levels) != sorted(set(levels)):
             raise InputError("--mesh", f"must be increasing levels in 1..8 or 'none', got {args.mesh!r}")
+    if args.save and not os.path.isdir(os.path.dirname(os.path.abspath(args.save))):
+        raise InputError("--save", f"no such directory for {args.save!r}")
     groups = None
     if args.groups is not None:
         groups = {g.strip() for g in args.groups.split(",")}
@@ -154,6 +163,14 @@ def _saved_report(path, scene):
         print(f"ccm-campaign accuracy: --from-json: {path}: not a saved report ({type(err).__name__}: {err})"
               .replace("\n", " "), file=sys.stderr)
         return None
+
+
+def _save(report, path):
+    """Write ``report`` to ``path`` whole or not at all (a temporary file renamed)."""
+    tmp = f"{path}.tmp"
+    with open(tmp, "w", encoding="utf-8") as fh:
+        json.dump(report, fh, indent=1, default=_plain)
+    os.replace(tmp, path)
 
 
 def _plain(value):

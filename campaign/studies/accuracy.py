@@ -601,10 +601,9 @@ def robustness_designs(scene, space, draws, seed=7):
 
 def robust_presets(report, scene, samples, progress=None):
     """Re-choose the presets so that each also converges on every one of ``samples``:
-    the candidates of :func:`preset_candidates` are tried in order of preference.
+    the candidates of :func:`preset_candidates` are tried in order of preference, each
+    until its first failure (which rules it out).
     Records what was tried in ``report["robustness"]`` and updates ``report["presets"]``."""
-    from solver import analyze
-
     say = progress or (lambda message: None)
     tried = {}
     candidates = preset_candidates(report["rows"], report.get("rules"))
@@ -617,10 +616,11 @@ def robust_presets(report, scene, samples, progress=None):
                 continue
             seen.append(fidelity)
             local = scene.with_changes(fidelity=fidelity)
-            # The study's deadline, not the scene's: a loaded machine must not fail a setting.
-            failed = [s.label for s in samples if not analyze(local, s.design, deadline=STUDY_DEADLINE).ok]
-            tried[name].append({"label": row_key(row), "failures": failed})
-            say(f"robustness {name}: {row_key(row)}: {len(failed)} of {len(samples)} fail")
+            failed, checked, why = _first_failure(local, samples)
+            tried[name].append({"label": row_key(row), "failures": failed, "checked": checked, "why": why})
+            say(f"robustness {name}: {row_key(row)}: "
+                + (f"fails on {failed[0]} ({checked} of {len(samples)} analysed; {why})" if failed
+                   else f"converges on all {len(samples)}"))
             if not failed:
                 report["presets"][name] = _preset_entry(report, row)
                 break
@@ -628,6 +628,22 @@ def robust_presets(report, scene, samples, progress=None):
             report["presets"][name] = None
     report["robustness"] = {"designs": len(samples), "tried": tried}
     return report
+
+
+def _first_failure(scene, samples):
+    """([label of the first sample that does not converge] or [], samples analysed,
+    its status and reason).
+
+    A candidate is ruled out by one failure, so the stage stops there: the failing
+    candidates, most of the list, cost a few analyses instead of all of them."""
+    from solver import analyze
+
+    for k, sample in enumerate(samples):
+        # The study's deadline, not the scene's: a loaded machine must not fail a setting.
+        result = analyze(scene, sample.design, deadline=STUDY_DEADLINE)
+        if not result.ok:
+            return [sample.label], k + 1, f"{result.status.value}: {result.reason}"[:200]
+    return [], len(samples), ""
 
 
 def preset_fidelity(report, row):
@@ -849,10 +865,17 @@ def _robustness_lines(report):
     lines = [f"and that converges on all {rob['designs']} designs of the stress sweep's first draws that reach "
              "the FE stage (candidates tried in order):", ""]
     for name, tried in rob["tried"].items():
-        text = "; ".join(f"{t['label']}: {len(t['failures'])} failed"
-                         + (f" ({', '.join(t['failures'][:3])})" if t["failures"] else "") for t in tried)
+        text = "; ".join(_tried_text(t, rob["designs"]) for t in tried)
         lines.append(f"* `{name}`: {text or 'no candidate'}")
     return lines + [""]
+
+
+def _tried_text(t, designs):
+    if not t["failures"]:
+        return f"{t['label']}: converges on all"
+    if "checked" in t:  # the stage stopped at the first failure
+        return f"{t['label']}: fails on {t['failures'][0]} ({t['checked']} of {designs} analysed)"
+    return f"{t['label']}: {len(t['failures'])} failed ({', '.join(t['failures'][:3])})"
 
 
 def markdown_report(report, figures=(), command=""):
