@@ -145,6 +145,15 @@ def test_front_and_presets_follow_the_rules():
     close = rows + [_row("grid", "q6 finer", 0.055, 0.001, tau=0.99, pairs=0.99)]
     assert choose_presets(close)["standard"]["label"] == "q6 finer"
     assert choose_presets(close, resolution=0.05)["standard"]["label"] == "q6"
+    # A row that also changes contact settings is not a fidelity section: never a preset.
+    contact = dict(_row("contact", "pen.tol", 0.05, 0.0001, tau=0.99, pairs=0.99),
+                   changes={"contact": {"penetration_tol": 1e-4}})
+    assert choose_presets(rows + [contact])["standard"]["label"] == "q6"
+    # Equally accurate and within the timing resolution: the preset's current fidelity stays.
+    current = _row("turn", "current", 0.052, 0.005, tau=0.99, pairs=0.99, fidelity=PRESETS["standard"])
+    assert choose_presets(rows + [current])["standard"]["label"] == "current"
+    worse = dict(current, path_error_p90=0.0051)
+    assert choose_presets(rows + [worse])["standard"]["label"] == "q6"
     assert choose_presets(rows, {"impossible": {"path_error_p90": 0.0, "objective_error_median": 0.0,
                                                 "shape_error_p90": 0.0,
                                                 "kendall_tau": 1.0, "pair_agreement": 1.0}})["impossible"] is None
@@ -233,7 +242,7 @@ def test_robustness_stops_a_candidate_at_its_first_failure_and_tries_the_next(mo
     rows = [{"group": "grid", "label": f"q{q}", "failures": 0, "changes": {"fidelity": {"quadrature": q}}}
             for q in (1, 3, 6, 12, 25)]
     candidates = {"draft": [rows[0], rows[1]], "standard": [rows[2], rows[3]], "paper": [rows[4]]}
-    monkeypatch.setattr(accuracy, "preset_candidates", lambda rows, rules=None: candidates)
+    monkeypatch.setattr(accuracy, "preset_candidates", lambda rows, rules=None, base=None: candidates)
     monkeypatch.setattr(accuracy, "_preset_entry", lambda report, row: row["label"])
     samples = [SimpleNamespace(label=f"d{i}", design=i) for i in range(4)]
     base = Scene.from_yaml(config_path("scenes", "small.yaml"))

@@ -558,10 +558,13 @@ def pareto_front(rows):
     return front
 
 
-def preset_candidates(rows, rules=None, resolution=TIME_RESOLUTION):
-    """{name: rows meeting the rule, in order of preference} (see :func:`choose_presets`)."""
+def preset_candidates(rows, rules=None, resolution=TIME_RESOLUTION, base=None):
+    """{name: rows meeting the rule, in order of preference} (see :func:`choose_presets`);
+    ``base``: the study's scene fidelity (the rows' changes apply to it)."""
     rules = PRESET_RULES if rules is None else rules
-    pool = [r for r in rows if r["group"] not in EXCLUDED_GROUPS and r["failures"] == 0]
+    # A preset is a fidelity section: a row that also changes contact settings cannot be one.
+    pool = [r for r in rows if r["group"] not in EXCLUDED_GROUPS and r["failures"] == 0
+            and set(r["changes"]) <= {"fidelity"}]
     out = {}
     for name, rule in rules.items():
         fits = [r for r in pool if all(r[k] is not None and (r[k] <= v if "error" in k else r[k] >= v)
@@ -570,18 +573,32 @@ def preset_candidates(rows, rules=None, resolution=TIME_RESOLUTION):
             out[name] = []
             continue
         fastest = min(r["median_s"] for r in fits)
+        # Most accurate first (p90, then median path error); where the measurement cannot
+        # tell settings apart, the preset's current fidelity stays (a default moves only for
+        # a measured gain, not for timing noise); then the faster.
         quick = sorted((r for r in fits if r["median_s"] <= (1.0 + resolution) * fastest),
-                       key=lambda r: (r["path_error_p90"], r["median_s"]))
+                       key=lambda r: (r["path_error_p90"], r.get("path_error_median") or 0.0,
+                                      not _is_preset(r, name, base), r["median_s"]))
         rest = sorted((r for r in fits if r not in quick), key=lambda r: r["median_s"])
         out[name] = quick + rest
     return out
 
 
-def choose_presets(rows, rules=None, resolution=TIME_RESOLUTION):
+def _is_preset(row, name, base):
+    """Whether ``row`` stands for preset ``name``'s current fidelity (``base``: the
+    study's scene fidelity, which the row's changes are applied to)."""
+    current = PRESETS.get(name)
+    values = {**(base or {}), **row["changes"].get("fidelity", {})}
+    return current is not None and all(values.get(k) == v for k, v in current.items())
+
+
+def choose_presets(rows, rules=None, resolution=TIME_RESOLUTION, base=None):
     """{name: row}: per rule, of the failure-free numerical rows that meet it and take
     at most (1 + resolution) times the fastest such row's median time, the one with
-    the smallest p90 path error (None when no row meets the rule)."""
-    return {name: (c[0] if c else None) for name, c in preset_candidates(rows, rules, resolution).items()}
+    the smallest p90 (then median) path error; on a tie the preset's current fidelity
+    (None when no row meets the rule)."""
+    return {name: (c[0] if c else None)
+            for name, c in preset_candidates(rows, rules, resolution, base).items()}
 
 
 def robustness_designs(scene, space, draws, seed=7):
@@ -606,7 +623,7 @@ def robust_presets(report, scene, samples, progress=None):
     Records what was tried in ``report["robustness"]`` and updates ``report["presets"]``."""
     say = progress or (lambda message: None)
     tried = {}
-    candidates = preset_candidates(report["rows"], report.get("rules"))
+    candidates = preset_candidates(report["rows"], report.get("rules"), base=report.get("base_fidelity"))
     for name, rows in candidates.items():
         tried[name] = []
         seen = []
@@ -724,9 +741,9 @@ def finish_report(report):
     report["front"] = [row_key(r) for r in pareto_front(rows)]
     report["rules"] = PRESET_RULES
     report["presets"] = {name: None if row is None else _preset_entry(report, row)
-                         for name, row in choose_presets(rows).items()}
+                         for name, row in choose_presets(rows, base=report.get("base_fidelity")).items()}
     tried = (report.get("robustness") or {}).get("tried", {})
-    for name, candidates in preset_candidates(rows).items():
+    for name, candidates in preset_candidates(rows, base=report.get("base_fidelity")).items():
         failed = {t["label"] for t in tried.get(name, []) if t["failures"]}
         # A saved robustness stage rules out the candidates that failed it.
         row = next((r for r in candidates if row_key(r) not in failed), None)
