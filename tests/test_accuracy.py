@@ -2,6 +2,7 @@
 
 import json
 import math
+import os
 
 import numpy as np
 import pytest
@@ -266,6 +267,16 @@ def test_accuracy_refuses_bad_options(args, capsys):
     assert accuracy_main([config_path("scenes", "small.yaml"), *args]) == 2
     err = capsys.readouterr().err.strip()
     assert err and "\n" not in err
+
+
+def test_the_saved_study_picks_the_presets_the_solver_ships():
+    """docs/figures/accuracy.json (the measured study behind docs/accuracy.md), judged by
+    the current rules and its own robustness record, picks exactly ``solver.presets``."""
+    from campaign.cli.args import PROJECT_ROOT
+
+    with open(os.path.join(PROJECT_ROOT, "docs", "figures", "accuracy.json"), encoding="utf-8") as fh:
+        report = accuracy.finish_report(json.load(fh))
+    assert {name: entry["fidelity"] for name, entry in report["presets"].items()} == PRESETS
 
 
 def test_the_scene_default_is_the_preset_the_study_justifies():

@@ -43,13 +43,13 @@ import numpy as np
 
 #: Fidelity presets (the scene's ``fidelity`` keys), chosen by :data:`PRESET_RULES` and
 #: the robustness stage from ``ccm-campaign accuracy`` on the paper scene (23 designs;
-#: 226 sweep designs for robustness; docs/accuracy.md). Median CPU s per analysis /
-#: p90 path error / Kendall tau / pair agreement: draft 0.100 / 6.4e-2 / 0.978 / 0.970,
-#: standard 0.102 / 9.7e-3 / 0.982 / 0.985, paper 0.330 / 4.4e-4 / 0.991 / 1.000 (the
-#: scene default today, 3 points, 20 steps: 0.234 / 6.4e-2 / 0.978 / 0.970). Three
-#: points with 5 steps would be faster still but fail a sweep design.
-#: The named presets live with the solver, which reads them for ``fidelity.preset``;
-#: the study re-measures them and tests/test_accuracy.py checks the rules still pick them.
+#: 226 sweep designs for robustness; docs/accuracy.md, whose saved report
+#: docs/figures/accuracy.json tests/test_accuracy.py checks against them). Median CPU s
+#: per analysis / p90 curve distance / Kendall tau / pair agreement: draft (12 points,
+#: 5 plain steps) 0.103 / 1.2e-2 / 0.983 / 0.985, standard (the same with a 5 deg turn
+#: tolerance) 0.112 / 9.7e-3 / 0.993 / 0.985, paper (25 plain points, 10 steps, 5 deg)
+#: 0.274 / 9.8e-4 / 0.997 / 1.000. Every 3- and 6-point candidate fails a sweep design.
+#: The named presets live with the solver, which reads them for ``fidelity.preset``.
 from solver.presets import PRESETS  # noqa: E402
 #: The preset the measurements justify as the scene default.
 DEFAULT_PRESET = "standard"
@@ -743,10 +743,13 @@ def finish_report(report):
     report["presets"] = {name: None if row is None else _preset_entry(report, row)
                          for name, row in choose_presets(rows, base=report.get("base_fidelity")).items()}
     tried = (report.get("robustness") or {}).get("tried", {})
+    by_key = {row_key(r): r for r in rows}
     for name, candidates in preset_candidates(rows, base=report.get("base_fidelity")).items():
-        failed = {t["label"] for t in tried.get(name, []) if t["failures"]}
-        # A saved robustness stage rules out the candidates that failed it.
-        row = next((r for r in candidates if row_key(r) not in failed), None)
+        # A saved robustness stage rules out the candidates that failed it, and every
+        # row of the same fidelity (the stage tries each fidelity once).
+        failed = [preset_fidelity(report, by_key[t["label"]]) for t in tried.get(name, [])
+                  if t["failures"] and t["label"] in by_key]
+        row = next((r for r in candidates if preset_fidelity(report, r) not in failed), None)
         report["presets"][name] = None if row is None else _preset_entry(report, row)
     return report
 
