@@ -6,7 +6,8 @@ it is the most accurate within 15 % of the fastest (p90 curve distance 0.97 % of
 path, 6.6x smaller than 3 points at 20 load steps for at most the same time); its
 ``turn_tol`` (the traced path refined where it turns by more than 5 deg) keeps the shape
 terms of the objective within a few per cent of a 40-step analysis. ``draft`` is the same
-without the turn control: every 3- and 6-point candidate failed a stress design
+without the turn control: every faster candidate (3 points; 6 points plain or with 5 plain
+steps) failed a stress design
 (docs/accuracy.md).
 ``ccm-campaign accuracy`` re-measures them; the rules that pick them are in
 :mod:`campaign.studies.accuracy`.

@@ -48,7 +48,8 @@ import numpy as np
 #: per analysis / p90 curve distance / Kendall tau / pair agreement: draft (12 points,
 #: 5 plain steps) 0.103 / 1.2e-2 / 0.983 / 0.985, standard (the same with a 5 deg turn
 #: tolerance) 0.112 / 9.7e-3 / 0.993 / 0.985, paper (25 plain points, 10 steps, 5 deg)
-#: 0.274 / 9.8e-4 / 0.997 / 1.000. Every 3- and 6-point candidate fails a sweep design.
+#: 0.274 / 9.8e-4 / 0.997 / 1.000. Every faster draft candidate (3 points; 6 points plain or
+#: with 5 plain steps) fails a sweep design.
 #: The named presets live with the solver, which reads them for ``fidelity.preset``.
 from solver.presets import PRESETS  # noqa: E402
 #: The preset the measurements justify as the scene default.
