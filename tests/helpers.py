@@ -152,3 +152,15 @@ def pvd_levels(pvd_path):
     assert root.get("type") == "Collection"
     base = os.path.dirname(os.path.abspath(pvd_path))
     return [(float(d.get("timestep")), os.path.join(base, d.get("file"))) for d in root.iter("DataSet")]
+
+
+def central_difference_tangent(term, u, state, free, h):
+    """Central differences of ``term.evaluate(u, state).force`` in the ``free`` dofs:
+    the (free, free) tangent a consistent linearisation must match."""
+    K_fd = np.zeros((len(free), len(free)))
+    for j, dof in enumerate(free):
+        up, um = u.copy(), u.copy()
+        up[dof] += h
+        um[dof] -= h
+        K_fd[:, j] = ((term.evaluate(up, state).force - term.evaluate(um, state).force) / (2 * h))[free]
+    return K_fd

@@ -24,6 +24,8 @@ from solver.material import lame
 from solver.newton import System
 from solver.scene import Obstacle
 
+from helpers import central_difference_tangent
+
 NO_MASKS = np.zeros((0, 5))
 TIP = (34.64, 4.75)  # output point of the cantilever (snaps to the upper tip node)
 
@@ -258,13 +260,7 @@ def _tangent_error(term, layout, state, u, h=1e-5):
     data = np.zeros(len(layout.indices))
     term.evaluate(u, state, data)
     K = layout.matrix(data).toarray()
-    free = layout.free
-    K_fd = np.zeros_like(K)
-    for j, dof in enumerate(free):
-        up, um = u.copy(), u.copy()
-        up[dof] += h
-        um[dof] -= h
-        K_fd[:, j] = ((term.evaluate(up, state).force - term.evaluate(um, state).force) / (2 * h))[free]
+    K_fd = central_difference_tangent(term, u, state, layout.free, h)
     return np.abs(K - K_fd).max() / np.abs(K).max()
 
 

@@ -25,7 +25,7 @@ from solver.newton import System
 from solver.stepping import step_loads
 
 from tests.hard.hardcase import cell_index, sculpted
-from tests.helpers import crossing_segments
+from tests.helpers import central_difference_tangent, crossing_segments
 
 
 # -- meshes and scenes -----------------------------------------------------------------------
@@ -251,13 +251,7 @@ def test_self_contact_tangent_matches_finite_differences_with_both_sides_moving(
     s, m = state.keys // term.ne, state.keys % term.ne
     on = ev.active
     assert np.any(nodes_free(layout, s[on])) and np.any(nodes_free(layout, term.boundary.edges[m[on], 0]))
-    h = 1e-6
-    K_fd = np.zeros_like(K)
-    for j, dof in enumerate(free):
-        up, um = u.copy(), u.copy()
-        up[dof] += h
-        um[dof] -= h
-        K_fd[:, j] = ((term.evaluate(up, state).force - term.evaluate(um, state).force) / (2 * h))[free]
+    K_fd = central_difference_tangent(term, u, state, free, h=1e-6)
     assert np.abs(K - K_fd).max() < 1e-6 * np.abs(K).max()
 
 

@@ -229,11 +229,7 @@ class PoolTransport:
                                        f"evaluation.kill_after_s = {self.kill_after_s:g} s", out)
 
     def _replace(self, w, status, message, out):
-        from campaign.service.evaluator import LOST, failed_evaluation
-
-        running = self.running[w][0] if self.running[w] is not None else None
-        for eval_id, task in self.held[w].items():
-            out.append((w, failed_evaluation(task, status if eval_id == running else LOST, message, w)))
+        _fail_held(self.held[w], self.running[w], w, status, message, out)
         self.conns[w].close()
         if self.fruitless >= self.max_fruitless:
             self.workers.remove(w)
@@ -601,11 +597,7 @@ class MPITransport:
                                               f"parallel.heartbeat_timeout_s = {self.heartbeat_timeout_s:g} s", out)
 
     def _lose(self, w, status, message, out):
-        from campaign.service.evaluator import LOST, failed_evaluation
-
-        running = self.running[w][0] if self.running[w] is not None else None
-        for eval_id, task in self.held[w].items():
-            out.append((w, failed_evaluation(task, status if eval_id == running else LOST, message, w)))
+        _fail_held(self.held[w], self.running[w], w, status, message, out)
         self.held[w] = {}
         self.workers.remove(w)
         self.gone.add(w)
@@ -735,3 +727,13 @@ class Heartbeat:
     def stop(self):
         self.stopped.set()
         self.thread.join(self.interval_s + 1.0)
+
+
+def _fail_held(held, running, w, status, message, out):
+    """Append to ``out`` a failed outcome for every task ``held`` by worker ``w``: the one
+    it was ``running`` ((eval_id, start) or None) gets ``status``, the others ``LOST``."""
+    from campaign.service.evaluator import LOST, failed_evaluation
+
+    current = running[0] if running is not None else None
+    for eval_id, task in held.items():
+        out.append((w, failed_evaluation(task, status if eval_id == current else LOST, message, w)))
