@@ -79,15 +79,16 @@ def element_forces(u_e, dNdX, weights, mu, lam, nonlinear, with_tangent=True):
                 P[0, 1] = mu * f01 + s * i10
                 P[1, 0] = mu * f10 + s * i01
                 P[1, 1] = mu * f11 + s * i11
-                g = mu - lam * lnJ
-                for i in range(2):
-                    for Jc in range(2):
-                        for kk in range(2):
-                            for L in range(2):
-                                v = lam * Finv[Jc][i] * Finv[L][kk] + g * Finv[Jc][kk] * Finv[L][i]
-                                if i == kk and Jc == L:
-                                    v += mu
-                                A[i, Jc, kk, L] = v
+                if with_tangent:  # the elasticity tensor is for the tangent only
+                    g = mu - lam * lnJ
+                    for i in range(2):
+                        for Jc in range(2):
+                            for kk in range(2):
+                                for L in range(2):
+                                    v = lam * Finv[Jc][i] * Finv[L][kk] + g * Finv[Jc][kk] * Finv[L][i]
+                                    if i == kk and Jc == L:
+                                        v += mu
+                                    A[i, Jc, kk, L] = v
             else:
                 e00 = f00 - 1.0
                 e11 = f11 - 1.0
@@ -98,18 +99,19 @@ def element_forces(u_e, dNdX, weights, mu, lam, nonlinear, with_tangent=True):
                 P[1, 1] = lam * tr + 2.0 * mu * e11
                 P[0, 1] = 2.0 * mu * e01
                 P[1, 0] = 2.0 * mu * e01
-                for i in range(2):
-                    for Jc in range(2):
-                        for kk in range(2):
-                            for L in range(2):
-                                v = 0.0
-                                if i == Jc and kk == L:
-                                    v += lam
-                                if i == kk and Jc == L:
-                                    v += mu
-                                if i == L and Jc == kk:
-                                    v += mu
-                                A[i, Jc, kk, L] = v
+                if with_tangent:
+                    for i in range(2):
+                        for Jc in range(2):
+                            for kk in range(2):
+                                for L in range(2):
+                                    v = 0.0
+                                    if i == Jc and kk == L:
+                                        v += lam
+                                    if i == kk and Jc == L:
+                                        v += mu
+                                    if i == L and Jc == kk:
+                                        v += mu
+                                    A[i, Jc, kk, L] = v
             if not math.isfinite(W):
                 bad[c] = True
                 break

@@ -157,15 +157,18 @@ def newton(system, u, load_factor, contact_state, tol, max_iterations, deadline,
 
     u = u.copy()
     free = system.layout.free
-    current = evaluate(system, u, load_factor, contact_state)
+    # A factor handed on from the last increment serves the first iteration: the tangent
+    # at the start is then not needed (it is assembled later if the factor is dropped).
+    factor = system.factor
+    with_tangent = factor is None
+    current = evaluate(system, u, load_factor, contact_state, with_tangent=with_tangent)
     if not current.admissible and fallback is not None:
         u = fallback.copy()  # the predictor inverted an element: start from the last state
-        current = evaluate(system, u, load_factor, contact_state)
+        current = evaluate(system, u, load_factor, contact_state, with_tangent=with_tangent)
     if not current.admissible:
         raise IncrementFailed(Status.INVERTED_ELEMENT, "the start of the increment is inadmissible")
     symmetric = is_symmetric(system)
     variational = symmetric
-    factor, with_tangent = system.factor, True
     norms = [np.linalg.norm(current.residual)]  # after each iteration, the start first
     for iteration in range(max_iterations):
         if _converged(current, tol):

@@ -144,6 +144,22 @@ def test_numba_kernel_matches_numpy_twin(concave_mesh, nonlinear):
     assert np.array_equal(fast[3], slow[3])
 
 
+@pytest.mark.parametrize("nonlinear", [True, False])
+def test_residual_only_kernel_matches_twin_and_full_call(concave_mesh, nonlinear):
+    # Newton's line search evaluates without the tangent; its residual must be the same
+    # numbers as the full evaluation's (a converged state is reached by either route).
+    mesh = concave_mesh
+    g = build_element_geometry(mesh.nodes, mesh.cells, 7, True)
+    u_e = 0.03 * np.random.default_rng(3).standard_normal((len(mesh.cells), 12))
+    energy, r, k, bad = _kernels.element_forces(u_e, g.dNdX, g.weights, MU, LAM, nonlinear, False)
+    full = _kernels.element_forces(u_e, g.dNdX, g.weights, MU, LAM, nonlinear, True)
+    slow = element_forces(u_e, g.dNdX, g.weights, MU, LAM, nonlinear, False)
+    assert k.shape == (len(mesh.cells), 0)
+    assert np.array_equal(energy, full[0]) and np.array_equal(r, full[1]) and np.array_equal(bad, full[3])
+    np.testing.assert_allclose(r, slow[1], rtol=1e-11, atol=1e-11 * np.abs(slow[1]).max())
+    np.testing.assert_allclose(energy, slow[0], rtol=1e-11)
+
+
 def test_kernel_flags_inverted_cells_without_raising(concave_mesh):
     mesh = concave_mesh
     g = build_element_geometry(mesh.nodes, mesh.cells, 3, True)
