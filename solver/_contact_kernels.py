@@ -62,6 +62,15 @@ def _closest(ax, ay, bx, by, cx, cy):
 
 
 @njit(cache=True, nogil=True)
+def _length_direction(ex, ey):
+    """Length of the edge vector (ex, ey) and its unit direction ((1, 0) for a point)."""
+    length = math.sqrt(ex * ex + ey * ey)
+    if length > 0.0:
+        return length, ex / length, ey / length
+    return length, 1.0, 0.0
+
+
+@njit(cache=True, nogil=True)
 def normal_contact(
     x, discs, edges, edge_dofs, edge_slots, pair_edge, pair_disc, pair_eps, w, lam, mode,
     force, data, gap, pressure, normal, dist, xi, regime, active,
@@ -119,19 +128,25 @@ def normal_contact(
         eps = pair_eps[q]
         t, where = _closest(ax, ay, bx, by, cx, cy)
         ex, ey = bx - ax, by - ay
-        length = math.sqrt(ex * ex + ey * ey)
-        ux, uy = (ex / length, ey / length) if length > 0.0 else (1.0, 0.0)
         rx, ry = ax + t * ex - cx, ay + t * ey - cy
         r = math.sqrt(rx * rx + ry * ry)
-        tiny = 1e-14 * (radius + length)
-        if r > tiny:
+        # Most pairs are far and open: the edge length (a square root and two divisions)
+        # is needed only for a centre on the edge and for the tangent of an active pair.
+        # 2 (|ex| + |ey|) bounds the length from above, so r above that bound is above tiny.
+        if r > 2e-14 * (radius + abs(ex) + abs(ey)):
             nx, ny = rx / r, ry / r
-        else:  # centre on the edge: push inwards, along minus the outward normal
-            nx, ny = -uy, ux
+            length = -1.0  # not yet computed
+        else:
+            length, ux, uy = _length_direction(ex, ey)
+            if r > 1e-14 * (radius + length):
+                nx, ny = rx / r, ry / r
+            else:  # centre on the edge: push inwards, along minus the outward normal
+                nx, ny = -uy, ux
         g = r - radius
         gap[q], dist[q], xi[q], regime[q] = g, r, t, where
         normal[q, 0], normal[q, 1] = nx, ny
-        energy -= w[q] * lam[q] * lam[q] / (2.0 * eps)
+        if lam[q] != 0.0:  # (an open pair without multiplier adds exactly zero)
+            energy -= w[q] * lam[q] * lam[q] / (2.0 * eps)
         trial = lam[q] - eps * g
         on = trial > 0.0 if mode[q] == FREE else mode[q] == FROZEN_ON
         on = on and where != OWNED_BY_NEXT
@@ -139,6 +154,9 @@ def normal_contact(
         pressure[q] = trial if on else 0.0
         if not on:
             continue
+        if length < 0.0:
+            length, ux, uy = _length_direction(ex, ey)
+        tiny = 1e-14 * (radius + length)
         wq = w[q]
         energy += wq * trial * trial / (2.0 * eps)
         nq = ((1.0 - t) * nx, (1.0 - t) * ny, t * nx, t * ny)  # dg/dz

@@ -198,6 +198,36 @@ def test_contact_kernels_match_their_numpy_twins():
     assert np.array_equal(inside_numba, inside_numpy) and inside_numba[-3:].tolist() == [True, False, False]
 
 
+def test_normal_kernel_matches_twin_for_centres_on_and_near_an_edge():
+    # A centre on the edge takes the reversed outward normal; one a hair off it, far
+    # pairs with and without a multiplier, a vertex, and a zero-length edge.
+    x = np.array([[0.0, 0.0], [2.0, 0.0], [2.0, 1.0], [2.0, 1.0]])
+    edges = np.array([[0, 1], [1, 2], [2, 3]])
+    edge_dofs = np.column_stack([2 * edges[:, 0], 2 * edges[:, 0] + 1, 2 * edges[:, 1], 2 * edges[:, 1] + 1])
+    slots = np.arange(len(edges) * 16).reshape(len(edges), 16)
+    discs = np.array([[1.0, 0.0, 0.3], [1.0, 1e-15, 0.3], [1.0, -5.0, 0.5], [-0.1, -0.1, 0.2], [2.5, 1.0, 0.4]])
+    pair_edge, pair_disc = np.array([0, 0, 0, 0, 1, 2]), np.array([0, 1, 2, 3, 2, 4])
+    m = len(pair_edge)
+    lam = np.array([0.0, 0.5, 0.0, 0.2, 0.7, 0.0])
+    eps, w, mode = np.full(m, 50.0), np.linspace(0.5, 1.5, m), np.zeros(m, dtype=np.int8)
+    outs = []
+    for kernel in (solver._contact_kernels.normal_contact, contact_module.normal_contact_numpy):
+        out = dict(force=np.zeros(x.size), data=np.zeros(slots.size), gap=np.empty(m), pressure=np.empty(m),
+                   normal=np.empty((m, 2)), dist=np.empty(m), xi=np.empty(m), regime=np.empty(m, dtype=np.int8),
+                   active=np.empty(m, dtype=bool))
+        with np.errstate(divide="ignore", invalid="ignore"):  # the twin's masked zero-length edge
+            out["energy"] = kernel(x, discs, edges, edge_dofs, slots, pair_edge, pair_disc, eps, w, lam, mode, **out)
+        outs.append(out)
+    fast, slow = outs
+    np.testing.assert_array_equal(fast["normal"][0], [0.0, 1.0])  # minus the outward normal (0, -1)
+    np.testing.assert_allclose(fast["normal"][1], [0.0, 1.0])
+    assert fast["active"][:2].all() and not fast["active"][2] and not fast["active"][5]
+    for name in ("gap", "pressure", "dist", "xi", "normal", "force", "data"):
+        np.testing.assert_allclose(fast[name], slow[name], rtol=1e-12, atol=1e-12)
+    assert np.array_equal(fast["active"], slow["active"]) and np.array_equal(fast["regime"], slow["regime"])
+    assert fast["energy"] == pytest.approx(slow["energy"], rel=1e-12)
+
+
 def test_contact_tangent_matches_finite_differences():
     term, layout, state, u = _perturbed_contact(seed=5, mu=0.0)
     ev = term.evaluate(u, state)
