@@ -331,3 +331,25 @@ def centres_inside(x, edges, discs, disc_ids, inside):
                 if cx < ax + (cy - ay) * (bx - ax) / (by - ay):
                     count += 1
         inside[i] = count % 2 == 1
+
+
+@njit(cache=True, nogil=True)
+def pair_gaps(x, edges, pair_edge, pair_disc, discs, gaps):
+    """Gap of every (edge, disc) pair: distance of the disc centre to the straight edge
+    minus the radius (mm), into ``gaps`` (m,).
+
+    The same formula as :func:`solver.contact.segment_gaps` (its NumPy twin) in one pass
+    without temporaries; the two may differ in the last bits (the twin's dot products
+    may fuse multiply and add), so callers use it to pick candidates with a margin and
+    evaluate those with the twin.
+    """
+    for q in range(pair_edge.size):
+        e, d = pair_edge[q], pair_disc[q]
+        ax, ay = x[edges[e, 0], 0], x[edges[e, 0], 1]
+        ex, ey = x[edges[e, 1], 0] - ax, x[edges[e, 1], 1] - ay
+        cx, cy = discs[d, 0], discs[d, 1]
+        length2 = ex * ex + ey * ey
+        t = ((cx - ax) * ex + (cy - ay) * ey) / (length2 if length2 > 0.0 else 1.0)
+        t = min(max(t, 0.0), 1.0)
+        rx, ry = ax + t * ex - cx, ay + t * ey - cy
+        gaps[q] = math.sqrt(rx * rx + ry * ry) - discs[d, 2]

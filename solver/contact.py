@@ -81,6 +81,11 @@ def next_edges(edges):
     return starting[edges[:, 1]]
 
 
+#: Pairs whose rough gap (``_contact_kernels.pair_gaps``) is within this of a threshold
+#: are evaluated exactly (mm): far above the round-off of the two formulas (~1e-13 mm).
+CANDIDATE_MARGIN = 1e-9
+
+
 def segment_gaps(a, b, centres, radii):
     """Smallest gap between segments and circles, pairwise by row.
 
@@ -772,10 +777,20 @@ class ContactTerm:
         discs = self.discs_at(load_factor)
         gaps = np.full(len(self.discs), np.inf)
         if self.npairs:
-            e = self.edges[self.pair_edge]
-            d = self.pair_disc
+            # The pairs within the margin of their disc's smallest gap hold the minimum.
+            rough = self._rough_gaps(x, discs)
+            least = np.full(len(self.discs), np.inf)
+            np.minimum.at(least, self.pair_disc, rough)
+            pairs = np.flatnonzero(rough <= least[self.pair_disc] + CANDIDATE_MARGIN)
+            e, d = self.edges[self.pair_edge[pairs]], self.pair_disc[pairs]
             np.minimum.at(gaps, d, segment_gaps(x[e[:, 0]], x[e[:, 1]], discs[d, :2], discs[d, 2]))
         return gaps
+
+    def _rough_gaps(self, x, discs):
+        """Gaps of all pairs at node positions ``x`` (p, 2) to within round-off (mm), shape (m,)."""
+        rough = np.empty(self.npairs)
+        kernels.pair_gaps(x, self.edges, self.pair_edge, self.pair_disc, discs, rough)
+        return rough
 
     def swept(self, u0, u1, lf0, lf1, touching):
         """Discs that the boundary met during an increment although the end state hides it.
@@ -807,11 +822,15 @@ class ContactTerm:
         # Every point of the swept edge stays within its motion of its end position, so
         # only pairs whose end gap is smaller than that motion can have been met.
         node_motion = np.linalg.norm(x1 - x0, axis=1)
-        motion = np.maximum(node_motion[self.edges[self.pair_edge, 0]], node_motion[self.edges[self.pair_edge, 1]])
-        motion += np.linalg.norm(discs1[self.pair_disc, :2] - discs0[self.pair_disc, :2], axis=1)
-        end = self.edges[self.pair_edge]
-        end_gap = segment_gaps(x1[end[:, 0]], x1[end[:, 1]], discs1[self.pair_disc, :2], discs1[self.pair_disc, 2])
-        near = np.flatnonzero(end_gap <= motion)
+        disc_motion = np.linalg.norm(discs1[:, :2] - discs0[:, :2], axis=1)
+        edge_motion = np.maximum(node_motion[self.edges[:, 0]], node_motion[self.edges[:, 1]])
+        rough = self._rough_gaps(x1, discs1)
+        pairs = np.flatnonzero(rough <= edge_motion[self.pair_edge] + disc_motion[self.pair_disc] + CANDIDATE_MARGIN)
+        end, d = self.edges[self.pair_edge[pairs]], self.pair_disc[pairs]
+        motion = np.maximum(node_motion[end[:, 0]], node_motion[end[:, 1]])
+        motion += np.linalg.norm(discs1[d, :2] - discs0[d, :2], axis=1)
+        end_gap = segment_gaps(x1[end[:, 0]], x1[end[:, 1]], discs1[d, :2], discs1[d, 2])
+        near = pairs[end_gap <= motion]
         if len(near) == 0:
             return fractions
         e, d = self.edges[self.pair_edge[near]], self.pair_disc[near]

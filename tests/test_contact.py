@@ -228,6 +228,20 @@ def test_normal_kernel_matches_twin_for_centres_on_and_near_an_edge():
     assert fast["energy"] == pytest.approx(slow["energy"], rel=1e-12)
 
 
+def test_pair_gap_kernel_matches_twin_and_disc_gaps_are_the_minimum_over_all_pairs():
+    term, layout, state, u = _perturbed_contact(seed=5)
+    x = term.reference + u.reshape(-1, 2)
+    discs, e, d = term.discs, term.edges[term.pair_edge], term.pair_disc
+    exact = contact_module.segment_gaps(x[e[:, 0]], x[e[:, 1]], discs[d, :2], discs[d, 2])
+    rough = np.empty(term.npairs)
+    solver._contact_kernels.pair_gaps(x, term.edges, term.pair_edge, term.pair_disc, discs, rough)
+    np.testing.assert_allclose(rough, exact, rtol=0.0, atol=1e-12)
+    assert (exact < 0.0).any() and (exact > 1.0).any()  # touching and far pairs both present
+    brute = np.full(len(discs), np.inf)
+    np.minimum.at(brute, d, exact)
+    assert np.array_equal(term.disc_gaps(u, 1.0), brute)  # the candidates hold every minimum
+
+
 def test_contact_tangent_matches_finite_differences():
     term, layout, state, u = _perturbed_contact(seed=5, mu=0.0)
     ev = term.evaluate(u, state)
