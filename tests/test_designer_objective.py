@@ -55,3 +55,52 @@ def test_designer_preset_and_overrides():
         ObjectiveWeights.from_mapping({"preset": "fast"})
     with pytest.raises(InputError, match="objective.lambda_position"):
         ObjectiveWeights.from_mapping({"lambda_position": -1})
+
+
+def _shape_terms(points, w):
+    t = objective_terms(points, TARGET, 0.3, w)
+    return t.shape_a, t.shape_b
+
+
+def test_shape_coverage_off_is_the_plain_shape_error():
+    short = 0.05 * rotated(TARGET, 20)
+    plain = ObjectiveWeights()
+    assert _shape_terms(short, ObjectiveWeights(shape_coverage=0.0)) == _shape_terms(short, plain)
+
+
+def test_short_path_cannot_beat_a_straight_line_on_shape():
+    # A tiny copy of the target has zero FSD error (the descriptors are scale-free):
+    # with coverage it pays the straight segment's shape error instead, by the blend
+    # c s + (1 - c) max(s, s_line), c = L_a / (kappa L_d).
+    w = ObjectiveWeights(shape_coverage=0.5)
+    line = np.array([[0.0, 0.0], [0.0, 1.0]])
+    line_a, line_b = _shape_terms(line, ObjectiveWeights())
+    assert line_a + line_b > 0.1
+    for scale, coverage in ((0.05, 0.1), (0.25, 0.5)):
+        a, b = _shape_terms(scale * TARGET, w)
+        assert a == pytest.approx((1 - coverage) * line_a, rel=1e-9)
+        assert b == pytest.approx((1 - coverage) * line_b, rel=1e-9)
+    assert _shape_terms(0.5 * TARGET, w) == pytest.approx((0.0, 0.0), abs=1e-12)
+
+
+def test_with_coverage_a_longer_path_of_the_same_shape_never_scores_worse_on_shape():
+    # Without coverage the shape terms of a scaled copy do not depend on its size, so
+    # the search can improve a port that barely moves by reshaping its tiny path; with
+    # it they never rise as the same shape grows, and fall while it is better than a
+    # straight segment, until it covers kappa of the target's length.
+    w = ObjectiveWeights(shape_coverage=0.5)
+    wiggle = np.array([[0.0, 0.0], [0.3, 1.0], [-0.2, 2.0], [0.4, 3.0], [0.0, 3.6]])
+    scales = np.linspace(0.02, 0.9, 12)
+    for shape in (wiggle, rotated(TARGET, 40), TARGET):
+        sums = np.array([sum(_shape_terms(s * shape, w)) for s in scales])
+        assert np.all(np.diff(sums) <= 1e-12), sums
+        plain = np.array([sum(_shape_terms(s * shape, ObjectiveWeights())) for s in scales])
+        np.testing.assert_allclose(plain, plain[0], rtol=1e-9, atol=1e-12)
+    target_sums = np.array([sum(_shape_terms(s * TARGET, w)) for s in scales[scales < 0.45]])
+    assert np.all(np.diff(target_sums) < 0), target_sums
+
+
+def test_shape_coverage_is_validated():
+    assert ObjectiveWeights.designer().shape_coverage == DESIGNER_WEIGHTS["shape_coverage"] > 0
+    with pytest.raises(InputError, match="objective.shape_coverage"):
+        ObjectiveWeights.from_mapping({"shape_coverage": 1.5})

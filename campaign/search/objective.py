@@ -71,6 +71,14 @@ class ObjectiveWeights:
         points of the resampled paths over the target length. Paper: 0 (absent).
     position_samples : int
         Points both paths are resampled to for the position term.
+    shape_coverage : float
+        Fraction kappa of the target length (-) below which the shape terms count
+        only in part: with coverage c = min(1, L_a / (kappa L_d)) each shape term s
+        becomes c s + (1 - c) max(s, s_line), s_line being the term of a straight
+        segment. A path much shorter than the target has a shape that says little
+        (its FSDs are scale-free), so until the port travels kappa of the target
+        length, a longer path of the same shape scores better and a tiny path
+        cannot beat a straight line on shape. Paper: 0 (off).
     """
 
     lambda_a: float = 30.0
@@ -85,6 +93,7 @@ class ObjectiveWeights:
     degenerate_length: float = 1e-6
     lambda_position: float = 0.0
     position_samples: int = 64
+    shape_coverage: float = 0.0
 
     @classmethod
     def designer(cls):
@@ -127,6 +136,8 @@ class ObjectiveWeights:
                 values[key] = _number(data[key], f"{field}.{key}", source, minimum=0.0)
         if "volume_target" in data:
             values["volume_target"] = _number(data["volume_target"], f"{field}.volume_target", source, 0.0, 1.0)
+        if "shape_coverage" in data:
+            values["shape_coverage"] = _number(data["shape_coverage"], f"{field}.shape_coverage", source, 0.0, 1.0)
         if "degenerate_length" in data:
             values["degenerate_length"] = _number(data["degenerate_length"], f"{field}.degenerate_length", source, 0.0)
         if "harmonics" in data:
@@ -224,7 +235,7 @@ class ObjectiveTerms:
 
 
 #: Weights of the designer's objective, chosen by measurement (docs/synthesis.md section 1.8).
-DESIGNER_WEIGHTS = {"lambda_position": 30.0, "lambda_orientation": 1.0}
+DESIGNER_WEIGHTS = {"lambda_position": 30.0, "lambda_orientation": 1.0, "shape_coverage": 0.5}
 
 #: Named bases of ``objective:`` (``preset``); the paper's is the dataclass default.
 OBJECTIVE_PRESETS = {"paper": {}, "designer": DESIGNER_WEIGHTS}
@@ -377,6 +388,8 @@ def objective_terms(path, target, volume_fraction, weights=None):
     da = shape_descriptors(actual, **kw)
     shape_a = w.lambda_a * float(np.sum((dd.a - da.a) ** 2))
     shape_b = w.lambda_b * float(np.sum((dd.b - da.b) ** 2))
+    if w.shape_coverage > 0:
+        shape_a, shape_b = _covered_shape_terms(shape_a, shape_b, dd, da.length, w, kw)
     length = w.lambda_length * (dd.length - da.length) ** 2
     dtheta = math.pi if da.degenerate else float(wrap_angle(dd.orientation - da.orientation))
     orientation = w.lambda_orientation * dtheta**2
@@ -390,6 +403,19 @@ def objective_terms(path, target, volume_fraction, weights=None):
         total += position
     return ObjectiveTerms(shape_a, shape_b, length, orientation, volume, total, da.degenerate, position,
                           w.lambda_position > 0)
+
+
+def _covered_shape_terms(shape_a, shape_b, wanted, traced_length, w, kw):
+    """Shape terms blended towards max(term, straight segment's term) for a path
+    shorter than ``shape_coverage`` of the target (see :class:`ObjectiveWeights`)."""
+    coverage = min(1.0, traced_length / (w.shape_coverage * wanted.length))
+    if coverage >= 1.0:
+        return shape_a, shape_b
+    line = shape_descriptors(np.array([[0.0, 0.0], [wanted.length, 0.0]]), **kw)
+    line_a = w.lambda_a * float(np.sum((wanted.a - line.a) ** 2))
+    line_b = w.lambda_b * float(np.sum((wanted.b - line.b) ** 2))
+    return (coverage * shape_a + (1.0 - coverage) * max(shape_a, line_a),
+            coverage * shape_b + (1.0 - coverage) * max(shape_b, line_b))
 
 
 def score_result(result, target, weights=None):
