@@ -414,6 +414,7 @@ class ContactTerm:
     timings: dict = field(default_factory=dict)
     _symmetric: bool = True
     _friction_ran: bool = False
+    _zeros: tuple = None  #: shared read-only friction results of evaluations without friction
 
     # -- set-up -----------------------------------------------------------------------------
     def set_pairs(self, pair_edge, pair_disc):
@@ -541,10 +542,11 @@ class ContactTerm:
         inside_kernel(x, self.edges, discs, self._contacted, inside)
         if inside.any():
             energy = np.inf
-        tau, trial, theta, grad_t = np.zeros(m), np.zeros(m), np.zeros(m), np.zeros((m, 4))
-        slip = np.zeros(m, dtype=bool)
         run_friction = self.mu > 0.0 and bool(np.any(active & (state.anchor == regime)))
+        tau, trial, theta, grad_t, slip = self._no_friction(m)
         if run_friction:
+            tau, trial, theta, grad_t = np.zeros(m), np.zeros(m), np.zeros(m), np.zeros((m, 4))
+            slip = np.zeros(m, dtype=bool)
             t0 = time.perf_counter()
             friction_kernel = kernels.friction_contact if use_numba else friction_contact_numpy
             friction_kernel(
@@ -559,6 +561,20 @@ class ContactTerm:
             float(energy), force, gap, pressure, normal, dist, xi, regime, active, tau, trial, slip,
             theta, grad_t, run_friction,
         )
+
+    def _no_friction(self, m):
+        """Read-only zero friction results (tau, trial, theta, grad_t, slip) for ``m`` pairs.
+
+        Shared by every evaluation without friction: allocating and zeroing them anew
+        cost more than the normal contact kernel on designs with many far pairs.
+        """
+        zeros = self._zeros
+        if zeros is None or len(zeros[0]) != m:
+            zeros = (np.zeros(m), np.zeros(m), np.zeros(m), np.zeros((m, 4)), np.zeros(m, dtype=bool))
+            for array in zeros:
+                array.flags.writeable = False
+            self._zeros = zeros
+        return zeros
 
     def _pair_vectors(self, ev, lam_n, lam_t, pairs):
         """Nodal force of multipliers on the four edge dofs of ``pairs``, shape (j, 4) (N)."""
