@@ -12,7 +12,8 @@ reason]`` for a failure (no wall-clock deadline, the scene's budgets as configur
 ``--limits JSON`` to change them). ``--replay P K`` reads OUT.jsonl files instead and
 replays on them a budget that was measured and not adopted (docs/performance.md,
 "Failing fast"): at most K Newton iterations of failed increments since the last
-accepted level at least P of a nominal step below the current one. It prints the
+accepted level at least P of a nominal step below the current one
+(``--every-iteration``: of all increments). It prints the
 largest count any converged design reached at a failure and the share of the failing
 designs' iterations the budget would have saved (a budget only ends an analysis
 sooner, so the replay is exact up to the increments that the path control retries,
@@ -97,17 +98,20 @@ def trace(args):
     return 0
 
 
-def counts_at_failures(record, window):
-    """Per failure: (Newton iterations of failed increments since the last accepted level
-    ``window`` steps below, Newton iterations so far)."""
+def counts_at_failures(record, window, every_iteration=False):
+    """Per failure: (Newton iterations of failed increments, or of all increments with
+    ``every_iteration``, since the last accepted level ``window`` steps below, Newton
+    iterations so far)."""
     factors, spent, out = [0.0], [0], []
     wasted = previous = 0
     for event in record["events"]:
+        if every_iteration:
+            wasted = event[3]
         if event[0] == "ok":
             factors.append(event[2])
             spent.append(wasted)
         elif event[0] == "fail":
-            wasted += event[3] - previous
+            wasted += 0 if every_iteration else event[3] - previous
             k = bisect.bisect_right(factors, factors[-1] - window / record["load_steps"] + 1e-12) - 1
             out.append((wasted - (spent[k] if k >= 0 else 0), event[3]))
         previous = event[3]
@@ -125,9 +129,11 @@ def replay(args):
     converged = [r for r in records if r["status"] == "converged"]
     failing = [r for r in records if r["status"] in FAILED]
     window, budget = args.replay
-    worst = max((c for r in converged for c, _ in counts_at_failures(r, window)), default=0)
+    every = args.every_iteration
+    worst = max((c for r in converged for c, _ in counts_at_failures(r, window, every)), default=0)
     total = sum(r["iterations"] for r in failing)
-    saved = sum(r["iterations"] - next((it for c, it in counts_at_failures(r, window) if c > budget), r["iterations"])
+    saved = sum(r["iterations"] - next((it for c, it in counts_at_failures(r, window, every) if c > budget),
+                                     r["iterations"])
                 for r in failing)
     stiffness = sorted(s[-1] for s in map(current_stiffness, failing) if s)
     print(f"{len(converged)} converged, {len(failing)} failing designs; window {window:g} of a step, "
@@ -147,6 +153,8 @@ def main(argv=None):
     which.add_argument("--converged-every", type=int, default=None, metavar="K")
     parser.add_argument("--limits", help="JSON mapping of limits applied to the mix's scenes")
     parser.add_argument("--replay", nargs=2, type=float, metavar=("P", "K"))
+    parser.add_argument("--every-iteration", action="store_true",
+                        help="with --replay: count the iterations of all increments, not only failed ones")
     args = parser.parse_args(argv)
     if args.replay:
         return replay(args)
