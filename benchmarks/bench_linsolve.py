@@ -5,7 +5,8 @@
 Tangents are recorded from the analyses of the mix (``ccm-campaign bench --save-mix``):
 every factorised tangent of the first converged designs that reach contact and of
 those that do not, symmetric (frictionless, the paper scene) and, with ``--friction``,
-unsymmetric (the same designs with Coulomb friction). Each candidate solver factorises
+unsymmetric (the same designs with Coulomb friction; only the tangents factorised in
+unsymmetric mode, i.e. with friction acting, are kept). Each candidate solver factorises
 and solves every matrix, the candidates interleaved matrix by matrix so that the load
 of a shared machine falls on all of them alike; the table gives the median time per
 factorisation plus one solve and the relative residual.
@@ -53,10 +54,13 @@ def record_tangents(mix, friction, count):
                 continue
             seen.clear()
             result = analyze(scenes[d.scene], d.design)
-            if result.ok and seen:
+            # With friction only the tangents of sliding or sticking contact are
+            # unsymmetric; the others are the frictionless case again.
+            kept = [m for m, symmetric in seen if not (friction and symmetric)]
+            if result.ok and kept:
                 active = bool(result.contact) and any(level.active.any() for level in result.contact)
                 groups.append((f"chain {d.chain} step {d.step}{' contact' if active else ''}",
-                               seen[0][1], [m for m, _ in seen]))
+                               not friction, kept))
             if sum(len(g[2]) for g in groups) >= count:
                 break
     finally:

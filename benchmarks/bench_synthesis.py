@@ -103,10 +103,13 @@ def run_mode(config):
     state = new_state(config)
     meter = CpuMeter(build_evaluator(config))
     meter.warm_up()
+    store = MemoryStore()
     sched = Scheduler(build_drivers(config, state), SerialTransport(meter, config.data["evaluation"]["deadline_s"]),
-                      state, MemoryStore(), 1)
+                      state, store, 1)
     sched.run()
-    return state, meter
+    # A checkpoint moves the rows it writes out of the live state: read the whole
+    # campaign back from the store, as `report` does.
+    return store.read(), meter
 
 
 def chain_curves(rec, target, cpu):
