@@ -77,12 +77,7 @@ def trace(args):
     for cls in (stepping.NewtonOnly, contact_stepping.ContactStepping):
         _instrument(cls)
     mix = Mix.load(args.mix)
-    if args.failed:
-        designs = [d for d in mix.designs if d.status in FAILED]
-    elif args.converged_every:
-        designs = [d for d in mix.designs if d.status == "converged"][::args.converged_every]
-    else:
-        designs = [d for d in mix.designs if d.status != "infeasible"]
+    designs = mix.analysed(args.failed, args.converged_every)
     scenes = [sc.with_changes(limits=json.loads(args.limits)) if args.limits else sc for sc in mix.scene_objects()]
     with open(args.out, "w", encoding="utf-8") as out:
         for d in designs:

@@ -26,7 +26,7 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 import solver.newton as newton_module  # noqa: E402
 import solver.stepping as stepping_module  # noqa: E402
-from campaign.studies.campaign_mix import FAILED, Mix  # noqa: E402
+from campaign.studies.campaign_mix import Mix  # noqa: E402
 from solver import analyze  # noqa: E402
 
 
@@ -74,12 +74,7 @@ def main(argv=None):
     which.add_argument("--converged-every", type=int, default=None, metavar="K")
     args = parser.parse_args(argv)
     mix = Mix.load(args.mix)
-    if args.failed:
-        designs = [d for d in mix.designs if d.status in FAILED]
-    elif args.converged_every:
-        designs = [d for d in mix.designs if d.status == "converged"][::args.converged_every]
-    else:
-        designs = [d for d in mix.designs if d.status != "infeasible"]
+    designs = mix.analysed(args.failed, args.converged_every)
     scenes = mix.scene_objects()
     tracer = Tracer()
     tracer.install()

@@ -122,3 +122,16 @@ def test_self_contact_summary_takes_the_designs_with_fe_work():
     assert s["median_ratio"] == pytest.approx(2.0)
     assert s["per_design_ratio_median"] == pytest.approx(1.0)
     assert s["touching"] == 1 and s["crossing_off"] == 1
+
+
+def test_analysed_designs_by_recorded_status():
+    from campaign.studies.campaign_mix import FAILED, Mix, MixDesign
+    from solver.design import Design
+
+    statuses = ["converged", "infeasible", "not_converged", "converged", "contact_chattering", "converged"]
+    designs = [MixDesign(0, i, 0, Design(np.zeros((0, 5)), 1.0), s) for i, s in enumerate(statuses)]
+    mix = Mix([], designs)
+    assert [d.step for d in mix.analysed()] == [0, 2, 3, 4, 5]
+    assert [d.step for d in mix.analysed(failed=True)] == [2, 4]
+    assert all(d.status in FAILED for d in mix.analysed(failed=True))
+    assert [d.step for d in mix.analysed(converged_every=2)] == [0, 5]

@@ -66,6 +66,15 @@ class Mix:
         """The same scenes and overrides with other designs."""
         return replace(self, designs=list(designs))
 
+    def analysed(self, failed=False, converged_every=None):
+        """Designs the solver analyses (not ``infeasible``): only those recorded as
+        failed, every ``converged_every``-th converged one, or all of them."""
+        if failed:
+            return [d for d in self.designs if d.status in FAILED]
+        if converged_every:
+            return [d for d in self.designs if d.status == "converged"][::converged_every]
+        return [d for d in self.designs if d.status != "infeasible"]
+
     def subset(self, count):
         """At most ``count`` designs, evenly spaced over the mix (keeps the order)."""
         if count is None or count >= len(self.designs):
