@@ -843,8 +843,7 @@ class ContactTerm:
         rough = self._rough_gaps(x1, discs1)
         pairs = np.flatnonzero(rough <= edge_motion[self.pair_edge] + disc_motion[self.pair_disc] + CANDIDATE_MARGIN)
         end, d = self.edges[self.pair_edge[pairs]], self.pair_disc[pairs]
-        motion = np.maximum(node_motion[end[:, 0]], node_motion[end[:, 1]])
-        motion += np.linalg.norm(discs1[d, :2] - discs0[d, :2], axis=1)
+        motion = edge_motion[self.pair_edge[pairs]] + disc_motion[d]
         end_gap = segment_gaps(x1[end[:, 0]], x1[end[:, 1]], discs1[d, :2], discs1[d, 2])
         near = pairs[end_gap <= motion]
         if len(near) == 0:
