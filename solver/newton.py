@@ -2,8 +2,16 @@
 
 The system is R(u) = f_int(u) + f_contact(u) - lam * f_ext = 0 over the free dofs.
 A trial state that is inadmissible (J <= 0 or non-finite) is rejected and the step
-shortened by 10x; an admissible trial is accepted when it lowers the total potential
-(Armijo) or, for non-variational (frictional) terms, the residual norm.
+shortened by 10x. An admissible trial is accepted when it lowers the residual
+norm or, without friction (the problem is then the minimisation of the total
+potential), when it lowers the potential (Armijo).
+
+Descent. Where the tangent is indefinite (a member buckling against another, a state
+past a stability limit of this branch) the Newton direction can raise the potential:
+accepting such steps because the residual fell made Newton cycle between two states
+for the rest of its iterations. Without friction a Newton direction along which the
+potential rises (R . du > 0) is therefore reversed (docs/performance.md, "Descent on
+indefinite tangents").
 
 Factor reuse: the factorisation is the dominant cost (about 10x a back-solve here),
 so an iteration keeps the previous factor while it still contracts the residual by
@@ -70,6 +78,7 @@ class System:
     factorizations: int = 0  #: tangent factorisations so far
     failed_increments: int = 0  #: increment solves that failed (each one cut back)
     augmentations: int = 0  #: contact multiplier updates
+    reversed_directions: int = 0  #: Newton directions reversed because the potential rose along them
     self_contact: object = None  #: a self-contact term (see :mod:`solver.self_contact`) or None
     self_state: object = None  #: its current state (pairs, multipliers), owned by the stepping
 
@@ -187,6 +196,9 @@ def newton(system, u, load_factor, contact_state, tol, max_iterations, deadline,
             factor = system.factor = _factorize(system, current, symmetric)
         du = np.zeros_like(u)
         du[free] = _back_solve(system, factor, -current.residual)
+        if variational and float(current.residual @ du[free]) > 0.0:
+            du = -du  # an indefinite tangent: Newton's direction climbs the potential, its reverse descends
+            system.reversed_directions += 1
         norm0 = np.linalg.norm(current.residual)
         first = 1.0
         if system.self_contact is not None and system.self_state is not None:
