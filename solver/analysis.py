@@ -127,7 +127,8 @@ def _analyze(scene, design, deadline, timings):
         displacements=displacements,
         effects=effects, newton_iterations=stepped.iterations, factorizations=system.factorizations,
         load_reached=factors[-1],
-        work={"failed_increments": system.failed_increments, "augmentations": system.augmentations},
+        work={"failed_increments": system.failed_increments, "augmentations": system.augmentations,
+              "reversed_directions": system.reversed_directions},
         discs=discs, contact=history, self_contact=self_history, crossings=crossings, **base,
     )
 

@@ -93,8 +93,9 @@ class Result:
         they met the material at rest (``contact.rest_overlap: drop``); never active.
     work : dict
         Further counted work: ``failed_increments`` (failed increment solves, each cut
-        back; see ``limits.max_failed_increments``) and ``augmentations`` (contact
-        multiplier updates).
+        back; see ``limits.max_failed_increments``), ``augmentations`` (contact
+        multiplier updates) and ``reversed_directions`` (Newton directions reversed
+        because the potential rose along them: an indefinite tangent).
     self_contact : list of SelfContactLevel
         One per converged level when self-contact ran (see :mod:`solver.self_contact`),
         else empty.

@@ -6,10 +6,12 @@ crosses itself at no converged level (checked here with an intersection test tha
 shares no code with the solver).
 """
 
+import os
+
 import numpy as np
 import pytest
 
-from solver import Scene, Status
+from solver import Design, Scene, Status
 
 from hardcase import cell_index, run_case, sculpted
 from helpers import config_path, crossing_segments
@@ -88,3 +90,21 @@ def test_extreme_load_on_the_paper_scene_with_self_contact(load):
     design = sculpted(scene, frame(scene), load)
     result = run_case(scene, design, SOUND)
     no_crossing(result)
+
+
+def test_indefinite_tangent_on_a_campaign_design():
+    """A main-job design whose tangent turns indefinite under self-contact and disc contact.
+
+    Newton's direction then climbs the potential; taken because the residual fell, such
+    steps made the solve cycle between two states until the analysis failed. Reversed,
+    they descend, and the analysis converges, crossing itself nowhere, with penetrations
+    within the tolerance.
+    """
+    scene = Scene.from_yaml(config_path("scenes", "paper2016.yaml")).with_changes(contact={"rest_overlap": "drop"})
+    design = Design.from_yaml(os.path.join(os.path.dirname(__file__), "designs", "indefinite.yaml"))
+    result = run_case(scene, design, {Status.CONVERGED})
+    assert result.work["reversed_directions"] > 0  # the case meets an indefinite tangent
+    no_crossing(result)
+    delta = scene.contact.penetration_tol * scene.cell_radius
+    assert all(level.max_penetration <= delta * (1 + 1e-9) for level in result.self_contact)
+    assert all(level.max_penetration <= delta * (1 + 1e-9) for level in result.contact)
