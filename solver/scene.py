@@ -93,6 +93,11 @@ class Limits:
     #: 0: no such budget.
     max_stalled_failures: int = 4
     stall_progress: float = 0.125  #: fraction of a nominal load step that counts as progress
+    #: Failed increments during which Newton met an indefinite tangent (it reversed a
+    #: direction along which the potential rose) allowed per analysis: the one that
+    #: reaches it ends the analysis (the equilibrium branch has lost its stability, the
+    #: structure would snap); 0: no such budget.
+    max_unstable_failures: int = 4
 
 
 @dataclass(frozen=True)
@@ -236,6 +241,7 @@ LIMIT_RULES = {
     "newton_stall": ("int", 0, 200),
     "max_stalled_failures": ("int", 0, 100_000),
     "stall_progress": ("num", 0.0, 1.0),
+    "max_unstable_failures": ("int", 0, 100_000),
 }
 
 

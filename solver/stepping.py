@@ -6,7 +6,8 @@ happened in between); Newton starts from the secant predictor of the last two
 levels; a failed increment is halved (cut-back), a converged one lets the next grow
 back by doubling, capped at 1/n; an increment cap, a cut-back cap, the counted work
 budgets of ``scene.limits`` (failed increments, Newton iterations, failures without
-progress of the load) and the deadline end the loop with a status.
+progress of the load, failures on an indefinite tangent) and the deadline end the loop
+with a status.
 
 How one increment is solved, and what is checked around it, is the strategy's part
 (the methods of :class:`NewtonOnly`): :class:`NewtonOnly` solves it by Newton alone,
@@ -183,12 +184,14 @@ def step_loads(system, scene, deadline, strategy, control=None):
 
     step, cuts, increments, level = 1.0 / n, 0, 0, 0.0
     stalled, anchor = 0, 0.0  # failures after an accepted increment since the level advanced stall_progress / n
+    unstable = 0  # failed increments in which Newton met an indefinite tangent
     while level < 1.0 - 1e-12:
         increments += 1
         if increments > n + scene.limits.max_increments:
             return stop(Status.NOT_CONVERGED, "increment cap")
         target = strategy.limit(level, min(level + step, math.floor(level * n + 1e-9) / n + 1.0 / n, 1.0))
         guess = _extrapolated(factors, displacements, target)
+        reversed_before = system.reversed_directions
         try:
             u_new = strategy.solve(run, u, level, guess, target, factors)
             retry = strategy.review(run, u, u_new, level, target, step)
@@ -199,6 +202,11 @@ def step_loads(system, scene, deadline, strategy, control=None):
             budget = scene.limits.max_failed_increments
             if budget and system.failed_increments >= budget:
                 return stop(failure.status, f"{failure.reason}; {budget} failed increments, the budget")
+            unstable += system.reversed_directions > reversed_before
+            budget = scene.limits.max_unstable_failures
+            if budget and unstable >= budget:
+                return stop(failure.status, f"{failure.reason}; the tangent stiffness was indefinite in {unstable} "
+                                            f"failed increments (the equilibrium path has lost its stability)")
             stalled += cuts == 0  # a run of halvings of one increment counts once (max_cutbacks caps it)
             if scene.limits.max_stalled_failures and stalled >= scene.limits.max_stalled_failures:
                 return stop(failure.status, f"{failure.reason}; {stalled} increments failed while the load "
