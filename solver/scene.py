@@ -96,8 +96,9 @@ class Limits:
     #: Failed increments during which Newton met an indefinite tangent (it reversed a
     #: direction along which the potential rose) allowed per analysis: the one that
     #: reaches it ends the analysis (the equilibrium branch has lost its stability, the
-    #: structure would snap); 0: no such budget.
-    max_unstable_failures: int = 4
+    #: structure would snap; no converged design of the traced main-job mix had more
+    #: than 5, docs/scene.md); 0: no such budget.
+    max_unstable_failures: int = 6
 
 
 @dataclass(frozen=True)

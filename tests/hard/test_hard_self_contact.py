@@ -108,3 +108,21 @@ def test_indefinite_tangent_on_a_campaign_design():
     delta = scene.contact.penetration_tol * scene.cell_radius
     assert all(level.max_penetration <= delta * (1 + 1e-9) for level in result.self_contact)
     assert all(level.max_penetration <= delta * (1 + 1e-9) for level in result.contact)
+
+
+def test_lost_stability_ends_the_analysis_early():
+    """A main-job design whose equilibrium path loses stability near a third of the load.
+
+    Every retry there meets an indefinite tangent; ``limits.max_unstable_failures`` ends the
+    analysis at the 6th such failed increment, with that reason, where without the budget it
+    goes on failing at the same load until another budget ends it.
+    """
+    scene = Scene.from_yaml(config_path("scenes", "paper2016.yaml")).with_changes(contact={"rest_overlap": "drop"})
+    design = Design.from_yaml(os.path.join(os.path.dirname(__file__), "designs", "unstable.yaml"))
+    early = run_case(scene, design, {Status.NOT_CONVERGED})
+    late = run_case(scene.with_changes(limits={"max_unstable_failures": 0}), design, {Status.NOT_CONVERGED})
+    assert "indefinite in 6 failed increments" in early.reason
+    assert "indefinite" not in late.reason
+    assert early.work["failed_increments"] < late.work["failed_increments"]
+    assert early.work["reversed_directions"] >= 6
+    assert early.load_reached <= late.load_reached
