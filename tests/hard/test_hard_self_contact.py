@@ -92,6 +92,12 @@ def test_extreme_load_on_the_paper_scene_with_self_contact(load):
     no_crossing(result)
 
 
+def campaign_case(name):
+    """The paper scene as the main job analyses it (``rest_overlap: drop``) and a design of
+    ``tests/hard/designs``."""
+    scene = Scene.from_yaml(config_path("scenes", "paper2016.yaml")).with_changes(contact={"rest_overlap": "drop"})
+    return scene, Design.from_yaml(os.path.join(os.path.dirname(__file__), "designs", name))
+
 def test_indefinite_tangent_on_a_campaign_design():
     """A main-job design whose tangent turns indefinite under self-contact and disc contact.
 
@@ -100,8 +106,7 @@ def test_indefinite_tangent_on_a_campaign_design():
     they descend, and the analysis converges, crossing itself nowhere, with penetrations
     within the tolerance.
     """
-    scene = Scene.from_yaml(config_path("scenes", "paper2016.yaml")).with_changes(contact={"rest_overlap": "drop"})
-    design = Design.from_yaml(os.path.join(os.path.dirname(__file__), "designs", "indefinite.yaml"))
+    scene, design = campaign_case("indefinite.yaml")
     result = run_case(scene, design, {Status.CONVERGED})
     assert result.work["reversed_directions"] > 0  # the case meets an indefinite tangent
     no_crossing(result)
@@ -117,8 +122,7 @@ def test_lost_stability_ends_the_analysis_early():
     analysis at the 6th such failed increment, with that reason, where without the budget it
     goes on failing at the same load until another budget ends it.
     """
-    scene = Scene.from_yaml(config_path("scenes", "paper2016.yaml")).with_changes(contact={"rest_overlap": "drop"})
-    design = Design.from_yaml(os.path.join(os.path.dirname(__file__), "designs", "unstable.yaml"))
+    scene, design = campaign_case("unstable.yaml")
     early = run_case(scene, design, {Status.NOT_CONVERGED})
     late = run_case(scene.with_changes(limits={"max_unstable_failures": 0}), design, {Status.NOT_CONVERGED})
     assert "indefinite in 6 failed increments" in early.reason
