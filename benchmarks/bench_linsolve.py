@@ -15,8 +15,10 @@ Candidates: SuperLU as used before (MMD on A^T + A, symmetric mode), SuperLU wit
 COLAMD, SuperLU on a matrix pre-permuted by the ordering of the design's first
 factorisation (``permc_spec="NATURAL"``: the ordering is computed once per design,
 as the pattern of a design's tangent never changes), a banded LU after reverse
-Cuthill-McKee, and MKL PARDISO through ``pypardiso`` when it is installed (fresh
-analysis every time, and re-using its symbolic analysis with numeric-only phases).
+Cuthill-McKee, MKL PARDISO through ``pypardiso`` (fresh analysis every time, and
+re-using its symbolic analysis with numeric-only phases) and QDLDL through ``qdldl``
+(fresh, and one solver per design with numeric updates), each of the last two only
+when its package is installed.
 """
 
 from __future__ import annotations
@@ -137,6 +139,24 @@ def pardiso_reuse(matrix, rhs, state):
     return solver._call_pardiso(matrix, rhs)
 
 
+def qdldl_fresh(matrix, rhs, state):
+    import qdldl
+
+    return qdldl.Solver(matrix.tocsc()).solve(rhs)
+
+
+def qdldl_update(matrix, rhs, state):
+    """One QDLDL solver per design: AMD ordering and elimination tree once, then
+    numeric LDL^T updates of the same pattern."""
+    import qdldl
+
+    if "solver" not in state:
+        state["solver"] = qdldl.Solver(matrix.tocsc())
+    else:
+        state["solver"].update(matrix.tocsc())
+    return state["solver"].solve(rhs)
+
+
 CANDIDATES = {
     "SuperLU MMD(A^T+A) symmetric mode (bare splu)": superlu_today,
     "SuperLU COLAMD": superlu_colamd,
@@ -145,16 +165,25 @@ CANDIDATES = {
     "banded LU after RCM (LAPACK gbsv)": banded_rcm,
     "PARDISO (pypardiso), fresh solver": pardiso_fresh,
     "PARDISO (pypardiso), analysis once per design": pardiso_reuse,
+    "QDLDL (qdldl), fresh solver": qdldl_fresh,
+    "QDLDL (qdldl), ordering once per design + numeric update": qdldl_update,
 }
 
 
-def run(groups, repeat):
+def _installed(name):
+    """Whether the optional package a candidate needs (pypardiso, qdldl) imports."""
+    module = "pypardiso" if "PARDISO" in name else "qdldl" if "QDLDL" in name else None
+    if module is None:
+        return True
     try:
-        import pypardiso  # noqa: F401
+        __import__(module)
     except ImportError:
-        names = [k for k in CANDIDATES if "PARDISO" not in k]
-    else:
-        names = list(CANDIDATES)
+        return False
+    return True
+
+
+def run(groups, repeat):
+    names = [k for k in CANDIDATES if _installed(k)]
     times = {k: [] for k in names}
     errors = {k: [] for k in names}
     for _ in range(repeat):
