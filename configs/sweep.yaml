@@ -4,15 +4,16 @@
 #
 # 2 targets x 3 replicas = 6 hill-climber chains on the paper2016 scene at its
 # standard fidelity (preset standard: 12-point quadrature, 5 load steps refined to a 5 deg turn), each run to
-# its own step budget (300 steps), with the user-facing defaults of docs/synthesis.md:
+# its own step budget (600 steps: the chains still improve at 300, docs/synthesis.md
+# section 10.3), with the user-facing defaults of docs/synthesis.md:
 # the designer objective (the paper's terms plus the path's position, a calibrated
 # orientation weight and shape terms that count in full only once the port travels half
 # the target's length), a mutation that moves about 12 of the 401 variables a step
 # (probability 0.03 instead of the paper's 0.08), a disc that meets the material at rest dropped from that
 # analysis instead of voiding the design, and a portfolio that moves the worst chain
 # of each target to that target's best design every 100 steps. The paper's own
-# settings are configs/paper2016-example*.yaml. Nearly every step is a full analysis: 10-30 minutes with
-# `-n 2` on a 2-core machine (docs/synthesis.md section 10); the run
+# settings are configs/paper2016-example*.yaml. Nearly every step is a full analysis: 20-40 minutes with
+# `-n 2` on a 2-core machine (23 minutes on a quiet one, docs/synthesis.md section 10); the run
 # ends by printing how to inspect the store:
 #
 #   ccm-campaign report results/sweep.h5
@@ -27,7 +28,7 @@ chains:
   scenes: [scenes/paper2016.yaml]
   targets: [targets/kink1_mid_45.yaml, targets/kink1_late_60.yaml]
   replicas: 3
-stopping: {steps: 300}
+stopping: {steps: 600}
 mutation: {mode: scaled, probability: 0.03}   # docs/synthesis.md section 3
 objective: {preset: designer}   # paper weights + lambda_position 30, lambda_orientation 1.0, shape_coverage 0.5
 portfolio: {every: 100, replace: 1}
