@@ -102,3 +102,27 @@ def test_a_migrated_chain_continues_from_the_donors_best(tmp_path):
         assert chain.current_objective == before[m.donor][0]
         np.testing.assert_array_equal(chain.current_design.masks, before[m.donor][1].masks)
         assert chain.best_objective == before[m.chain_id][0]  # its own best is kept
+
+
+def test_a_longer_budget_continues_the_shorter_campaign_exactly(tmp_path):
+    """A chain's first n steps do not depend on its budget, migrations included: the
+    600-step main job continues the 300-step one (docs/synthesis.md section 10.3)."""
+    ev = SyntheticEvaluator()
+    states = {}
+    for steps in (20, 40):
+        (tmp_path / str(steps)).mkdir()
+        config = campaign(tmp_path / str(steps), chains={"replicas": 3}, stopping={"steps": steps},
+                          portfolio={"every": 10, "replace": 1})
+        outcome, store, _ = run_campaign(config, ShuffledTransport(ev, 3, steps))
+        assert outcome == COMPLETE
+        states[steps] = {rec.chain_id: rec for rec in store.read().chains}
+    assert any(np.asarray(rec.state["migrations"]).size for rec in states[40].values())
+    for chain_id, short in states[20].items():
+        long = states[40][chain_id]
+        assert len(short.history["step"]) == 20 and len(long.history["step"]) == 40
+        for key, values in short.history.items():
+            if key == "wall_time":
+                continue
+            a, b = np.asarray(values), np.asarray(long.history[key])[:20]
+            same = np.array_equal(a, b, equal_nan=True) if a.dtype.kind == "f" else np.array_equal(a, b)
+            assert same, f"chain {chain_id}: {key} differs in the first 20 steps"
