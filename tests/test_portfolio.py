@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from campaign.search.portfolio import Portfolio
-from campaign.service.digest import digest
+from campaign.service.digest import NONDETERMINISTIC_HISTORY, digest
 from campaign.service.evaluator import SyntheticEvaluator
 from campaign.service.scheduler import COMPLETE
 from campaign.service.transport import SerialTransport
@@ -121,7 +121,7 @@ def test_a_longer_budget_continues_the_shorter_campaign_exactly(tmp_path):
         long = states[40][chain_id]
         assert len(short.history["step"]) == 20 and len(long.history["step"]) == 40
         for key, values in short.history.items():
-            if key == "wall_time":
+            if key in NONDETERMINISTIC_HISTORY:
                 continue
             a, b = np.asarray(values), np.asarray(long.history[key])[:20]
             same = np.array_equal(a, b, equal_nan=True) if a.dtype.kind == "f" else np.array_equal(a, b)

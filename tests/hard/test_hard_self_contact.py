@@ -98,6 +98,7 @@ def campaign_case(name):
     scene = Scene.from_yaml(config_path("scenes", "paper2016.yaml")).with_changes(contact={"rest_overlap": "drop"})
     return scene, Design.from_yaml(os.path.join(os.path.dirname(__file__), "designs", name))
 
+
 def test_indefinite_tangent_on_a_campaign_design():
     """A main-job design whose tangent turns indefinite under self-contact and disc contact.
 
