@@ -59,13 +59,13 @@ class Fidelity:
 
 @dataclass(frozen=True)
 class ContactSettings:
-    penalty: float = 10.0  #: penalty = penalty * E / cell_radius (N/mm^3)
+    penalty: float = 3.0  #: penalty = penalty * E / cell_radius (N/mm^3); docs/contact.md, "Penalty"
     penetration_tol: float = 1e-3  #: fraction of the cell radius
     multiplier_tol: float = 1e-2  #: relative change of the contact force per augmentation
     max_augmentations: int = 25
     freeze_after: int = 8  #: Newton iterations after which the active set is frozen
     onset_tol: float = 0.05  #: locate contact onset to this fraction of a nominal increment
-    tangential_penalty: float = 0.1  #: tangential penalty as a fraction of the normal one
+    tangential_penalty: float = 1.0 / 3.0  #: tangential penalty as a fraction of the normal one (eps_t = 1 x E / cell_radius)
     reach_margin: float = 2.0  #: broad-phase margin in cell radii beyond the displacement bound
     #: A design disc meeting the material at rest: "void" the design (infeasible, the paper's
     #: rule) or "drop" the disc from that analysis (docs/contact.md, "Rest rule").

@@ -80,11 +80,19 @@ def steps_in(store):
         return 0
 
 
-def crossing_segments(nodes, cells, displacements):
-    """Pairs of non-adjacent boundary edges that properly intersect, per level (written out here)."""
+def crossing_segments(nodes, cells, displacements, depth_fraction=0.0):
+    """Pairs of non-adjacent boundary edges that properly intersect, per level (written out here).
+
+    ``depth_fraction`` > 0 leaves out crossings that moving one end point by less than
+    that fraction of the median boundary edge length at rest would undo (the smallest
+    distance of the four end points to the other edge's line): a contact's tolerated
+    penetration, not a pass-through.
+    """
     from solver.contact import boundary_edges
 
     edges = boundary_edges(np.asarray(cells))
+    rest = np.median(np.linalg.norm(nodes[edges[:, 1]] - nodes[edges[:, 0]], axis=1))
+    tol = depth_fraction * rest
     counts = []
     for d in displacements:
         x = nodes + d
@@ -99,9 +107,25 @@ def crossing_segments(nodes, cells, displacements):
                 t = ((q[:, 0] - p[0]) * s[:, 1] - (q[:, 1] - p[1]) * s[:, 0]) / denom
                 v = ((q[:, 0] - p[0]) * r[1] - (q[:, 1] - p[1]) * r[0]) / denom
             inside = (t > 1e-3) & (t < 1 - 1e-3) & (v > 1e-3) & (v < 1 - 1e-3)  # clear of the ends
-            n += int(np.count_nonzero(inside & ~shared & (denom != 0)))
+            crossing = inside & ~shared & (denom != 0)
+            if tol > 0.0 and crossing.any():
+                crossing &= _undo_distance(p, r, q, s) > tol
+            n += int(np.count_nonzero(crossing))
         counts.append(n)
     return np.array(counts)
+
+
+def _undo_distance(p, r, q, s):
+    """Smallest distance of the end points of edge p + r t and of edges q + s v (k, 2)
+    to the other's line (mm)."""
+    def line_distance(point, origin, direction):
+        cross = direction[..., 0] * (point - origin)[..., 1] - direction[..., 1] * (point - origin)[..., 0]
+        return np.abs(cross) / np.linalg.norm(direction, axis=-1)
+
+    return np.minimum.reduce([
+        line_distance(p, q, s), line_distance(p + r, q, s),
+        line_distance(q, p, r), line_distance(q + s, p, r),
+    ])
 
 
 def stored_crossings(detail):

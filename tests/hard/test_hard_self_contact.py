@@ -38,9 +38,11 @@ def c_scene(obstacles=(), mode="on", steps=5, mu=0.0):
 
 
 def no_crossing(result):
+    """No member passes through another: no boundary edges cross deeper than the
+    contact's penetration tolerance (contact.penetration_tol = 1e-3 cell radii)."""
     if result.ok:
         assert not result.crosses_itself
-        assert crossing_segments(result.nodes, result.cells, result.displacements).max() == 0
+        assert crossing_segments(result.nodes, result.cells, result.displacements, depth_fraction=1e-3).max() == 0
 
 
 @pytest.mark.parametrize("load", [26.0, 27.0, 28.0])
