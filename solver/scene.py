@@ -65,7 +65,7 @@ class ContactSettings:
     max_augmentations: int = 25
     freeze_after: int = 8  #: Newton iterations after which the active set is frozen
     onset_tol: float = 0.05  #: locate contact onset to this fraction of a nominal increment
-    tangential_penalty: float = 1.0 / 3.0  #: tangential penalty as a fraction of the normal one (eps_t = 1 x E / cell_radius)
+    tangential_penalty: float = 1.0 / 3.0  #: eps_t / eps (eps_t = 1 x E / cell_radius at the default penalty)
     reach_margin: float = 2.0  #: broad-phase margin in cell radii beyond the displacement bound
     #: A design disc meeting the material at rest: "void" the design (infeasible, the paper's
     #: rule) or "drop" the disc from that analysis (docs/contact.md, "Rest rule").

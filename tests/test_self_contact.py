@@ -168,6 +168,22 @@ def test_crossing_kernel_matches_a_written_out_intersection():
     assert np.array_equal(depth > 0.0, expected) and expected.any()
 
 
+@pytest.mark.parametrize("sin_tilt, strict, tolerant", [(1e-3, 1, 0), (0.1, 2, 2)])
+def test_the_written_out_crossing_check_leaves_out_only_penetration_deep_crossings(sin_tilt, strict, tolerant):
+    """A square tilted about a point of its bottom edge into the square below it: at
+    sin 1e-3 an end point moved by 1e-4 mm undoes the crossing (below 1e-3 of the 0.5 mm
+    median edge), at sin 0.1 it takes 0.01 mm; the tolerant check keeps only deep crossings."""
+    lower = rect_block(1, 1, 1.0, 1.0)
+    nodes, cells = rect_block(1, 1, 1.0, 1.0, x0=0.25, y0=1.0)
+    c = np.sqrt(1.0 - sin_tilt**2)
+    rel = nodes - [0.6, 1.0]
+    upper = np.column_stack([c * rel[:, 0] + sin_tilt * rel[:, 1], -sin_tilt * rel[:, 0] + c * rel[:, 1]]) + [0.6, 1.0]
+    both_nodes, both_cells = join(lower, (upper, cells))
+    still = np.zeros((1,) + both_nodes.shape)
+    assert crossing_segments(both_nodes, both_cells, still)[0] == strict
+    assert crossing_segments(both_nodes, both_cells, still, depth_fraction=1e-3)[0] == tolerant
+
+
 def _shaken_boundary(seed, amplitude):
     """The C's continuum with its slit closed (the upper arm moved down onto the lower
     one) and every node moved at random by ~``amplitude`` (mm): many near pairs and
