@@ -38,8 +38,9 @@ def c_scene(obstacles=(), mode="on", steps=5, mu=0.0):
 
 
 def no_crossing(result):
-    """No member passes through another: no boundary edges cross deeper than the
-    contact's penetration tolerance (contact.penetration_tol = 1e-3 cell radii)."""
+    """No member passes through another: no boundary edges cross deeper than 1e-3 of
+    the median boundary edge at rest (a hexagon's edge is its cell radius, so this is
+    the contact's penetration tolerance, contact.penetration_tol = 1e-3 cell radii)."""
     if result.ok:
         assert not result.crosses_itself
         assert crossing_segments(result.nodes, result.cells, result.displacements, depth_fraction=1e-3).max() == 0
