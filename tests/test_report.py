@@ -492,3 +492,50 @@ def test_snapshot_png_and_svg(synthetic_store, tmp_path, capsys):
         assert cli_report.main([synthetic_store, "--snapshot", str(path)]) == 0
         assert path.stat().st_size > 1000
     assert (tmp_path / "report.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def _record(chain_id, best_step, best_objective, migrations=(), epoch=None):
+    """A stored chain as the lineage reads it: best step, per-step best objective, migrations, epochs."""
+    from types import SimpleNamespace
+
+    steps = len(best_objective)
+    return SimpleNamespace(
+        chain_id=chain_id, best={"step": best_step}, history_offset=0,
+        history={"best_objective": np.asarray(best_objective, dtype=float),
+                 "epoch": np.zeros(steps, dtype=np.int64) if epoch is None else np.asarray(epoch)},
+        state={"migrations": np.asarray(migrations, dtype=np.int64).reshape(-1, 2)},
+    )
+
+
+def test_a_best_found_after_a_migration_belongs_to_the_donors_family():
+    from campaign.report.summary import best_lineages
+
+    # chain 0 finds 5.0 at step 3 and keeps it; chain 1 adopts chain 0's best at checkpoint 6
+    # and improves on it at step 8; chain 2 adopts chain 1's best at 10 and improves at 11;
+    # chain 3 adopted chain 0 at 6 too, but its best (step 4) is from before.
+    c0 = _record(0, 3, [9.0, 8.0, 8.0, 5.0, 5.0, 5.0, 5.0, 5.0, 5.0, 5.0, 5.0, 5.0])
+    c1 = _record(1, 8, [9.5, 9.0, 9.0, 9.0, 9.0, 9.0, 9.0, 9.0, 4.0, 4.0, 4.0, 4.0], migrations=[[6, 0]])
+    c2 = _record(2, 11, [9.9] * 11 + [3.0], migrations=[[10, 1]])
+    c3 = _record(3, 4, [9.0, 9.0, 9.0, 9.0, 7.0, 7.0, 7.0, 7.0, 7.0, 7.0, 7.0, 7.0], migrations=[[6, 0]])
+    hops = best_lineages([c0, c1, c2, c3])
+    assert hops[0] == [{"chain": 0, "step": 3}]
+    assert hops[1] == [{"chain": 1, "step": 8}, {"chain": 0, "step": 3}]
+    assert hops[2] == [{"chain": 2, "step": 11}, {"chain": 1, "step": 8}, {"chain": 0, "step": 3}]
+    assert hops[3] == [{"chain": 3, "step": 4}]
+
+
+def test_a_restart_after_a_migration_starts_a_family_of_its_own():
+    from campaign.report.summary import best_lineages
+
+    c0 = _record(0, 1, [9.0, 5.0, 5.0, 5.0, 5.0, 5.0, 5.0, 5.0])
+    c1 = _record(1, 6, [9.5, 9.5, 9.5, 9.5, 9.5, 9.5, 2.0, 2.0], migrations=[[3, 0]], epoch=[0, 0, 0, 0, 1, 1, 1, 1])
+    assert best_lineages([c0, c1])[1] == [{"chain": 1, "step": 6}]
+
+
+def test_the_report_counts_the_families_of_the_best_designs():
+    from campaign.report.summary import family_counts
+
+    meets = {"hausdorff": True, "kink_turn": True}
+    chains = [{"id": i, "family": f, "path_error": {"meets": {**meets, "kink_turn": ok}}}
+              for i, (f, ok) in enumerate([(0, False), (0, False), (5, True), (5, True), (5, True), (4, True)])]
+    assert family_counts(chains) == {"designs": 6, "families": 3, "meeting": 4, "meeting_families": 2}

@@ -283,7 +283,8 @@ def summary_renderable(s, store_path=None):
     parts = [*head, chain_table(s), TABLE_KEY]
     paths = path_error_table(s["chains"])
     if paths is not None:
-        parts += ["path error of the best designs (target anchored at the undeformed port):", paths, PATH_KEY]
+        parts += ["path error of the best designs (target anchored at the undeformed port):", paths,
+                  family_text(s), PATH_KEY]
     rejected = rejection_table(s)
     return Group(*parts, *([rejected] if rejected is not None else []))
 
@@ -321,18 +322,30 @@ def path_error_table(chains):
     if not rows:
         return None
     table = Table(header_style="bold")
-    for name in ("chain", "target", "Hausdorff mm", "H/L", "mean mm", "mean/L", "length ×", "direction °",
-                 "kink turn ° (target → traced, at contact)", "bar"):
+    for name in ("chain", "target", "family", "Hausdorff mm", "H/L", "mean mm", "mean/L", "length ×",
+                 "direction °", "kink turn ° (target → traced, at contact)", "bar"):
         table.add_column(name, justify="left" if name in ("target", "bar") or name.startswith("kink") else "right")
     for c in rows:
         e = c["path_error"]
-        table.add_row(str(c["id"]), c["target"], _num(e["hausdorff"], 3), _num(e["hausdorff_rel"], 2),
-                      _num(e["mean"], 3), _num(e["mean_rel"], 2), _num(e["length_ratio"], 3),
-                      _num(e["direction_error"], 3), kink_text(e), bar_text(e["meets"]))
+        table.add_row(str(c["id"]), c["target"], str(c.get("family", c["id"])), _num(e["hausdorff"], 3),
+                      _num(e["hausdorff_rel"], 2), _num(e["mean"], 3), _num(e["mean_rel"], 2),
+                      _num(e["length_ratio"], 3), _num(e["direction_error"], 3), kink_text(e), bar_text(e["meets"]))
     h = sorted(c["path_error"]["hausdorff_rel"] for c in rows)
     median = h[len(h) // 2] if len(h) % 2 else 0.5 * (h[len(h) // 2 - 1] + h[len(h) // 2])
-    table.add_row("median", "", "", _num(median, 2), "", "", "", "", "", "", style="bold")
+    table.add_row("median", "", "", "", _num(median, 2), "", "", "", "", "", "", style="bold")
     return table
+
+
+def family_text(s):
+    """How many independent design families the best designs are, and how many of them meet the bar."""
+    f = s["families"]
+    return (f"  {f['designs']} best designs in {_families(f['families'])} (the chain each one's lineage starts "
+            f"from, through the portfolio's migrations); meeting the bar: {f['meeting']} design(s) of "
+            f"{_families(f['meeting_families'])}")
+
+
+def _families(n):
+    return f"{n} famil{'y' if n == 1 else 'ies'}"
 
 
 def kink_text(e):
@@ -356,7 +369,8 @@ def _signed(x):
     return f"{x:+.0f}" if isinstance(x, (int, float)) and math.isfinite(x) else "-"
 
 
-PATH_KEY = ("[dim]Hausdorff: largest distance between traced and target path; mean: mean distance; "
+PATH_KEY = ("[dim]family: the chain whose own start (or restart) the best design descends from, through the "
+            "portfolio's migrations; Hausdorff: largest distance between traced and target path; mean: mean distance; "
             "/L: over the target length; length ×: traced / target length; direction: initial direction "
             "error; kink turn: the target's and the traced path's turn there, and whether a contact starts there; "
             "bar: H/L <= 0.30, |direction| <= 30°, length within ±25 %, turn within 15°, at a contact onset "
@@ -419,6 +433,7 @@ def chain_renderable(s, d, store_path=None):
         ("design", f"{d['n_masks']} masks, {d['n_contact_masks']} holding a disc; volume fraction "
                    f"{_num(d['volume_fraction'], 4)}; input load {_num(d['load'], 6)} N"),
         ("path", _path_text(d)),
+        ("lineage", _lineage_text(d.get("lineage"))),
         ("path error", _path_error_text(d.get("path_error"))),
         ("contact", _contact_text(d)),
         ("self-contact", _self_contact_text(d)),
@@ -453,6 +468,14 @@ def _path_text(d):
     dx, dy = p["end_displacement"]
     return (f"{p['points']} levels, length {_num(p['length'], 4)} mm (target {_num(d['target_length'], 4)} mm), "
             f"output port moves ({dx:+.4g}, {dy:+.4g}) mm")
+
+
+def _lineage_text(hops):
+    """``chain 1's best at step 543 ← chain 0's best at step 387 ← ...`` (the family's root last)."""
+    if not hops or hops[0]["step"] < 0:
+        return "-"
+    text = " ← ".join(f"chain {h['chain']}'s best at step {h['step']}" for h in hops)
+    return text + f" (family {hops[-1]['chain']}: its own start)"
 
 
 def _path_error_text(e):

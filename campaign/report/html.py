@@ -59,7 +59,7 @@ def write_html(path, summary, details, figures, store_path=""):
         f"<h1>{_e(summary['name'])}: campaign report</h1>",
         _campaign_table(summary, store_path),
         "<h2>Chains</h2>", chains_table(summary),
-        "<h2>Path error of the best designs</h2>", path_error_table(summary),
+        "<h2>Path error of the best designs</h2>", path_error_table(summary), _families_text(summary),
         '<div class="grid">', *(_figure(f) for f in by_chain.get(None, [])), "</div>",
     ]
     for d in details:
@@ -118,8 +118,9 @@ def chains_table(s):
 
 def path_error_table(s):
     """The designer's path error of every chain's best design (target anchored at the port)."""
-    head = ["chain", "target", "Hausdorff (mm)", "Hausdorff / target length", "mean (mm)", "mean / target length",
-            "length ratio", "direction error (°)", "kink turn: target → traced", "meets the bar"]
+    head = ["chain", "target", "family", "Hausdorff (mm)", "Hausdorff / target length", "mean (mm)",
+            "mean / target length", "length ratio", "direction error (°)", "kink turn: target → traced",
+            "meets the bar"]
     rows = ["<tr>" + "".join(f"<th>{_e(h)}</th>" for h in head) + "</tr>"]
     for c in s["chains"]:
         e = c.get("path_error")
@@ -129,11 +130,20 @@ def path_error_table(s):
                           + {True: " (contact)", False: " (no contact)", None: ""}[k["contact_onset"]]
                           for k in e["kinks"]) or "-"
         meets = ", ".join(k for k, v in e["meets"].items() if not v and k != "all")
-        cells = [c["id"], _e(c["target"]), _n(e["hausdorff"], 3), _n(e["hausdorff_rel"], 2), _n(e["mean"], 3),
+        cells = [c["id"], _e(c["target"]), c.get("family", c["id"]), _n(e["hausdorff"], 3), _n(e["hausdorff_rel"], 2), _n(e["mean"], 3),
                  _n(e["mean_rel"], 2), _n(e["length_ratio"], 3), _n(e["direction_error"], 3), _e(kinks),
                  "yes" if not meets else _e("no: " + meets)]
         rows.append("<tr>" + "".join(f"<td>{v}</td>" for v in cells) + "</tr>")
     return "<table>" + "".join(rows) + "</table>" if len(rows) > 1 else "<p>No best design yet.</p>"
+
+
+def _families_text(s):
+    f = s["families"]
+    if not f["designs"]:
+        return ""
+    return (f"<p>{f['designs']} best designs in {f['families']} design families (a family: the chain whose own "
+            f"start the best design descends from, through the portfolio's migrations); {f['meeting']} meet the "
+            f"bar, from {f['meeting_families']} famil{'y' if f['meeting_families'] == 1 else 'ies'}.</p>")
 
 
 def _chain_table(d):

@@ -128,6 +128,10 @@ def campaign_summary(state, store_path=None):
     last = runs[-1] if runs else {}
     context = ChainContext(state)
     chains = [chain_summary(rec, context) for rec in state.chains]
+    for row, hops in zip(chains, best_lineages(state.chains)):
+        row["lineage"] = hops
+        row["family"] = hops[-1]["chain"]
+    families = family_counts(chains)
     used = np.asarray(cols["used"], dtype=bool)
     detail = np.asarray(cols["detail"], dtype=bool)
     return {
@@ -162,8 +166,96 @@ def campaign_summary(state, store_path=None):
         "steps": sum(c["steps"] for c in chains),
         "budget": sum(c["budget"] for c in chains),
         "best_chain": _best_chain(chains),
+        "families": families,
         "chains": chains,
     }
+
+
+def best_lineages(records):
+    """Where each chain's best design comes from, through the portfolio's migrations.
+
+    A chain that adopted another chain's best design at a checkpoint (``migrations`` in
+    its state) and found its own best at or after that checkpoint, with no restart in
+    between, carries the donor's lineage: the donor's best design as it stood at the
+    checkpoint, and so on back to a chain whose best descends from its own start (or
+    restart). Replicas of a target that end in one family count as one attempt.
+
+    Parameters
+    ----------
+    records : list of ChainRecord
+
+    Returns
+    -------
+    list of list of dict
+        Per chain, the hops ``{"chain": id, "step": step}`` from its best design (step
+        where it was found) back to the family's root, the root last.
+    """
+    by_id = {rec.chain_id: rec for rec in records}
+    out = []
+    for rec in records:
+        best = rec.best or {}
+        hops = [{"chain": rec.chain_id, "step": int(best.get("step", -1))}]
+        while len(hops) <= len(records) * (1 + _migration_count(records)):  # a lineage never loops
+            donor = _donor_at(by_id[hops[-1]["chain"]], hops[-1]["step"], by_id)
+            if donor is None:
+                break
+            hops.append(donor)
+        out.append(hops)
+    return out
+
+
+def family_counts(chains):
+    """Best designs with a path error, their families, and those meeting the bar (and theirs).
+
+    Parameters
+    ----------
+    chains : list of dict
+        :func:`chain_summary` rows with ``family``.
+
+    Returns
+    -------
+    dict
+        ``designs``, ``families``, ``meeting``, ``meeting_families`` (int).
+    """
+    rows = [c for c in chains if c.get("path_error")]
+    meeting = [c for c in rows if all(c["path_error"]["meets"].values())]
+    return {"designs": len(rows), "families": len({c["family"] for c in rows}),
+            "meeting": len(meeting), "meeting_families": len({c["family"] for c in meeting})}
+
+
+def _migration_count(records):
+    return sum(len(_migrations(rec)) for rec in records)
+
+
+def _migrations(rec):
+    return np.asarray((rec.state or {}).get("migrations", np.zeros((0, 2))), dtype=np.int64).reshape(-1, 2)
+
+
+def _donor_at(rec, step, by_id):
+    """The donor hop of the design ``rec`` found at ``step``, or None if it is the chain's own."""
+    moves = _migrations(rec)
+    moves = moves[moves[:, 0] <= step] if step >= 0 else moves[:0]
+    if len(moves) == 0:
+        return None
+    checkpoint, donor_id = (int(v) for v in moves[-1])
+    epoch = _column(rec, "epoch", 0, step + 1)
+    if len(epoch) == step + 1 and checkpoint >= 1 and epoch[step] != epoch[checkpoint - 1]:
+        return None  # a restart after the migration: the design descends from the redraw
+    donor = by_id.get(donor_id)
+    best = _column(donor, "best_objective", 0, checkpoint) if donor is not None and checkpoint >= 1 else ()
+    if len(best) < checkpoint or checkpoint < 1:
+        return None
+    found = int(np.flatnonzero(best == best[-1])[0])  # when the donor's best at the checkpoint was found
+    return {"chain": donor_id, "step": found}
+
+
+def _column(rec, name, start, stop):
+    """Steps ``start`` to ``stop`` - 1 of a history column (fewer if the record does not hold them)."""
+    offset = int(getattr(rec, "history_offset", 0))
+    values = np.asarray(rec.history.get(name, ()))
+    if start < offset:
+        return values[:0]
+    return values[start - offset:stop - offset]
 
 
 def _ranks(run):
@@ -415,8 +507,9 @@ def chain_details(state, chain_id, store_path=None):
         (start, end displacement and length of the best path, mm),
         ``target_length`` (mm), ``contact_events`` (per disc the first level
         where it touches), ``max_penetration`` (mm), ``failure_messages``
-        (most common message per status), ``accepted_steps`` and ``migrations``
-        (portfolio checkpoints where the chain continued from another chain's best).
+        (most common message per status), ``accepted_steps``, ``migrations``
+        (portfolio checkpoints where the chain continued from another chain's best),
+        ``lineage`` and ``family`` (:func:`best_lineages`).
     """
     rec = find_chain(state, chain_id)
     context = ChainContext(state)
@@ -433,8 +526,9 @@ def chain_details(state, chain_id, store_path=None):
     out["max_penetration"] = float(np.max(pen)) if len(pen) else math.nan
     out.update(self_contact_summary(rec.detail if out["detail"] == "current" else None))
     out["failure_messages"] = failure_messages(state, rec.chain_id)
-    moves = np.asarray((rec.state or {}).get("migrations", np.zeros((0, 2))), dtype=np.int64).reshape(-1, 2)
-    out["migrations"] = [{"checkpoint": int(c), "donor": int(d)} for c, d in moves]
+    out["migrations"] = [{"checkpoint": int(c), "donor": int(d)} for c, d in _migrations(rec)]
+    out["lineage"] = best_lineages(state.chains)[state.chains.index(rec)]
+    out["family"] = out["lineage"][-1]["chain"]
     out["accepted_steps"] = [{"step": a["step"], "objective": a["objective"], "load": a["load"]}
                              for a in rec.accepted]
     return out
