@@ -12,8 +12,8 @@
 # (probability 0.03 instead of the paper's 0.08), a disc that meets the material at rest dropped from that
 # analysis instead of voiding the design, and a portfolio that moves the worst chain
 # of each target to that target's best design every 100 steps. The paper's own
-# settings are configs/paper2016-example*.yaml. Nearly every step is a full analysis: 20-40 minutes with
-# `-n 2` on a 2-core machine (23 minutes on a quiet one, docs/synthesis.md section 10); the run
+# settings are configs/paper2016-example*.yaml. Nearly every step is a full analysis: 15-40 minutes with
+# `-n 2` on a 2-core machine (16 minutes on a quiet one, docs/synthesis.md section 10); the run
 # ends by printing how to inspect the store:
 #
 #   ccm-campaign report results/sweep.h5

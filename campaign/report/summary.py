@@ -527,7 +527,7 @@ def chain_details(state, chain_id, store_path=None):
     out.update(self_contact_summary(rec.detail if out["detail"] == "current" else None))
     out["failure_messages"] = failure_messages(state, rec.chain_id)
     out["migrations"] = [{"checkpoint": int(c), "donor": int(d)} for c, d in _migrations(rec)]
-    out["lineage"] = best_lineages(state.chains)[state.chains.index(rec)]
+    out["lineage"] = best_lineages(state.chains)[[c.chain_id for c in state.chains].index(rec.chain_id)]
     out["family"] = out["lineage"][-1]["chain"]
     out["accepted_steps"] = [{"step": a["step"], "objective": a["objective"], "load": a["load"]}
                              for a in rec.accepted]

@@ -66,6 +66,14 @@ def run_task(evaluator, task, deadline_s, worker):
     return ev
 
 
+#: Longest sleep of the MPI master's polling loop (s). Every wake-up takes the GIL from the
+#: master's own evaluating thread; with a queued task per worker (``parallel.prefetch``)
+#: a result collected a few ms late costs no worker any time. Measured on the main job
+#: at 250 steps a chain (docs/scaling.md): 5 ms and Python's default switch interval
+#: run it 4.7 % faster than 1 ms and a 1 ms switch interval, with the same digest.
+MASTER_POLL_CAP_S = 5e-3
+
+
 class Backoff:
     """Exponential sleep between polls: fast after activity, cheap when idle."""
 
@@ -520,11 +528,6 @@ class MPITransport:
         self.remote = list(range(1, comm.Get_size()))
         self._local_results = queue.Queue()
         self.local = ThreadWorker(evaluator, deadline_s, 0, self._local_results) if master_evaluates else None
-        if self.local:
-            # The evaluating thread holds the GIL while it computes; hand it back to
-            # the polling loop within 1 ms (default 5 ms) so remote workers get
-            # their next task promptly.
-            sys.setswitchinterval(1e-3)
         self.workers = ([0] if self.local else []) + self.remote
         self.lost, self.gone = [], set()
         now = time.monotonic()
@@ -532,7 +535,7 @@ class MPITransport:
         self.held = {w: {} for w in self.workers}
         self.running = dict.fromkeys(self.workers)
         self._sends = []
-        self._backoff = Backoff()
+        self._backoff = Backoff(cap=MASTER_POLL_CAP_S)
 
     def send(self, worker, task):
         self.held[worker][task.eval_id] = task
