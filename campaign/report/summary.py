@@ -191,11 +191,12 @@ def best_lineages(records):
         where it was found) back to the family's root, the root last.
     """
     by_id = {rec.chain_id: rec for rec in records}
+    longest = 1 + sum(len(_migrations(rec)) for rec in records)  # each hop follows one migration
     out = []
     for rec in records:
         best = rec.best or {}
         hops = [{"chain": rec.chain_id, "step": int(best.get("step", -1))}]
-        while len(hops) <= len(records) * (1 + _migration_count(records)):  # a lineage never loops
+        while len(hops) < longest:
             donor = _donor_at(by_id[hops[-1]["chain"]], hops[-1]["step"], by_id)
             if donor is None:
                 break
@@ -223,10 +224,6 @@ def family_counts(chains):
             "meeting": len(meeting), "meeting_families": len({c["family"] for c in meeting})}
 
 
-def _migration_count(records):
-    return sum(len(_migrations(rec)) for rec in records)
-
-
 def _migrations(rec):
     return np.asarray((rec.state or {}).get("migrations", np.zeros((0, 2))), dtype=np.int64).reshape(-1, 2)
 
@@ -237,25 +234,22 @@ def _donor_at(rec, step, by_id):
     moves = moves[moves[:, 0] <= step] if step >= 0 else moves[:0]
     if len(moves) == 0:
         return None
-    checkpoint, donor_id = (int(v) for v in moves[-1])
-    epoch = _column(rec, "epoch", 0, step + 1)
-    if len(epoch) == step + 1 and checkpoint >= 1 and epoch[step] != epoch[checkpoint - 1]:
+    checkpoint, donor_id = (int(v) for v in moves[-1])  # checkpoints are >= 1
+    epoch = _first_steps(rec, "epoch", step + 1)
+    if len(epoch) == step + 1 and epoch[step] != epoch[checkpoint - 1]:
         return None  # a restart after the migration: the design descends from the redraw
     donor = by_id.get(donor_id)
-    best = _column(donor, "best_objective", 0, checkpoint) if donor is not None and checkpoint >= 1 else ()
-    if len(best) < checkpoint or checkpoint < 1:
+    best = _first_steps(donor, "best_objective", checkpoint) if donor is not None else ()
+    if len(best) < checkpoint:
         return None
     found = int(np.flatnonzero(best == best[-1])[0])  # when the donor's best at the checkpoint was found
     return {"chain": donor_id, "step": found}
 
 
-def _column(rec, name, start, stop):
-    """Steps ``start`` to ``stop`` - 1 of a history column (fewer if the record does not hold them)."""
-    offset = int(getattr(rec, "history_offset", 0))
+def _first_steps(rec, name, stop):
+    """Steps 0 to ``stop`` - 1 of a history column (none if the record does not hold step 0)."""
     values = np.asarray(rec.history.get(name, ()))
-    if start < offset:
-        return values[:0]
-    return values[start - offset:stop - offset]
+    return values[:0] if int(getattr(rec, "history_offset", 0)) > 0 else values[:stop]
 
 
 def _ranks(run):
