@@ -327,7 +327,7 @@ def path_error_table(chains):
         table.add_column(name, justify="left" if name in ("target", "bar") or name.startswith("kink") else "right")
     for c in rows:
         e = c["path_error"]
-        table.add_row(str(c["id"]), c["target"], str(c["family"]), _num(e["hausdorff"], 3),
+        table.add_row(str(c["id"]), c["target"], str(c.get("family", c["id"])), _num(e["hausdorff"], 3),
                       _num(e["hausdorff_rel"], 2), _num(e["mean"], 3), _num(e["mean_rel"], 2),
                       _num(e["length_ratio"], 3), _num(e["direction_error"], 3), kink_text(e), bar_text(e["meets"]))
     h = sorted(c["path_error"]["hausdorff_rel"] for c in rows)

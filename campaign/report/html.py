@@ -130,7 +130,7 @@ def path_error_table(s):
                           + {True: " (contact)", False: " (no contact)", None: ""}[k["contact_onset"]]
                           for k in e["kinks"]) or "-"
         meets = ", ".join(k for k, v in e["meets"].items() if not v and k != "all")
-        cells = [c["id"], _e(c["target"]), c["family"], _n(e["hausdorff"], 3),
+        cells = [c["id"], _e(c["target"]), c.get("family", c["id"]), _n(e["hausdorff"], 3),
                  _n(e["hausdorff_rel"], 2), _n(e["mean"], 3), _n(e["mean_rel"], 2), _n(e["length_ratio"], 3),
                  _n(e["direction_error"], 3), _e(kinks),
                  "yes" if not meets else _e("no: " + meets)]
