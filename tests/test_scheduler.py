@@ -168,10 +168,11 @@ def test_circuit_breaker_stops_an_all_failing_campaign(tmp_path):
 
 
 class StatusHistory:
-    """Just what the breaker reads of a chain."""
+    """Just what the breaker reads of a chain: its recent statuses and its counts by status."""
 
     def __init__(self, statuses):
         self.statuses = statuses
+        self.counts = {s: statuses.count(s) for s in set(statuses)}
 
     def recent_statuses(self, n):
         return self.statuses[-n:]
@@ -182,7 +183,40 @@ def test_circuit_breaker_tolerates_ordinary_failure_rates():
     statuses = (["converged"] + ["error"] * 4) * 10  # 8 of any 10 fail
     assert not any(breaker.done(StatusHistory(statuses[:i])) for i in range(len(statuses) + 1))
     assert not breaker.done(StatusHistory(["infeasible"] * 9))  # fewer steps than the window
-    assert breaker.done(StatusHistory(statuses + ["infeasible"] * 9))  # 9 of the last 10
+    assert breaker.done(StatusHistory(statuses + ["not_converged"] * 9))  # 9 of the last 10
+
+
+def test_circuit_breaker_counts_infeasible_designs_only_before_the_first_converged_one():
+    breaker = CircuitBreaker(10, 0.9)
+    assert breaker.done(StatusHistory(["infeasible"] * 10))  # nothing of this scene was ever analysed
+    assert breaker.done(StatusHistory(["infeasible", "error"] * 5))
+    assert not breaker.done(StatusHistory(["converged"] + ["infeasible"] * 30))  # the search, not the scene
+    assert not breaker.done(StatusHistory(["converged"] + ["infeasible", "not_converged"] * 10))  # 5 of 10
+    assert breaker.done(StatusHistory(["converged"] + ["infeasible"] + ["not_converged"] * 9))
+    assert breaker.done(StatusHistory(["converged"] + ["timeout"] * 10))
+
+
+def test_mostly_infeasible_mutations_do_not_trip_a_chain_that_has_analysed_a_design(tmp_path):
+    """80 % of the candidates infeasible against a breaker at 80 % of 10 steps: windows with 8 or
+    more infeasible steps occur in every 200-step chain, yet only a chain whose first 10
+    steps were all infeasible (nothing ever analysed) may trip, at step 10."""
+    config = campaign(tmp_path, synthetic={"fault": "infeasible", "fault_fraction": 0.8},
+                      circuit_breaker={"window": 10, "max_failure_fraction": 0.8}, stopping={"steps": 200})
+    ev = SyntheticEvaluator.from_config(config.data["synthetic"])
+    outcome, store, _ = run_campaign(config, SerialTransport(ev, None))
+    state = store.read()
+    ran = 0
+    for rec in state.chains:
+        statuses = [str(s) for s in rec.history["status"]]
+        if rec.stop_reason.startswith("circuit breaker"):
+            assert rec.steps == 10 and "converged" not in statuses
+        else:
+            assert rec.steps == 200 and rec.stop_reason.startswith("step budget")
+            windows = [statuses[i:i + 10].count("infeasible") for i in range(len(statuses) - 9)]
+            assert max(windows) >= 8  # the old rule would have stopped this chain
+            ran += 1
+    assert ran >= 1
+    assert outcome == (COMPLETE if ran == len(state.chains) else BROKEN)
 
 
 @pytest.mark.parametrize("fault_fraction, tripped", [(0.2, "none"), (0.5, "some"), (0.85, "all")])

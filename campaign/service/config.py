@@ -60,7 +60,7 @@ REST_OVERLAP = ("scene", "void", "drop")
 
 EVALUATORS = ("solver", "synthetic")
 SYNTHETIC_WORK = ("spin", "sleep")
-SYNTHETIC_FAULTS = ("none", "raise", "nan", "sleep", "exit", "hang")
+SYNTHETIC_FAULTS = ("none", "raise", "nan", "sleep", "exit", "hang", "infeasible")
 PROGRESS_MODES = ("auto", "live", "log", "quiet")
 
 

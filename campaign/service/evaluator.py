@@ -32,6 +32,8 @@ from campaign.search.chain import Evaluation
 
 #: Status of an evaluation that produced a usable objective.
 OK = "converged"
+#: Status of a design rejected before any FE work (the solver's ``Status.INFEASIBLE``).
+INFEASIBLE = "infeasible"
 #: Statuses added by this module on top of the solver's and objective's.
 ERROR, NON_FINITE, TIMEOUT = "error", "non_finite", "timeout"
 #: Statuses a transport gives a task whose worker died (``crashed``: it was
@@ -248,11 +250,12 @@ class SyntheticEvaluator:
     work : {"spin", "sleep"}
         ``spin`` burns CPU holding the GIL like real Python/numba code does;
         ``sleep`` idles (useful to oversubscribe cores in scaling studies).
-    fault : {"none", "raise", "nan", "sleep", "exit", "hang"}
+    fault : {"none", "raise", "nan", "sleep", "exit", "hang", "infeasible"}
         What a faulty candidate does: raise an exception, return NaN, sleep
         ``fault_sleep_s`` (cooperatively, so it ends as a timeout), end the
-        process at once (``os._exit``, like a segfault) or sleep
-        ``fault_sleep_s`` ignoring the deadline (like a hung native call).
+        process at once (``os._exit``, like a segfault), sleep
+        ``fault_sleep_s`` ignoring the deadline (like a hung native call) or
+        come back ``infeasible`` at once (a design rejected before FE work).
     fault_fraction : float
         Fraction of candidates that are faulty (chosen by design hash).
     fault_sleep_s : float
@@ -274,6 +277,8 @@ class SyntheticEvaluator:
             raise RuntimeError(f"synthetic fault in chain {task.chain_id} step {task.step}")
         if faulty and self.fault == "exit":
             os._exit(SYNTHETIC_EXIT_CODE)
+        if faulty and self.fault == "infeasible":
+            return _failed(task, INFEASIBLE, "synthetic infeasible design")
         if faulty and self.fault == "hang":
             time.sleep(self.fault_sleep_s)
         if faulty and self.fault == "sleep":

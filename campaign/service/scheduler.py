@@ -28,7 +28,7 @@ from collections import deque
 import numpy as np
 
 from campaign.search.stopping import StoppingRule
-from campaign.service.evaluator import CRASHED, HUNG, LOST, OK, TIMEOUT, Task
+from campaign.service.evaluator import CRASHED, HUNG, INFEASIBLE, LOST, OK, TIMEOUT, Task
 from campaign.service.store import fill_value, plain_scalar
 
 #: Outcomes of :meth:`Scheduler.run`.
@@ -72,7 +72,13 @@ class CircuitBreaker(StoppingRule):
     window : int
         >= 1.
     max_failure_fraction : float
-        In (0, 1]. A failure is any status but ``converged``.
+        In (0, 1]. A failure is any status but ``converged``, except that an
+        ``infeasible`` step stops counting once the chain has consumed a converged
+        one: its scene can then be analysed, and a design space in which most
+        mutations of the current design cannot be (the paper's mutation with the
+        rest rule ``void`` at a mature design: 95 % and more of 50 steps in a row)
+        is the search's business, not a broken scene. Solver failures and errors
+        always count.
     """
 
     step_limit = None
@@ -90,7 +96,9 @@ class CircuitBreaker(StoppingRule):
         if step is not None and cached is not None and cached[0] is chain and cached[1] == step:
             return cached[2]
         recent = chain.recent_statuses(self.window)
-        failed = None if len(recent) < self.window else sum(s != OK for s in recent)
+        analysed = chain.counts.get(OK, 0) > 0
+        failed = None if len(recent) < self.window else sum(
+            s != OK and not (analysed and s == INFEASIBLE) for s in recent)
         if step is not None:
             self._counted[id(chain)] = (chain, step, failed)
         return failed
