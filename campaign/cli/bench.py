@@ -8,9 +8,11 @@ Newton iteration on the fully solid region.
 The campaign mix (``--from-store STORE``, ``--campaign CONFIG`` or ``--mix FILE``)
 times the designs a real campaign evaluated instead: per status the count, median,
 p90 and mean time, the phases, the counted work per analysis, evaluations per
-CPU-second and the estimated time of one of the paper's 40,000-step chains on one
-core. ``--save-mix FILE`` keeps the designs, so that another build of the solver can
-be timed on the same ones (``benchmarks/bench_release_mix.py``).
+CPU-second and the estimated time of 40,000 such steps (the length of the paper's
+chains) on one core: for the paper's own chain, time the mix of its own config
+(``--from-store`` of a run of ``configs/paper2016-example1.yaml``). ``--save-mix
+FILE`` keeps the designs, so that another build of the solver can be timed on the
+same ones (``benchmarks/bench_release_mix.py``).
 
 It also reports the cost of self-contact: ``effects.self_contact`` auto against off,
 timed side by side on the same designs (the random designs always; the campaign mix
@@ -406,5 +408,6 @@ def _print_mix(s):
     if "contact_to_free_ratio_median" in s:
         console.print(f"contact / contact-free twin: median {s['contact_to_free_ratio_median']:.2f} over "
                       f"{s['contact_twins']} designs whose contact activates")
-    console.print(f"{s['evaluations_per_cpu_s']:.2f} evaluations per CPU-second: one of the paper's "
-                  f"40,000-step chains takes about {s['paper_chain_hours']:.2f} h of one core")
+    console.print(f"{s['evaluations_per_cpu_s']:.2f} evaluations per CPU-second: 40,000 steps like these (the "
+                  f"length of the paper's chains) take about {s['paper_chain_hours']:.2f} h of one core; the paper's "
+                  "own chain is estimated from its own mix (docs/performance.md)")
