@@ -13,7 +13,8 @@ import yaml
 from campaign.service.config import resolve
 from campaign.service.digest import digest
 from campaign.service.evaluator import SyntheticEvaluator, Task, evaluate
-from campaign.service.scheduler import BROKEN, COMPLETE, INTERRUPTED, CircuitBreaker, Scheduler, build_drivers
+from campaign.service.scheduler import (BROKEN, COMPLETE, INTERRUPTED, CircuitBreaker, Scheduler, breaker_message,
+                                        build_drivers)
 from campaign.service.store import MemoryStore, new_state
 from campaign.service.transport import SerialTransport, run_task
 from helpers import config_path
@@ -194,6 +195,22 @@ def test_circuit_breaker_counts_infeasible_designs_only_before_the_first_converg
     assert not breaker.done(StatusHistory(["converged"] + ["infeasible", "not_converged"] * 10))  # 5 of 10
     assert breaker.done(StatusHistory(["converged"] + ["infeasible"] + ["not_converged"] * 9))
     assert breaker.done(StatusHistory(["converged"] + ["timeout"] * 10))
+
+
+def test_breaker_message_names_what_the_breaker_counted():
+    from types import SimpleNamespace
+
+    reason = CircuitBreaker(50, 0.95).reason
+
+    def driver(chain_id, counts, stop_reason):
+        return SimpleNamespace(chain_id=chain_id, chain=SimpleNamespace(counts=counts, stop_reason=stop_reason))
+
+    analysed = driver(0, {"converged": 3, "infeasible": 500, "not_converged": 48}, reason)
+    never = driver(1, {"infeasible": 50}, reason)
+    fine = driver(2, {"converged": 40, "timeout": 99}, "step budget of 90 steps reached")
+    message = breaker_message([analysed, fine])
+    assert "1 of 2 chains stopped (0)" in message and "not_converged: 48" in message and "infeasible" not in message
+    assert "infeasible: 50" in breaker_message([never, fine]) and "timeout" not in breaker_message([never, fine])
 
 
 def test_mostly_infeasible_mutations_do_not_trip_a_chain_that_has_analysed_a_design(tmp_path):

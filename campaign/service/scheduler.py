@@ -121,8 +121,9 @@ def breaker_message(drivers):
     broken = tripped(drivers)
     counts = {}
     for d in broken:
+        analysed = d.chain.counts.get(OK, 0) > 0
         for status, n in d.chain.counts.items():
-            if status != OK:
+            if status != OK and not (analysed and status == INFEASIBLE):  # what the breaker counted
                 counts[status] = counts.get(status, 0) + n
     top = ", ".join(f"{k}: {v}" for k, v in sorted(counts.items(), key=lambda kv: (-kv[1], kv[0]))[:3])
     ids = ", ".join(str(d.chain_id) for d in broken)
