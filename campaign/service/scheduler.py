@@ -97,8 +97,7 @@ class CircuitBreaker(StoppingRule):
             return cached[2]
         recent = chain.recent_statuses(self.window)
         analysed = chain.counts.get(OK, 0) > 0
-        failed = None if len(recent) < self.window else sum(
-            s != OK and not (analysed and s == INFEASIBLE) for s in recent)
+        failed = None if len(recent) < self.window else sum(counts_as_failure(s, analysed) for s in recent)
         if step is not None:
             self._counted[id(chain)] = (chain, step, failed)
         return failed
@@ -109,6 +108,11 @@ class CircuitBreaker(StoppingRule):
 
     def __repr__(self):
         return f"CircuitBreaker({self.window}, {self.max_failure_fraction})"
+
+
+def counts_as_failure(status, analysed):
+    """Whether the breaker counts a step of this status; ``analysed``: the chain has converged once."""
+    return status != OK and not (analysed and status == INFEASIBLE)
 
 
 def tripped(drivers):
@@ -123,7 +127,7 @@ def breaker_message(drivers):
     for d in broken:
         analysed = d.chain.counts.get(OK, 0) > 0
         for status, n in d.chain.counts.items():
-            if status != OK and not (analysed and status == INFEASIBLE):  # what the breaker counted
+            if counts_as_failure(status, analysed):  # what the breaker counted
                 counts[status] = counts.get(status, 0) + n
     top = ", ".join(f"{k}: {v}" for k, v in sorted(counts.items(), key=lambda kv: (-kv[1], kv[0]))[:3])
     ids = ", ".join(str(d.chain_id) for d in broken)
