@@ -13,9 +13,12 @@ import numpy as np
 from numba import njit
 
 
-@njit(cache=True, nogil=True, fastmath=False)
-def element_forces(u_e, dNdX, weights, mu, lam, nonlinear, with_tangent=True):
+def element_forces(u_e, dNdX, weights, mu, lam, nonlinear, with_tangent=True, constant=None):
     """Energy, residual and tangent of every cell.
+
+    ``constant`` is :func:`constant_tangent` of the same cells, computed here when not
+    given: it never changes during an analysis, so callers that assemble many tangents
+    pass it in (``System.constant_tangent``).
 
     Parameters
     ----------
@@ -39,6 +42,44 @@ def element_forces(u_e, dNdX, weights, mu, lam, nonlinear, with_tangent=True):
     k : ndarray (c, 144)    tangent, row-major 12 x 12 (N/mm)
     bad : ndarray of bool (c,)  J <= 0 or non-finite somewhere in the cell
     """
+    if constant is None:
+        constant = constant_tangent(dNdX, weights, mu) if (with_tangent and nonlinear) else _NO_CONSTANT
+    return _element_forces(u_e, dNdX, weights, mu, lam, nonlinear, with_tangent, constant)
+
+
+_NO_CONSTANT = np.zeros((0, 144))
+
+
+@njit(cache=True, nogil=True)
+def constant_tangent(dNdX, weights, mu):
+    """The part of the neo-Hookean tangent that does not depend on the deformation.
+
+    K_(ai)(bk) = sum_q w_q [lam h_ai h_bk + (mu - lam ln J) h_ak h_bi + mu delta_ik dN_a . dN_b]
+    with the spatial gradients h_a = F^-T dN_a; the last term is a constant of the cell.
+
+    Returns
+    -------
+    ndarray, shape (c, 144)
+        Row-major 12 x 12 per cell (N/mm).
+    """
+    ncell, nq = weights.shape
+    k = np.zeros((ncell, 144))
+    for c in range(ncell):
+        for q in range(nq):
+            w = weights[c, q] * mu
+            if w == 0.0:
+                continue
+            for a in range(6):
+                for b in range(6):
+                    v = w * (dNdX[c, q, a, 0] * dNdX[c, q, b, 0] + dNdX[c, q, a, 1] * dNdX[c, q, b, 1])
+                    k[c, 24 * a + 2 * b] += v
+                    k[c, 24 * a + 12 + 2 * b + 1] += v
+    return k
+
+
+@njit(cache=True, nogil=True, fastmath=False)
+def _element_forces(u_e, dNdX, weights, mu, lam, nonlinear, with_tangent, constant):
+    """:func:`element_forces` with its ``constant`` tangent given."""
     ncell, nq = weights.shape
     energy = np.zeros(ncell)
     r = np.zeros((ncell, 12))
@@ -47,6 +88,8 @@ def element_forces(u_e, dNdX, weights, mu, lam, nonlinear, with_tangent=True):
     P = np.empty((2, 2))
     A = np.empty((2, 2, 2, 2))
     T = np.empty((12, 2, 2))
+    h = np.empty(12)  # spatial shape-function gradients F^-T dN_a of one point, (a, i)
+    kc = np.zeros(144)  # the deformation-dependent tangent of one cell
     for c in range(ncell):
         for q in range(nq):
             w = weights[c, q]
@@ -70,25 +113,14 @@ def element_forces(u_e, dNdX, weights, mu, lam, nonlinear, with_tangent=True):
                 lnJ = math.log(J)
                 # F^-1 = [[i00, i01], [i10, i11]]
                 i00, i01, i10, i11 = f11 / J, -f01 / J, -f10 / J, f00 / J
-                Finv = ((i00, i01), (i10, i11))
                 I1 = f00 * f00 + f01 * f01 + f10 * f10 + f11 * f11 + 1.0
                 W = 0.5 * mu * (I1 - 3.0) - mu * lnJ + 0.5 * lam * lnJ * lnJ
                 s = lam * lnJ - mu
-                # P = mu F + s F^-T ; (F^-T)_iJ = Finv[J][i]
+                # P = mu F + s F^-T ; (F^-T)_iJ = (F^-1)_Ji
                 P[0, 0] = mu * f00 + s * i00
                 P[0, 1] = mu * f01 + s * i10
                 P[1, 0] = mu * f10 + s * i01
                 P[1, 1] = mu * f11 + s * i11
-                if with_tangent:  # the elasticity tensor is for the tangent only
-                    g = mu - lam * lnJ
-                    for i in range(2):
-                        for Jc in range(2):
-                            for kk in range(2):
-                                for L in range(2):
-                                    v = lam * Finv[Jc][i] * Finv[L][kk] + g * Finv[Jc][kk] * Finv[L][i]
-                                    if i == kk and Jc == L:
-                                        v += mu
-                                    A[i, Jc, kk, L] = v
             else:
                 e00 = f00 - 1.0
                 e11 = f11 - 1.0
@@ -116,19 +148,30 @@ def element_forces(u_e, dNdX, weights, mu, lam, nonlinear, with_tangent=True):
                 bad[c] = True
                 break
             energy[c] += w * W
-            # r_(a,i) = w P_iJ dN_aJ ;  T_(a,i),kL = w sum_J dN_aJ A_iJkL
+            # r_(a,i) = w P_iJ dN_aJ
             for a in range(6):
                 gx = dNdX[c, q, a, 0]
                 gy = dNdX[c, q, a, 1]
                 for i in range(2):
                     r[c, 2 * a + i] += w * (P[i, 0] * gx + P[i, 1] * gy)
-                    if not with_tangent:
-                        continue
+            if not with_tangent:
+                continue
+            if nonlinear:
+                for a in range(6):
+                    gx = dNdX[c, q, a, 0]
+                    gy = dNdX[c, q, a, 1]
+                    h[2 * a] = i00 * gx + i10 * gy
+                    h[2 * a + 1] = i01 * gx + i11 * gy
+                _add_deformed_tangent(kc, h, w * lam, w * (mu - lam * lnJ))
+                continue
+            # T_(a,i),kL = w sum_J dN_aJ A_iJkL
+            for a in range(6):
+                gx = dNdX[c, q, a, 0]
+                gy = dNdX[c, q, a, 1]
+                for i in range(2):
                     for kk in range(2):
                         for L in range(2):
                             T[2 * a + i, kk, L] = w * (A[i, 0, kk, L] * gx + A[i, 1, kk, L] * gy)
-            if not with_tangent:
-                continue
             # The tangent is symmetric (A_iJkL = A_kLiJ for a hyperelastic law): the upper
             # triangle only, mirrored once per cell below.
             for row in range(12):
@@ -136,11 +179,42 @@ def element_forces(u_e, dNdX, weights, mu, lam, nonlinear, with_tangent=True):
                     b = col // 2
                     kk = col - 2 * b
                     k[c, row * 12 + col] += T[row, kk, 0] * dNdX[c, q, b, 0] + T[row, kk, 1] * dNdX[c, q, b, 1]
-        if with_tangent:
+        if with_tangent and nonlinear:
+            for row in range(12):
+                for col in range(row, 12):
+                    v = kc[row * 12 + col] + constant[c, row * 12 + col]
+                    k[c, row * 12 + col] = v
+                    k[c, col * 12 + row] = v
+            kc[:] = 0.0
+        elif with_tangent:
             for row in range(12):
                 for col in range(row + 1, 12):
                     k[c, col * 12 + row] = k[c, row * 12 + col]
     return energy, r, k, bad
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _add_deformed_tangent(kc, h, alpha, beta):
+    """kc_(ai)(bk) += alpha h_ai h_bk + beta h_ak h_bi on the upper triangle (b >= a).
+
+    The 2 x 2 block (a, b) is alpha h_a h_b^T plus beta times its transpose: 16 flops a
+    block instead of contracting the fourth-order tensor (about 700 flops a point).
+    """
+    ab = alpha + beta
+    for a in range(6):
+        ha0 = h[2 * a]
+        ha1 = h[2 * a + 1]
+        r0 = 24 * a  # row 2a
+        r1 = r0 + 12  # row 2a + 1
+        for b in range(a, 6):
+            hb0 = h[2 * b]
+            hb1 = h[2 * b + 1]
+            x01 = ha0 * hb1
+            x10 = ha1 * hb0
+            kc[r0 + 2 * b] += ab * (ha0 * hb0)
+            kc[r0 + 2 * b + 1] += alpha * x01 + beta * x10
+            kc[r1 + 2 * b] += alpha * x10 + beta * x01
+            kc[r1 + 2 * b + 1] += ab * (ha1 * hb1)
 
 
 @njit(cache=True, nogil=True)

@@ -100,7 +100,7 @@ def element_forces(u_e, dNdX, weights, mu, lam, nonlinear, with_tangent=True):
     return energy, r, k, bad
 
 
-def assemble(layout, u, dNdX, weights, mu, lam, nonlinear, use_numba=True, with_tangent=True):
+def assemble(layout, u, dNdX, weights, mu, lam, nonlinear, use_numba=True, with_tangent=True, constant=None):
     """Internal energy, force and free-free tangent.
 
     Parameters
@@ -116,6 +116,9 @@ def assemble(layout, u, dNdX, weights, mu, lam, nonlinear, use_numba=True, with_
         False runs the NumPy twin (tests, debugging).
     with_tangent : bool
         False skips the tangent; ``data`` is then None.
+    constant : ndarray, shape (c, 144), optional
+        :func:`solver._kernels.constant_tangent` of these cells (computed when needed
+        and not given; the NumPy twin does not use it).
 
     Returns
     -------
@@ -128,8 +131,11 @@ def assemble(layout, u, dNdX, weights, mu, lam, nonlinear, use_numba=True, with_
     bad_cells : ndarray of int
         Cells with J <= 0 or non-finite values.
     """
-    kernel = _kernels.element_forces if use_numba else element_forces
-    energy_c, r, k, bad = kernel(u[layout.cell_dofs], dNdX, weights, mu, lam, nonlinear, with_tangent)
+    u_e = u[layout.cell_dofs]
+    if use_numba:
+        energy_c, r, k, bad = _kernels.element_forces(u_e, dNdX, weights, mu, lam, nonlinear, with_tangent, constant)
+    else:
+        energy_c, r, k, bad = element_forces(u_e, dNdX, weights, mu, lam, nonlinear, with_tangent)
     bad_cells = np.flatnonzero(bad)
     f_int = np.bincount(layout.cell_dofs.ravel(), weights=r.ravel(), minlength=layout.ndof)
     data = None
