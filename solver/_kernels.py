@@ -16,9 +16,9 @@ from numba import njit
 def element_forces(u_e, dNdX, weights, mu, lam, nonlinear, with_tangent=True, constant=None):
     """Energy, residual and tangent of every cell.
 
-    ``constant`` is :func:`constant_tangent` of the same cells, computed here when not
-    given: it never changes during an analysis, so callers that assemble many tangents
-    pass it in (``System.constant_tangent``).
+    ``constant`` is :func:`constant_parts` of the same cells, computed here when not
+    given: it never changes during an analysis, so callers that evaluate many states
+    pass it in (``System.constant_parts``).
 
     Parameters
     ----------
@@ -43,43 +43,51 @@ def element_forces(u_e, dNdX, weights, mu, lam, nonlinear, with_tangent=True, co
     bad : ndarray of bool (c,)  J <= 0 or non-finite somewhere in the cell
     """
     if constant is None:
-        constant = constant_tangent(dNdX, weights, mu) if (with_tangent and nonlinear) else _NO_CONSTANT
-    return _element_forces(u_e, dNdX, weights, mu, lam, nonlinear, with_tangent, constant)
+        constant = constant_parts(dNdX, weights, mu) if nonlinear else _NO_CONSTANT
+    gram, force = constant
+    return _element_forces(u_e, dNdX, weights, mu, lam, nonlinear, with_tangent, gram, force)
 
 
-_NO_CONSTANT = np.zeros((0, 144))
+_NO_CONSTANT = (np.zeros((0, 36)), np.zeros((0, 12)))
 
 
 @njit(cache=True, nogil=True)
-def constant_tangent(dNdX, weights, mu):
-    """The part of the neo-Hookean tangent that does not depend on the deformation.
+def constant_parts(dNdX, weights, mu):
+    """The parts of the neo-Hookean force and tangent that do not depend on the deformation.
 
-    K_(ai)(bk) = sum_q w_q [lam h_ai h_bk + (mu - lam ln J) h_ak h_bi + mu delta_ik dN_a . dN_b]
-    with the spatial gradients h_a = F^-T dN_a; the last term is a constant of the cell.
+    With P = mu F + (lam ln J - mu) F^-T and the spatial gradients h_a = F^-T dN_a:
+
+        r_(ai) = mu int dN_ai + sum_b G_ab u_bi + int (lam ln J - mu) h_ai
+        K_(ai)(bk) = G_ab delta_ik + int [lam h_ai h_bk + (mu - lam ln J) h_ak h_bi]
+
+    with the Gram matrix G_ab = mu int dN_a . dN_b of the reference gradients.
 
     Returns
     -------
-    ndarray, shape (c, 144)
-        Row-major 12 x 12 per cell (N/mm).
+    gram : ndarray, shape (c, 36)
+        G row-major 6 x 6 per cell (N/mm).
+    force : ndarray, shape (c, 12)
+        mu int dN_ai per cell (N).
     """
     ncell, nq = weights.shape
-    k = np.zeros((ncell, 144))
+    gram = np.zeros((ncell, 36))
+    force = np.zeros((ncell, 12))
     for c in range(ncell):
         for q in range(nq):
             w = weights[c, q] * mu
             if w == 0.0:
                 continue
             for a in range(6):
+                force[c, 2 * a] += w * dNdX[c, q, a, 0]
+                force[c, 2 * a + 1] += w * dNdX[c, q, a, 1]
                 for b in range(6):
-                    v = w * (dNdX[c, q, a, 0] * dNdX[c, q, b, 0] + dNdX[c, q, a, 1] * dNdX[c, q, b, 1])
-                    k[c, 24 * a + 2 * b] += v
-                    k[c, 24 * a + 12 + 2 * b + 1] += v
-    return k
+                    gram[c, 6 * a + b] += w * (dNdX[c, q, a, 0] * dNdX[c, q, b, 0] + dNdX[c, q, a, 1] * dNdX[c, q, b, 1])
+    return gram, force
 
 
 @njit(cache=True, nogil=True, fastmath=False)
-def _element_forces(u_e, dNdX, weights, mu, lam, nonlinear, with_tangent, constant):
-    """:func:`element_forces` with its ``constant`` tangent given."""
+def _element_forces(u_e, dNdX, weights, mu, lam, nonlinear, with_tangent, gram, force):
+    """:func:`element_forces` with its constant parts given."""
     ncell, nq = weights.shape
     energy = np.zeros(ncell)
     r = np.zeros((ncell, 12))
@@ -115,12 +123,7 @@ def _element_forces(u_e, dNdX, weights, mu, lam, nonlinear, with_tangent, consta
                 i00, i01, i10, i11 = f11 / J, -f01 / J, -f10 / J, f00 / J
                 I1 = f00 * f00 + f01 * f01 + f10 * f10 + f11 * f11 + 1.0
                 W = 0.5 * mu * (I1 - 3.0) - mu * lnJ + 0.5 * lam * lnJ * lnJ
-                s = lam * lnJ - mu
-                # P = mu F + s F^-T ; (F^-T)_iJ = (F^-1)_Ji
-                P[0, 0] = mu * f00 + s * i00
-                P[0, 1] = mu * f01 + s * i10
-                P[1, 0] = mu * f10 + s * i01
-                P[1, 1] = mu * f11 + s * i11
+                s = lam * lnJ - mu  # P = mu F + s F^-T
             else:
                 e00 = f00 - 1.0
                 e11 = f11 - 1.0
@@ -148,6 +151,18 @@ def _element_forces(u_e, dNdX, weights, mu, lam, nonlinear, with_tangent, consta
                 bad[c] = True
                 break
             energy[c] += w * W
+            if nonlinear:  # the deformation-dependent part; the rest is in gram and force
+                ws = w * s
+                for a in range(6):
+                    gx = dNdX[c, q, a, 0]
+                    gy = dNdX[c, q, a, 1]
+                    h[2 * a] = i00 * gx + i10 * gy
+                    h[2 * a + 1] = i01 * gx + i11 * gy
+                    r[c, 2 * a] += ws * h[2 * a]
+                    r[c, 2 * a + 1] += ws * h[2 * a + 1]
+                if with_tangent:
+                    _add_deformed_tangent(kc, h, w * lam, -ws)
+                continue
             # r_(a,i) = w P_iJ dN_aJ
             for a in range(6):
                 gx = dNdX[c, q, a, 0]
@@ -155,14 +170,6 @@ def _element_forces(u_e, dNdX, weights, mu, lam, nonlinear, with_tangent, consta
                 for i in range(2):
                     r[c, 2 * a + i] += w * (P[i, 0] * gx + P[i, 1] * gy)
             if not with_tangent:
-                continue
-            if nonlinear:
-                for a in range(6):
-                    gx = dNdX[c, q, a, 0]
-                    gy = dNdX[c, q, a, 1]
-                    h[2 * a] = i00 * gx + i10 * gy
-                    h[2 * a + 1] = i01 * gx + i11 * gy
-                _add_deformed_tangent(kc, h, w * lam, w * (mu - lam * lnJ))
                 continue
             # T_(a,i),kL = w sum_J dN_aJ A_iJkL
             for a in range(6):
@@ -179,10 +186,19 @@ def _element_forces(u_e, dNdX, weights, mu, lam, nonlinear, with_tangent, consta
                     b = col // 2
                     kk = col - 2 * b
                     k[c, row * 12 + col] += T[row, kk, 0] * dNdX[c, q, b, 0] + T[row, kk, 1] * dNdX[c, q, b, 1]
+        if nonlinear and not bad[c]:
+            for a in range(6):
+                for i in range(2):
+                    v = force[c, 2 * a + i]
+                    for b in range(6):
+                        v += gram[c, 6 * a + b] * u_e[c, 2 * b + i]
+                    r[c, 2 * a + i] += v
         if with_tangent and nonlinear:
             for row in range(12):
                 for col in range(row, 12):
-                    v = kc[row * 12 + col] + constant[c, row * 12 + col]
+                    v = kc[row * 12 + col]
+                    if (row - col) % 2 == 0:
+                        v += gram[c, 6 * (row // 2) + col // 2]
                     k[c, row * 12 + col] = v
                     k[c, col * 12 + row] = v
             kc[:] = 0.0

@@ -116,9 +116,9 @@ def assemble(layout, u, dNdX, weights, mu, lam, nonlinear, use_numba=True, with_
         False runs the NumPy twin (tests, debugging).
     with_tangent : bool
         False skips the tangent; ``data`` is then None.
-    constant : ndarray, shape (c, 144), optional
-        :func:`solver._kernels.constant_tangent` of these cells (computed when needed
-        and not given; the NumPy twin does not use it).
+    constant : tuple of ndarray, optional
+        :func:`solver._kernels.constant_parts` of these cells (computed when needed and
+        not given; the NumPy twin does not use it).
 
     Returns
     -------

@@ -27,7 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ._kernels import constant_tangent
+from ._kernels import constant_parts
 from .assembly import assemble
 from .linsolve import SingularSystem, factorize
 
@@ -82,13 +82,16 @@ class System:
     reversed_directions: int = 0  #: Newton directions reversed because the potential rose along them
     self_contact: object = None  #: a self-contact term (see :mod:`solver.self_contact`) or None
     self_state: object = None  #: its current state (pairs, multipliers), owned by the stepping
-    _constant_tangent: np.ndarray = None
+    _constant_parts: tuple = None
 
-    def constant_tangent(self):
-        """The deformation-independent part of the cells' tangent, (c, 144) (N/mm), made once."""
-        if self._constant_tangent is None:
-            self._constant_tangent = constant_tangent(self.dNdX, self.weights, self.mu)
-        return self._constant_tangent
+    def constant_parts(self):
+        """The deformation-independent parts of the cells' force and tangent, made once.
+
+        See :func:`solver._kernels.constant_parts`; None for linear elasticity.
+        """
+        if self._constant_parts is None and self.nonlinear:
+            self._constant_parts = constant_parts(self.dNdX, self.weights, self.mu)
+        return self._constant_parts
 
 
 @dataclass
@@ -113,10 +116,9 @@ class IncrementFailed(Exception):
 def evaluate(system, u, load_factor, contact_state, with_tangent=True):
     """Assemble potential, free residual and (unless ``with_tangent`` is False) tangent."""
     t0 = time.perf_counter()
-    constant = system.constant_tangent() if with_tangent and system.nonlinear else None
     energy, f_int, data, bad = assemble(
         system.layout, u, system.dNdX, system.weights, system.mu, system.lam, system.nonlinear,
-        with_tangent=with_tangent, constant=constant,
+        with_tangent=with_tangent, constant=system.constant_parts(),
     )
     system.timings["assembly"] += time.perf_counter() - t0
     if data is None:
