@@ -442,9 +442,13 @@ def test_two_strips_meet_on_the_symmetry_line_like_one_strip_on_a_rigid_flat():
     mirror_key = {(round(px, 6), round(-py, 6)): i for i, (px, py) in enumerate(nodes)}
     upper = np.array([mirror_key[(round(px, 6), round(py, 6))] for px, py in nodes[lower]])
     assert np.all(upper >= len(n1))
-    # mirror symmetry of the pair, and the contact on the line y = 0
-    np.testing.assert_allclose(x[upper, 1], -x[lower, 1], atol=1e-4)
-    assert abs(x[lower, 1].max()) < 2e-3  # penetration tolerance of each side ~1 um
+    # Mirror symmetry of the pair, and the contact on the line y = 0, both to within the
+    # contact tolerance of the two sides (delta = 1 um each): each side settles anywhere
+    # within its penetration tolerance, and a pair whose trial pressure is at zero can act
+    # on one side and not on its mirror image when round-off differs between them.
+    delta = scene.contact.penetration_tol * scene.cell_radius
+    np.testing.assert_allclose(x[upper, 1], -x[lower, 1], atol=2 * delta)
+    assert abs(x[lower, 1].max()) < 2 * delta
     # the lower strip deforms as against the rigid flat: tip displacement within 1 %
     tip = np.argmax(n1[:, 0] + n1[:, 1])
     u_self, u_rigid = disps[-1][tip], disps_r[-1][tip]
