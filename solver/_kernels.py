@@ -79,10 +79,11 @@ def constant_parts(dNdX, weights, mu):
             if w == 0.0:
                 continue
             for a in range(6):
-                force[c, 2 * a] += w * dNdX[c, q, a, 0]
-                force[c, 2 * a + 1] += w * dNdX[c, q, a, 1]
+                ax, ay = dNdX[c, q, a, 0], dNdX[c, q, a, 1]
+                force[c, 2 * a] += w * ax
+                force[c, 2 * a + 1] += w * ay
                 for b in range(6):
-                    gram[c, 6 * a + b] += w * (dNdX[c, q, a, 0] * dNdX[c, q, b, 0] + dNdX[c, q, a, 1] * dNdX[c, q, b, 1])
+                    gram[c, 6 * a + b] += w * (ax * dNdX[c, q, b, 0] + ay * dNdX[c, q, b, 1])
     return gram, force
 
 
@@ -215,7 +216,7 @@ def _add_deformed_tangent(kc, h, alpha, beta):
     """kc_(ai)(bk) += alpha h_ai h_bk + beta h_ak h_bi on the upper triangle (b >= a).
 
     The 2 x 2 block (a, b) is alpha h_a h_b^T plus beta times its transpose: 16 flops a
-    block instead of contracting the fourth-order tensor (about 700 flops a point).
+    block, about 340 a point, where contracting the fourth-order tensor took about 700.
     """
     ab = alpha + beta
     for a in range(6):
