@@ -617,16 +617,33 @@ def test_result_reports_contact_history_and_effects():
 # -- slow: an independent solution method, and the paper scene ---------------------------------------
 
 
-def _monolithic_alart_curnier(system, scene, max_iterations=40):
-    """Semismooth Newton on (u, lam) at the nominal levels, no globalisation (a reference).
+def _semismooth_residual(system, u, lam, level, state):
+    """Evaluate at (u, lam): the equilibrium residual, the contact data and the AC merit.
+
+    The merit is the norm of (r, w g on active pairs, w lam / eps on open ones): the
+    residual of the semismooth system, zero exactly at its solution.
+    """
+    from solver.newton import evaluate
+
+    term = system.contact
+    state.lam_n, state.load_factor = lam, level
+    ev = evaluate(system, u, level, state)
+    c = state.last
+    rows = np.where(c.active, term.w * c.gap, term.w * lam / term.pair_eps)
+    return ev, c, np.sqrt(ev.residual @ ev.residual + rows @ rows)
+
+
+def _monolithic_alart_curnier(system, scene, max_iterations=40, max_halvings=30):
+    """Semismooth Newton on (u, lam) at the nominal levels, with a backtracking line search.
 
     Active pairs add the rows g = 0 (scaled by w), open pairs have lam = 0; the same
-    kernels give the contact tangent d(-w p dg/du)/du with p = lam - eps g.
+    kernels give the contact tangent d(-w p dg/du)/du with p = lam - eps g. The full step
+    switches the active set back and forth on paper designs (the last step of a level
+    cycles), so each step is halved until the merit of `_semismooth_residual` falls
+    (Armijo, 1e-4): the usual globalisation of a semismooth Newton method.
     """
     from scipy.sparse import bmat, csr_matrix
     from scipy.sparse.linalg import splu
-
-    from solver.newton import evaluate
 
     term, layout = system.contact, system.layout
     term.bind(layout)
@@ -635,10 +652,8 @@ def _monolithic_alart_curnier(system, scene, max_iterations=40):
     u, lam, state = np.zeros(layout.ndof), np.zeros(term.npairs), term.initial_state()
     factorizations, n = 0, scene.fidelity.load_steps
     for k in range(1, n + 1):
+        ev, c, merit = _semismooth_residual(system, u, lam, k / n, state)
         for _ in range(max_iterations):
-            state.lam_n, state.load_factor = lam, k / n
-            ev = evaluate(system, u, k / n, state)
-            c = state.last
             on = np.flatnonzero(c.active)
             if np.linalg.norm(ev.residual) <= tol and np.all(np.abs(c.gap[on]) <= 1e-9):
                 break
@@ -650,9 +665,18 @@ def _monolithic_alart_curnier(system, scene, max_iterations=40):
             A = bmat([[layout.matrix(ev.data), -B.T], [B, None]], format="csc")
             factorizations += 1
             step = splu(A, permc_spec="COLAMD").solve(-np.concatenate([ev.residual, term.w[on] * c.gap[on]]))
-            u[free] += step[: len(free)]
-            lam = np.zeros(term.npairs)
-            lam[on] = state.lam_n[on] + step[len(free):]
+            du, dlam = np.zeros(layout.ndof), -lam
+            du[free] = step[: len(free)]
+            dlam[on] += lam[on] + step[len(free):]
+            for halving in range(max_halvings):
+                alpha = 0.5**halving
+                trial = _semismooth_residual(system, u + alpha * du, lam + alpha * dlam, k / n, state)
+                if trial[2] <= (1.0 - 1e-4 * alpha) * merit:
+                    break
+            else:
+                raise AssertionError("the monolithic reference found no descent")
+            u, lam = u + alpha * du, lam + alpha * dlam
+            ev, c, merit = trial
         else:
             raise AssertionError("the monolithic reference did not converge")
     return u, factorizations
@@ -696,8 +720,14 @@ def test_nested_uzawa_agrees_with_monolithic_alart_curnier():
 
 @pytest.mark.slow
 def test_paper_scene_designs_with_contact_stay_sound():
-    """Random paper-scene designs: statuses only, finite paths, equilibrium and penetration."""
-    scene = Scene.from_yaml("configs/scenes/paper2016.yaml")
+    """Random paper-scene designs: statuses only, finite paths, equilibrium and penetration.
+
+    The global balance error is the sum of the free residual's components, so it scales
+    with the Newton tolerance (here 1.1e-6 at the default 1e-6, 2.4e-10 at 1e-10); with a
+    tight tolerance what is left to test is that the recorded disc forces are the ones
+    the converged state carries.
+    """
+    scene = Scene.from_yaml("configs/scenes/paper2016.yaml").with_changes(fidelity={"residual_tol": 1e-10})
     delta = scene.contact.penetration_tol * scene.cell_radius
     touched = 0
     for trial in range(40):
@@ -710,5 +740,5 @@ def test_paper_scene_designs_with_contact_stay_sound():
         assert all(level.max_penetration <= delta for level in result.contact)
         if result.ok and active_discs(result).any():
             touched += 1
-            assert _equilibrium_errors(result, scene, design).max() < 1e-6
+            assert _equilibrium_errors(result, scene, design).max() < 1e-8
     assert touched >= 3

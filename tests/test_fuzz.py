@@ -265,20 +265,21 @@ def test_campaign_refuses_a_bad_file(command, name, tmp_path, monkeypatch, capsy
 
 @pytest.mark.slow
 @pytest.mark.parametrize("case", ["design with 100,001 masks", "campaign listing one scene 100,000 times"])
-def test_huge_inputs_are_refused_promptly(case, tmp_path, monkeypatch, capsys, request):
-    """Refused (PyYAML parses about 5,000 rows a second here: some 20 s for the design)."""
+def test_huge_inputs_are_refused_promptly(case, tmp_path, monkeypatch, capsys):
+    """Refused (PyYAML parses about 5,000 rows a second here: some 20 s for the design);
+    a repeated scene is refused before any listed scene is parsed (seconds, not minutes)."""
     monkeypatch.chdir(tmp_path)
     if case.startswith("design"):
         path = _write(tmp_path / "design.yaml", b"masks:\n" + b"- [1, 2, 3, 0, 0]\n" * 100_001 + b"load: 1.0\n")
         argv = ["evaluate", GOOD_SCENE, "--design", path]
     else:
-        request.applymarker(pytest.mark.xfail(strict=True, reason="config reads and parses every listed scene "
-                                                                   "before refusing duplicates: about 5 minutes"))
         path = _write(tmp_path / "campaign.yaml", _campaign(tmp_path, chains=_chains(scenes=[GOOD_SCENE] * 100_000)))
         argv = ["validate", path]
     before = _listing(tmp_path)
     code = cli_main(argv)
-    _assert_refused(code, capsys.readouterr(), before, tmp_path)
+    captured = capsys.readouterr()
+    _assert_refused(code, captured, before, tmp_path)
+    assert ("masks" if case.startswith("design") else "chains.scenes[1]") in captured.err
 
 
 def test_the_console_script_refuses_bad_input_in_one_line(tmp_path):

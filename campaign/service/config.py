@@ -399,17 +399,27 @@ def _file_list(r, key, base, files):
         value = [value]
     if not isinstance(value, list) or not value:
         raise r.error(key, f"must be a non-empty list of file names, got {value!r}")
-    paths = [_read_file(r, f"{key}[{i}]", item, base, files) for i, item in enumerate(value)]
-    if len(set(paths)) != len(paths):
-        raise r.error(key, "lists the same file twice")
-    return paths
+    # Repeats are refused before any file is parsed: a list that names one file
+    # 100,000 times is refused at once, not after parsing it 100,000 times.
+    first = {}
+    for i, item in enumerate(value):
+        path = _resolve_path(r, f"{key}[{i}]", item, base)
+        if path in first:
+            raise r.error(f"{key}[{i}]", f"lists the same file as {r.field(key)}[{first[path]}] ({path})")
+        first[path] = i
+    return [_read_file(r, f"{key}[{i}]", item, base, files) for i, item in enumerate(value)]
+
+
+def _resolve_path(r, key, value, base):
+    """``value`` as a normalised path against ``base`` (no file is read)."""
+    if not isinstance(value, str) or not value:
+        raise r.error(key, f"must be a file name, got {value!r}")
+    return os.path.normpath(os.path.join(base, os.path.expanduser(value)))
 
 
 def _read_file(r, key, value, base, files):
     """Resolve ``value`` against ``base``, check it parses as YAML, keep its text."""
-    if not isinstance(value, str) or not value:
-        raise r.error(key, f"must be a file name, got {value!r}")
-    path = os.path.normpath(os.path.join(base, os.path.expanduser(value)))
+    path = _resolve_path(r, key, value, base)
     if not os.path.isfile(path):
         raise r.error(key, f"file not found: {path}")
     load_yaml_file(path)  # raises InputError naming that file
