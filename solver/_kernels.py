@@ -14,7 +14,7 @@ import numpy as np
 from numba import njit
 
 
-def element_forces(u_e, dNdX, weights, mu, lam, nonlinear, with_tangent=True, constant=None):
+def element_forces(u_e, dNdX, weights, mu, lam, nonlinear, with_tangent=True, constant=None, stop_at_bad=False):
     """Energy, residual and tangent of every cell.
 
     ``constant`` is :func:`constant_parts` of the same cells, computed here when not
@@ -35,6 +35,10 @@ def element_forces(u_e, dNdX, weights, mu, lam, nonlinear, with_tangent=True, co
         Neo-Hookean finite strain if True, else linear elasticity.
     with_tangent : bool
         False skips the tangent (most of the work); ``k`` is then all zeros.
+    stop_at_bad : bool
+        Return at the first bad cell: ``bad`` then flags that cell only and the other
+        outputs are incomplete. For callers that only need to know whether the state
+        is admissible (a line-search trial that inverts an element is discarded).
 
     Returns
     -------
@@ -46,7 +50,7 @@ def element_forces(u_e, dNdX, weights, mu, lam, nonlinear, with_tangent=True, co
     if constant is None:
         constant = constant_parts(dNdX, weights, mu) if nonlinear else _NO_CONSTANT
     gram, force = constant
-    return _element_forces(u_e, dNdX, weights, mu, lam, nonlinear, with_tangent, gram, force)
+    return _element_forces(u_e, dNdX, weights, mu, lam, nonlinear, with_tangent, gram, force, stop_at_bad)
 
 
 _NO_CONSTANT = (np.zeros((0, 36)), np.zeros((0, 12)))
@@ -88,7 +92,7 @@ def constant_parts(dNdX, weights, mu):
 
 
 @njit(cache=True, nogil=True, fastmath=False)
-def _element_forces(u_e, dNdX, weights, mu, lam, nonlinear, with_tangent, gram, force):
+def _element_forces(u_e, dNdX, weights, mu, lam, nonlinear, with_tangent, gram, force, stop_at_bad):
     """:func:`element_forces` with its constant parts given."""
     ncell, nq = weights.shape
     energy = np.zeros(ncell)
@@ -188,6 +192,8 @@ def _element_forces(u_e, dNdX, weights, mu, lam, nonlinear, with_tangent, gram, 
                     b = col // 2
                     kk = col - 2 * b
                     k[c, row * 12 + col] += T[row, kk, 0] * dNdX[c, q, b, 0] + T[row, kk, 1] * dNdX[c, q, b, 1]
+        if stop_at_bad and bad[c]:
+            return energy, r, k, bad
         if nonlinear and not bad[c]:
             for a in range(6):
                 for i in range(2):

@@ -100,7 +100,8 @@ def element_forces(u_e, dNdX, weights, mu, lam, nonlinear, with_tangent=True):
     return energy, r, k, bad
 
 
-def assemble(layout, u, dNdX, weights, mu, lam, nonlinear, use_numba=True, with_tangent=True, constant=None):
+def assemble(layout, u, dNdX, weights, mu, lam, nonlinear, use_numba=True, with_tangent=True, constant=None,
+             stop_at_bad=False):
     """Internal energy, force and free-free tangent.
 
     Parameters
@@ -119,6 +120,10 @@ def assemble(layout, u, dNdX, weights, mu, lam, nonlinear, use_numba=True, with_
     constant : tuple of ndarray, optional
         :func:`solver._kernels.constant_parts` of these cells (computed when needed and
         not given; the NumPy twin does not use it).
+    stop_at_bad : bool
+        Stop at the first bad cell (numba kernel only): ``bad_cells`` then holds that
+        cell, ``f_int`` is zero and ``data`` None. For callers that discard an
+        inadmissible state anyway.
 
     Returns
     -------
@@ -133,10 +138,13 @@ def assemble(layout, u, dNdX, weights, mu, lam, nonlinear, use_numba=True, with_
     """
     u_e = u[layout.cell_dofs]
     if use_numba:
-        energy_c, r, k, bad = _kernels.element_forces(u_e, dNdX, weights, mu, lam, nonlinear, with_tangent, constant)
+        energy_c, r, k, bad = _kernels.element_forces(u_e, dNdX, weights, mu, lam, nonlinear, with_tangent, constant,
+                                                      stop_at_bad)
     else:
         energy_c, r, k, bad = element_forces(u_e, dNdX, weights, mu, lam, nonlinear, with_tangent)
     bad_cells = np.flatnonzero(bad)
+    if stop_at_bad and len(bad_cells):
+        return np.inf, np.zeros(layout.ndof), None, bad_cells
     f_int = np.bincount(layout.cell_dofs.ravel(), weights=r.ravel(), minlength=layout.ndof)
     data = None
     if with_tangent:

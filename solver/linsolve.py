@@ -107,6 +107,24 @@ def factorize(matrix, symmetric=True, ordering=None):
     return _checked_factor(matrix, matrix @ np.ones(matrix.shape[0]), symmetric, ordering)[0]
 
 
+def factorize_and_solve(matrix, rhs, symmetric=True, ordering=None):
+    """Factorise ``matrix`` and solve ``matrix @ x = rhs``, the factor checked on ``rhs``.
+
+    The same factor as :func:`factorize` (which checks it on a probe right-hand side
+    instead): the solve the caller needs is the check, so no probe solve is spent.
+
+    Returns
+    -------
+    factor : Factor
+    x : ndarray, shape (f,)
+
+    Raises
+    ------
+    SingularSystem
+    """
+    return _checked_factor(matrix, rhs, symmetric, ordering)
+
+
 def solve(matrix, rhs, symmetric=True, ordering=None):
     """Solve ``matrix @ x = rhs``.
 

@@ -29,7 +29,7 @@ import numpy as np
 
 from ._kernels import constant_parts
 from .assembly import assemble
-from .linsolve import SingularSystem, factorize
+from .linsolve import SingularSystem, factorize_and_solve
 
 #: Smallest line-search step before an increment is declared failed.
 MIN_STEP = 1e-4
@@ -119,6 +119,7 @@ def evaluate(system, u, load_factor, contact_state, with_tangent=True):
     energy, f_int, data, bad = assemble(
         system.layout, u, system.dNdX, system.weights, system.mu, system.lam, system.nonlinear,
         with_tangent=with_tangent, constant=system.constant_parts(),
+        stop_at_bad=not with_tangent,  # a trial that inverts an element is only rejected
     )
     system.timings["assembly"] += time.perf_counter() - t0
     if data is None:
@@ -201,12 +202,14 @@ def newton(system, u, load_factor, contact_state, tol, max_iterations, deadline,
             system.contact.iteration(contact_state)
         if system.self_contact is not None and system.self_state is not None:
             system.self_contact.iteration(system.self_state)
+        du = np.zeros_like(u)
         if factor is None:
             if not with_tangent:  # the current state was evaluated without its tangent
                 current = evaluate(system, u, load_factor, contact_state)
-            factor = system.factor = _factorize(system, current, symmetric)
-        du = np.zeros_like(u)
-        du[free] = _back_solve(system, factor, -current.residual)
+            factor, du[free] = _factorize_and_solve(system, current, symmetric, -current.residual)
+            system.factor = factor
+        else:
+            du[free] = _back_solve(system, factor, -current.residual)
         if variational and float(current.residual @ du[free]) > 0.0:
             du = -du  # an indefinite tangent: Newton's direction climbs the potential, its reverse descends
             system.reversed_directions += 1
@@ -268,15 +271,16 @@ def _keep_factor_if_cheap(system, iterations):
         system.factor = None
 
 
-def _factorize(system, evaluation, symmetric):
+def _factorize_and_solve(system, evaluation, symmetric, rhs):
+    """Factorise the tangent of ``evaluation`` and solve for ``rhs``: (Factor, x)."""
     from .result import Status
 
     system.factorizations += 1
     t0 = time.perf_counter()
     try:
-        factor = factorize(tangent_matrix(system, evaluation), symmetric, system.ordering)
+        factor, x = factorize_and_solve(tangent_matrix(system, evaluation), rhs, symmetric, system.ordering)
         system.ordering = factor.ordering or system.ordering
-        return factor
+        return factor, x
     except SingularSystem as err:
         raise IncrementFailed(Status.SINGULAR_SYSTEM, str(err)) from None
     finally:

@@ -6,7 +6,7 @@ import pytest
 import scipy.sparse as sp
 from scipy.sparse.linalg import spsolve
 
-from solver.linsolve import SingularSystem, factorize
+from solver.linsolve import SingularSystem, factorize, factorize_and_solve
 
 
 def spd_pattern(n=300, seed=0):
@@ -58,3 +58,17 @@ def test_singular_matrix_is_reported():
     m = sp.csr_matrix(np.array([[1.0, 1.0], [1.0, 1.0]]))
     with pytest.raises(SingularSystem):
         factorize(m)
+
+
+def test_factorise_and_solve_checks_the_factor_on_the_callers_right_hand_side():
+    values = spd_pattern()
+    ordering = factorize(values(1)).ordering
+    m = values(5)
+    rhs = np.random.default_rng(5).normal(size=m.shape[0])
+    factor, x = factorize_and_solve(m, rhs, True, ordering)
+    assert factor.ordering is ordering
+    np.testing.assert_array_equal(x, factorize(m, True, ordering).solve(rhs))  # the same factor
+    reference = spsolve(sp.csc_matrix(m), rhs)
+    assert np.max(np.abs(x - reference)) <= 1e-12 * np.max(np.abs(reference))
+    with pytest.raises(SingularSystem):
+        factorize_and_solve(sp.csr_matrix(np.array([[1.0, 1.0], [1.0, 1.0]])), np.array([1.0, 2.0]))

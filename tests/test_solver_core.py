@@ -170,6 +170,24 @@ def test_kernel_flags_inverted_cells_without_raising(concave_mesh):
     assert bad[5] and bad.sum() == 1
 
 
+def test_kernel_asked_to_stop_at_a_bad_cell_stops_there_and_changes_nothing_else(concave_mesh):
+    mesh = concave_mesh
+    g = build_element_geometry(mesh.nodes, mesh.cells, 3, True)
+    u_e = 0.01 * np.random.default_rng(3).standard_normal((len(mesh.cells), 12))
+    for with_tangent in (False, True):  # an admissible state: bitwise the same outputs
+        full = _kernels.element_forces(u_e, g.dNdX, g.weights, MU, LAM, True, with_tangent)
+        stopping = _kernels.element_forces(u_e, g.dNdX, g.weights, MU, LAM, True, with_tangent, stop_at_bad=True)
+        for a, b in zip(full, stopping):
+            np.testing.assert_array_equal(a, b)
+    for cell in (5, 7):
+        X = mesh.nodes[mesh.cells[cell]]
+        u_e[cell] = np.column_stack([-2.0 * X[:, 0], np.zeros(6)]).ravel()  # mirror x -> -x: J = -1
+    _, _, _, bad = _kernels.element_forces(u_e, g.dNdX, g.weights, MU, LAM, True, False)
+    assert np.flatnonzero(bad).tolist() == [5, 7]
+    _, _, _, bad = _kernels.element_forces(u_e, g.dNdX, g.weights, MU, LAM, True, False, stop_at_bad=True)
+    assert np.flatnonzero(bad).tolist() == [5]
+
+
 # --- statuses on deliberately bad cases ---------------------------------------------
 
 
