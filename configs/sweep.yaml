@@ -13,7 +13,7 @@
 # analysis instead of voiding the design, and a portfolio that moves the worst chain
 # of each target to that target's best design every 100 steps. The paper's own
 # settings are configs/paper2016-example*.yaml. Nearly every step is a full analysis: 15-40 minutes with
-# `-n 2` on a 2-core machine (16 minutes on a quiet one, docs/synthesis.md section 10); the run
+# `-n 2` on a 2-core machine (15 minutes on a quiet one, docs/synthesis.md section 10); the run
 # ends by printing how to inspect the store:
 #
 #   ccm-campaign report results/sweep.h5
