@@ -125,6 +125,23 @@ def raw_batches(path):
     return history, n_eval
 
 
+def raw_evaluations(path):
+    """Status, start and end time (s) of every evaluation row of the journal, read by hand."""
+    import io
+    import struct
+
+    status, start, end = [], [], []
+    with h5py.File(path, "r", locking=False) as head, open(path + ".journal", "rb") as fh:
+        fh.seek(40)
+        while fh.tell() < head.attrs["journal_bytes"]:
+            _, n, _ = struct.unpack("<8sQI", fh.read(20))
+            with h5py.File(io.BytesIO(fh.read(n)), "r") as batch:
+                status += [v.decode() for v in batch["evaluations/status"][()]]
+                start += list(batch["evaluations/t_start"][()])
+                end += list(batch["evaluations/t_end"][()])
+    return np.array(status), np.array(start), np.array(end)
+
+
 def raw_chains(path):
     """The chains as h5py reads them: attributes, history columns, best scalars and terms."""
     out = {}
@@ -180,6 +197,22 @@ def test_volume_fraction_agrees_with_the_objectives_volume_term(solver_store, ca
         # lambda_v * max(0, V - V*) with the paper's weights (15, 0.30)
         assert c["terms"]["volume"] == pytest.approx(15.0 * max(0.0, c["volume_fraction"] - 0.30), rel=1e-12)
         assert 0.3 < c["volume_fraction"] <= 1.0
+
+
+def test_json_says_where_the_evaluation_time_went(synthetic_store, capsys):
+    """Shares of the summed evaluation time by status, from the journal's rows read by hand;
+    failed analyses are every status but converged and infeasible (here the synthetic faults)."""
+    status, start, end = raw_evaluations(synthetic_store)
+    history, _ = raw_batches(synthetic_store)
+    s = run_json(capsys, synthetic_store, "--json")
+    spent = end - start
+    assert s["evaluation_time_s"] == pytest.approx(spent.sum(), rel=1e-12)
+    shares = {k: spent[status == k].sum() / spent.sum() for k in set(status)}
+    assert s["time_share_by_status"] == pytest.approx(shares, rel=1e-9)
+    failed = sum(v for k, v in shares.items() if k not in ("converged", "infeasible"))
+    assert failed > 0.0 and s["failed_time_share"] == pytest.approx(failed, rel=1e-9)
+    consumed = [v.decode() for h in history.values() for v in h["status"]]
+    assert s["infeasible_step_share"] == pytest.approx(consumed.count("infeasible") / len(consumed))
 
 
 def test_json_round_trips(synthetic_store, capsys):

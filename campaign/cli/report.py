@@ -26,7 +26,8 @@ import time
 
 from campaign.cli.args import parse
 from campaign.service.evaluator import OK
-from campaign.report.summary import FINAL_STATUSES, TERMS, campaign_summary, chain_details, jsonable
+from campaign.report.summary import (FINAL_STATUSES, TERMS, campaign_summary, chain_details, evaluation_time_text,
+                                     jsonable)
 
 #: Seconds between refreshes of ``--follow``.
 FOLLOW_INTERVAL_S = 2.0
@@ -279,6 +280,7 @@ def summary_renderable(s, store_path=None):
         f"{s['evaluations_per_s'] * s['evaluations_consumed'] / max(1, s['evaluations']):.2f}/s, useful share "
         f"{s['evaluations_consumed'] / max(1, s['evaluations_consumed'] + s['evaluations_discarded']):.2f}",
         f"  statuses: {counts or '-'}",
+        f"  {evaluation_time_text(s)}",
     ]
     parts = [*head, chain_table(s), TABLE_KEY]
     paths = path_error_table(s["chains"])

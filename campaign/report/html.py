@@ -12,7 +12,7 @@ import html
 import math
 import time
 
-from campaign.report.summary import TERMS
+from campaign.report.summary import TERMS, evaluation_time_text
 
 STYLE = """
 body { font-family: system-ui, -apple-system, "Segoe UI", sans-serif; margin: 2em auto; max-width: 78em;
@@ -90,6 +90,7 @@ def _campaign_table(s, store_path):
                         f"{s['evaluations_discarded']} discarded speculative, {s['evaluations_detail']} detail)"),
         ("wall time", f"{s['wall_time_s']:.1f} s, {s['evaluations_per_s']:.2f} evaluations/s"),
         ("statuses", counts),
+        ("evaluation time", evaluation_time_text(s).removeprefix("evaluation time ")),
         ("reproducible", "yes" if s["reproducible"] else "no (a consumed evaluation timed out)"),
     ]
     body = "".join(f'<tr><th class="l">{_e(r[0])}</th><td class="l">{r[1] if len(r) > 2 else _e(r[1])}</td></tr>'

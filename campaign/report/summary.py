@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from campaign.search.path_error import kink_vertices
-from campaign.service.evaluator import OK
+from campaign.service.evaluator import INFEASIBLE, OK
 
 #: Store statuses after which no writer will touch the store again (until a --resume).
 FINAL_STATUSES = ("complete", "interrupted", "circuit_breaker", "aborted", "worker_lost")
@@ -161,6 +161,7 @@ def campaign_summary(state, store_path=None):
         "wall_time_s": elapsed,
         "evaluations_per_s": n_eval / elapsed if elapsed > 0 else 0.0,
         "status_counts": dict(sorted(Counter(str(s) for s in cols["status"]).items())),
+        **evaluation_time(cols, consumed_status_counts(state)),
         "n_chains": len(chains),
         "chains_done": sum(1 for c in chains if c["done"]),
         "steps": sum(c["steps"] for c in chains),
@@ -636,6 +637,55 @@ def dominant_term(state):
             if k in share and _finite(v):
                 share[k] += float(v)
     return share.most_common(1)[0][0]
+
+
+#: Statuses that are not failed analyses: a result, or a rejection before any FE work.
+NOT_FAILED = (OK, INFEASIBLE)
+
+
+def evaluation_time(cols, consumed_counts):
+    """Where the evaluation time went, by status (the measure of docs/performance.md).
+
+    Parameters
+    ----------
+    cols : dict of sequence
+        The evaluation log's columns (``status``, ``t_start``, ``t_end``: s).
+    consumed_counts : dict
+        Consumed steps by status (:func:`consumed_status_counts`).
+
+    Returns
+    -------
+    dict
+        ``evaluation_time_s`` (the summed time of every evaluation, s),
+        ``time_share_by_status`` (fraction of it per status), ``failed_time_share``
+        (statuses other than converged and infeasible: analyses that failed) and
+        ``infeasible_step_share`` (infeasible steps over consumed steps).
+    """
+    spent = np.asarray(cols["t_end"], dtype=float) - np.asarray(cols["t_start"], dtype=float)
+    spent = np.where(np.isfinite(spent) & (spent > 0.0), spent, 0.0)
+    total = float(spent.sum())
+    by_status = Counter()
+    for status, seconds in zip(cols["status"], spent):
+        by_status[str(status)] += float(seconds)
+    shares = {k: v / total if total > 0 else 0.0 for k, v in sorted(by_status.items())}
+    steps = sum(consumed_counts.values())
+    return {
+        "evaluation_time_s": total,
+        "time_share_by_status": shares,
+        "failed_time_share": sum(v for k, v in shares.items() if k not in NOT_FAILED),
+        "infeasible_step_share": consumed_counts.get(INFEASIBLE, 0) / steps if steps else 0.0,
+    }
+
+
+def evaluation_time_text(summary):
+    """One line of :func:`evaluation_time` from a :func:`campaign_summary`."""
+    shares = summary["time_share_by_status"]
+    failed = ", ".join(f"{k} {100 * v:.1f} %" for k, v in sorted(shares.items(), key=lambda kv: -kv[1])
+                       if k not in NOT_FAILED)
+    return (f"evaluation time {summary['evaluation_time_s']:.0f} s: converged {100 * shares.get(OK, 0.0):.1f} %, "
+            f"failed analyses {100 * summary['failed_time_share']:.1f} %" + (f" ({failed})" if failed else "")
+            + f", infeasible {100 * shares.get(INFEASIBLE, 0.0):.1f} %; infeasible steps "
+            f"{100 * summary['infeasible_step_share']:.1f} % of those consumed")
 
 
 def consumed_status_counts(state):
