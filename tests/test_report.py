@@ -105,40 +105,39 @@ def _no_constants(name):
     raise AssertionError(f"report --json printed {name}: not strict JSON")
 
 
-def raw_batches(path):
-    """The journal's committed batches read by hand (docs/store.md): (history by chain, evaluation rows)."""
+def journal_batches(path):
+    """The journal's committed batches read by hand (docs/store.md), each as an open h5py file."""
     import io
     import struct
 
-    history, n_eval = {}, 0
     with h5py.File(path, "r", locking=False) as head, open(path + ".journal", "rb") as fh:
         fh.seek(40)
         while fh.tell() < head.attrs["journal_bytes"]:
             magic, n, _ = struct.unpack("<8sQI", fh.read(20))
             assert magic == b"CCMBATCH"
             with h5py.File(io.BytesIO(fh.read(n)), "r") as batch:
-                n_eval += len(batch["evaluations/eval_id"])
-                chain = batch["history/chain"][()]
-                for name in ("step", "objective", "status", "accepted", "best_objective"):
-                    for c in np.unique(chain):
-                        history.setdefault(int(c), {}).setdefault(name, []).extend(batch["history"][name][chain == c])
+                yield batch
+
+
+def raw_batches(path):
+    """(history by chain, number of evaluation rows) of the journal read by hand."""
+    history, n_eval = {}, 0
+    for batch in journal_batches(path):
+        n_eval += len(batch["evaluations/eval_id"])
+        chain = batch["history/chain"][()]
+        for name in ("step", "objective", "status", "accepted", "best_objective"):
+            for c in np.unique(chain):
+                history.setdefault(int(c), {}).setdefault(name, []).extend(batch["history"][name][chain == c])
     return history, n_eval
 
 
 def raw_evaluations(path):
     """Status, start and end time (s) of every evaluation row of the journal, read by hand."""
-    import io
-    import struct
-
     status, start, end = [], [], []
-    with h5py.File(path, "r", locking=False) as head, open(path + ".journal", "rb") as fh:
-        fh.seek(40)
-        while fh.tell() < head.attrs["journal_bytes"]:
-            _, n, _ = struct.unpack("<8sQI", fh.read(20))
-            with h5py.File(io.BytesIO(fh.read(n)), "r") as batch:
-                status += [v.decode() for v in batch["evaluations/status"][()]]
-                start += list(batch["evaluations/t_start"][()])
-                end += list(batch["evaluations/t_end"][()])
+    for batch in journal_batches(path):
+        status += [v.decode() for v in batch["evaluations/status"][()]]
+        start += list(batch["evaluations/t_start"][()])
+        end += list(batch["evaluations/t_end"][()])
     return np.array(status), np.array(start), np.array(end)
 
 
