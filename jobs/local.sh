@@ -14,6 +14,8 @@ NP=${NP:-$(nproc)}                  # MPI ranks (rank 0 also evaluates when NP =
 HOSTS=${HOSTS:-}                    # optional host file (one host per line) for several machines
 RETRIES=${RETRIES:-3}
 VENV=${VENV:-}                      # a venv to activate, if any
+                                    # for documented digests install it with
+                                    # `pip install -c requirements.lock -e '.[test]'`
 # ------------------------------------------------------------------------------
 
 set -u

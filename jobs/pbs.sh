@@ -16,6 +16,8 @@
 #PBS -j oe
 CONFIG=configs/paper2016-example1.yaml
 VENV=$HOME/ccm-campaign/venv
+# Install into it with `pip install -c requirements.lock -e .`: the versions of the documented
+# digests (other versions agree to round-off, not always bit for bit).
 WORKDIR=$HOME/ccm-campaign
 # ------------------------------------------------------------------------------
 

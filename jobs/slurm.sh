@@ -21,7 +21,8 @@
 #SBATCH --output=ccm-campaign-%j.log
 #SBATCH --dependency=singleton        # never two jobs of this name at once: a lock left by an earlier one is stale
 CONFIG=configs/paper2016-example1.yaml
-VENV=$HOME/ccm-campaign/venv          # where `pip install -e .` was run
+VENV=$HOME/ccm-campaign/venv          # where `pip install -c requirements.lock -e .` was run
+                                      # (the lock: the versions of the documented digests)
 WORKDIR=$HOME/ccm-campaign            # the checkout; the store lands in results/
 # ------------------------------------------------------------------------------
 

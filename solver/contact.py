@@ -221,6 +221,43 @@ def drop_resting_discs(scene, continuum, discs):
     return out, dropped.astype(np.int64)
 
 
+def analysed_design(scene, design, continuum=None):
+    """The design as an analysis in ``scene`` simulates it.
+
+    With ``contact.rest_overlap: drop`` the discs that meet the material at rest are
+    left out of the analysis (:func:`drop_resting_discs`); the design returned has
+    them at f = 0, so that what is shown, exported and fabricated holds exactly the
+    discs that were analysed, and re-analysing it under either rest rule traces the
+    same path. Otherwise, or without a continuum, ``design`` itself.
+
+    Parameters
+    ----------
+    scene : Scene
+    design : Design
+    continuum : Continuum, optional
+        The design's smoothed continuum, if already built.
+
+    Returns
+    -------
+    analysed : Design
+    dropped : ndarray of int
+        Indices into ``design.discs`` of the discs left out.
+    """
+    none = np.zeros(0, dtype=np.int64)
+    if scene.contact.rest_overlap != "drop" or scene.effects.contact == "off" or len(design.discs) == 0:
+        return design, none
+    if continuum is None:
+        from .continuum import build_continuum
+
+        continuum, _ = build_continuum(scene, design.masks)
+        if continuum is None:
+            return design, none
+    first = len(scene.obstacle_array)
+    _, dropped = drop_resting_discs(scene, continuum, np.vstack([scene.obstacle_array, design.discs]))
+    dropped = dropped - first
+    return design.without_discs(dropped), dropped
+
+
 def displacement_bound(nodes, cells, fixed):
     """Bound on how far each node can move over the analysis (mm).
 

@@ -45,6 +45,24 @@ class Design:
         held = self.masks[self.masks[:, 3] >= 0.5]
         return np.column_stack([held[:, 0], held[:, 1], held[:, 2] * held[:, 4]])
 
+    @property
+    def disc_masks(self):
+        """Row of :attr:`masks` that holds each disc of :attr:`discs`, shape (k,)."""
+        return np.flatnonzero(self.masks[:, 3] >= 0.5)
+
+    def without_discs(self, discs):
+        """The same design with discs ``discs`` (indices into :attr:`discs`) at radius 0.
+
+        Their masks keep voiding the material and keep their rows, so every other disc
+        keeps its number; a disc of radius 0 (f = 0) is never simulated.
+        """
+        rows = self.disc_masks[np.asarray(discs, dtype=np.int64)]
+        if len(rows) == 0:
+            return self
+        masks = self.masks.copy()
+        masks[rows, 4] = 0.0
+        return Design(masks, self.load)
+
     @classmethod
     def from_mapping(cls, data, source=None):
         """Build a design from a parsed YAML mapping ``{masks: [[x,y,r,s,f],...], load: N}``.

@@ -6,6 +6,7 @@ on a scene disc (contact), both in about two seconds. The store is read with
 h5py directly in the checks, not through ``campaign.service.store``.
 """
 
+import io
 import json
 import math
 import os
@@ -571,3 +572,23 @@ def test_the_report_counts_the_families_of_the_best_designs():
     chains = [{"id": i, "family": f, "path_error": {"meets": {**meets, "kink_turn": ok}}}
               for i, (f, ok) in enumerate([(0, False), (0, False), (5, True), (5, True), (5, True), (4, True)])]
     assert family_counts(chains) == {"designs": 6, "families": 3, "meeting": 4, "meeting_families": 2}
+
+
+def test_report_shows_the_versions_a_store_was_made_with(synthetic_store, capsys):
+    """The store's versions are printed; a version that differs from this install is named."""
+    from rich.console import Console
+
+    from campaign.report.summary import campaign_summary
+    from campaign.service.store import HDF5Store, package_versions
+
+    s = run_json(capsys, synthetic_store, "--json")
+    assert s["versions"]["numpy"] == np.__version__ and s["version_changes"] == []
+    state = HDF5Store(synthetic_store).read()
+    state.meta["versions"] = {**package_versions(), "numpy": "1.0.0"}
+    s = campaign_summary(state)
+    assert s["version_changes"] == [f"numpy: 1.0.0 -> {np.__version__}"]
+    console = Console(width=200, record=True, file=io.StringIO())
+    console.print(cli_report.summary_renderable(s))
+    text = console.export_text()
+    assert "made with ccm-campaign" in text and "numpy 1.0.0" in text
+    assert f"this install differs (numpy: 1.0.0 -> {np.__version__})" in text

@@ -110,6 +110,7 @@ def result_summary(result):
         "path": result.path.tolist(),
         "load_factors": result.load_factors.tolist(),
         "newton_iterations": result.newton_iterations,
+        "dropped_discs": [int(i) for i in result.dropped_discs],
         "effects": result.effects,
         "timings": result.timings,
         "contact": [
@@ -125,6 +126,9 @@ def _print_text(result):
     print(f"volume fraction  {result.volume_fraction:.4f}")
     print(f"load reached     {result.load_reached:.4f}")
     print(f"newton iters     {result.newton_iterations}")
+    if len(result.dropped_discs):
+        print(f"discs left out   {', '.join(str(int(i)) for i in result.dropped_discs)} (they meet the material "
+              "at rest: contact.rest_overlap drop; set their masks' f to 0 to build what was analysed)")
     print("timings (ms)     " + ", ".join(f"{k} {1e3 * v:.1f}" for k, v in result.timings.items()))
     if len(result.path):
         print("path (mm)        load   x          y")
@@ -187,7 +191,7 @@ def stored_reference(store_path, chain_id=None):
     InputError
         The store cannot be read, or has no such chain or no best design.
     """
-    from campaign.report.summary import ChainContext, campaign_summary, find_chain
+    from campaign.report.summary import ChainContext, analysed_best, campaign_summary, find_chain
     from campaign.service.store import HDF5Store, StoreError
 
     store = HDF5Store(store_path)
@@ -210,7 +214,7 @@ def stored_reference(store_path, chain_id=None):
     context = ChainContext(state)
     return {
         "store": store_path, "chain": chain_id, "rec": rec, "context": context,
-        "design": Design(np.asarray(rec.best["masks"], dtype=float), float(rec.best["load"])),
+        "design": analysed_best(rec, context)[0],
         "scene_source": context.state.inputs["scenes"][rec.scene][0],
         "scene_text": context.scene_text(rec.scene),
         "campaign_scene": context.scene(rec.scene),

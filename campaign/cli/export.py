@@ -18,6 +18,7 @@ Without ``--chain`` the chain with the lowest best objective is exported.
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 
 from campaign.cli.args import parse
@@ -34,6 +35,11 @@ def build_parser():
     p.add_argument("--prefix", help="file name prefix (default chainNNN)")
     p.add_argument("--min-hole", type=float, default=0.0, metavar="MM2",
                    help="leave holes smaller than this area (mm^2) out of the SVG and DXF (default: keep all)")
+    p.add_argument("--without-dead", action="store_true",
+                   help="leave pieces that carry nothing (held only by a support, never touched) out of the "
+                        "SVG and DXF")
+    p.add_argument("--min-feature", type=float, metavar="MM",
+                   help="process minimum (mm) the fabrication check holds the design to")
     return p
 
 
@@ -49,6 +55,9 @@ def main(argv=None):
     if kinds is None:
         print(f"ccm-campaign export: --only: unknown kind in {args.only!r} (allowed: {', '.join(KINDS)})",
               file=sys.stderr)
+        return 2
+    if args.min_feature is not None and not (args.min_feature > 0 and math.isfinite(args.min_feature)):
+        print("ccm-campaign export: --min-feature: must be a positive number of mm", file=sys.stderr)
         return 2
     state = _read(args.store)
     if state is None:
@@ -66,7 +75,8 @@ def main(argv=None):
             print(f"chain {chain_id} has not finished: no ParaView time series (its best design has not been "
                   "re-analysed)",
                   file=sys.stderr)
-        written = export_chain(state, chain_id, args.out, kinds, args.prefix, args.store, args.min_hole)
+        written = export_chain(state, chain_id, args.out, kinds, args.prefix, args.store, args.min_hole,
+                               args.without_dead)
     except (KeyError, ExportError) as err:
         print(f"ccm-campaign export: {err.args[0]}", file=sys.stderr)
         return 2
@@ -74,6 +84,7 @@ def main(argv=None):
         print(f"{kind:7s}{path}")
     if "svg" in written or "dxf" in written:
         _note_small_holes(state, chain_id, args.min_hole)
+    _print_fabrication(state, chain_id, args)
     if "design" in written and "scene" in written:
         print(f"re-check: ccm-campaign evaluate {written['scene']} --design {written['design']}"
               f" --compare-store {args.store} --chain {chain_id}")
@@ -95,6 +106,23 @@ def _note_small_holes(state, chain_id, min_hole):
     if kept:
         print(f"note: {kept} hole(s) smaller than {SMALL_HOLE_MM2:g} mm^2 (smoothed single cells, about a kerf wide) "
               "are in the outline; --min-hole leaves them out")
+
+
+def _print_fabrication(state, chain_id, args):
+    """The fabrication check of the exported design (what was analysed; dead pieces named)."""
+    from campaign.report.fabrication import fabrication_text
+    from campaign.report.summary import ChainContext, best_fabrication, chain_summary, find_chain
+
+    context = ChainContext(state, args.min_feature)
+    rec = find_chain(state, chain_id)
+    check = best_fabrication(rec, context)
+    if check is None:
+        return
+    dropped = chain_summary(rec, context)["dropped_discs"]
+    text = fabrication_text(check, dropped, markup=False)
+    if args.without_dead and check["roles"].get("dead"):
+        text += f" (the {check['roles']['dead']} dead piece(s) are not in the outline)"
+    print(f"fabrication check: {text}")
 
 
 def _kinds(text):

@@ -26,8 +26,9 @@ import time
 
 from campaign.cli.args import parse
 from campaign.service.evaluator import OK
+from campaign.report.fabrication import fabrication_text, pieces_text, verdict_text
 from campaign.report.summary import (FINAL_STATUSES, TERMS, campaign_summary, chain_details, evaluation_time_text,
-                                     jsonable)
+                                     jsonable, versions_text)
 
 #: Seconds between refreshes of ``--follow``.
 FOLLOW_INTERVAL_S = 2.0
@@ -47,6 +48,9 @@ def build_parser():
                    help=f"seconds between --follow refreshes (default {FOLLOW_INTERVAL_S:g})")
     p.add_argument("--snapshot", metavar="FILE",
                    help="also save the terminal report as a picture: .png, .svg, .html or .txt")
+    p.add_argument("--min-feature", type=float, metavar="MM",
+                   help="process minimum (mm): best designs with a thinner member, a narrower gap or a disc "
+                        "clearance below it are reported as failing the fabrication check")
     return p
 
 
@@ -75,6 +79,8 @@ def _option_problem(args):
         return "--snapshot saves the terminal report; it cannot be combined with --json or --digest"
     if not (args.interval > 0 and math.isfinite(args.interval)):
         return "--interval: must be a positive number of seconds"
+    if args.min_feature is not None and not (args.min_feature > 0 and math.isfinite(args.min_feature)):
+        return "--min-feature: must be a positive number of mm"
     if args.snapshot and os.path.splitext(args.snapshot)[1].lower() not in (".png", ".svg", ".html", ".txt"):
         return "--snapshot: the file must end in .png, .svg, .html or .txt"
     return ""
@@ -107,7 +113,7 @@ def show(state, args):
                   file=sys.stderr)
         return 0
     try:
-        data = chain_details(state, args.chain, args.store) if args.chain is not None else None
+        data = chain_details(state, args.chain, args.store, args.min_feature) if args.chain is not None else None
     except KeyError as err:
         print(f"ccm-campaign report: --chain: {err.args[0]}", file=sys.stderr)
         return 2
@@ -118,7 +124,7 @@ def show(state, args):
             print(f"ccm-campaign report: --term: {args.term!r} is not a term of this store "
                   f"({', '.join(term_names(state))})", file=sys.stderr)
             return 2
-    s = summary(state, args.store)
+    s = summary(state, args.store, args.min_feature)
     if args.json:
         print(json.dumps(jsonable(data if data is not None else s), indent=2))
     else:
@@ -130,24 +136,25 @@ def show(state, args):
             save_snapshot(renderable, args.snapshot)
             print(f"terminal report saved to {args.snapshot}")
     if args.figures:
-        files = write_report_files(state, s, args.figures, args.chain, args.term, args.store)
+        files = write_report_files(state, s, args.figures, args.chain, args.term, args.store, args.min_feature)
         print(f"{len(files) - 1} figures and {files[-1]} written", file=sys.stderr if args.json else sys.stdout)
     return 0
 
 
-def summary(state, store_path=None):
+def summary(state, store_path=None, min_feature=None):
     """Campaign and per-chain figures as plain data (see :func:`campaign.report.summary.campaign_summary`)."""
-    return campaign_summary(state, store_path)
+    return campaign_summary(state, store_path, min_feature)
 
 
-def write_report_files(state, s, directory, chain_id=None, term=None, store_path=""):
+def write_report_files(state, s, directory, chain_id=None, term=None, store_path="", min_feature=None):
     """Figures and ``report.html`` into ``directory``; returns the paths written (html last)."""
     from campaign.report.figures import write_figures
     from campaign.report.html import write_html
 
     chains = None if chain_id is None else [chain_id]
     figures = write_figures(state, directory, chains, term)
-    details = [chain_details(state, c["id"], store_path) for c in s["chains"] if chains is None or c["id"] in chains]
+    details = [chain_details(state, c["id"], store_path, min_feature) for c in s["chains"]
+               if chains is None or c["id"] in chains]
     html = write_html(os.path.join(directory, "report.html"), s, details, figures, store_path)
     return [f.path for f in figures] + [html]
 
@@ -179,7 +186,7 @@ def follow(args, sleep=time.sleep, clock=time.monotonic):
                     state = None  # not a published store (yet); look again next time
                 if state is not None:
                     seen = signature
-                    s = summary(state, args.store)
+                    s = summary(state, args.store, args.min_feature)
                     # A "running" store whose writer is gone may just have been replaced by the
                     # writer's final snapshot after we opened it: look again before concluding.
                     if s["status"] == "running" and s["state"] == "interrupted" and _signature(args.store) != seen:
@@ -214,11 +221,11 @@ def _live(console):
 
 def _refresh(console, live, state, s, args):
     if args.json:
-        data = chain_details(state, args.chain, args.store) if args.chain is not None else s
+        data = chain_details(state, args.chain, args.store, args.min_feature) if args.chain is not None else s
         print(json.dumps(jsonable(data)), flush=True)
         return
     if args.chain is not None:
-        renderable = chain_renderable(s, chain_details(state, args.chain, args.store), args.store)
+        renderable = chain_renderable(s, chain_details(state, args.chain, args.store, args.min_feature), args.store)
     else:
         renderable = summary_renderable(s, args.store)
     if live is not None:
@@ -281,12 +288,20 @@ def summary_renderable(s, store_path=None):
         f"{s['evaluations_consumed'] / max(1, s['evaluations_consumed'] + s['evaluations_discarded']):.2f}",
         f"  statuses: {counts or '-'}",
         f"  {evaluation_time_text(s)}",
+        f"  made with {_escape(versions_text(s))}",
     ]
+    if s["version_changes"]:
+        head.append(f"  [yellow]this install differs ({_escape(', '.join(s['version_changes']))}): a re-run or "
+                    "re-check may differ at round-off; requirements.lock holds the versions of the documented "
+                    "digests[/]")
     parts = [*head, chain_table(s), TABLE_KEY]
     paths = path_error_table(s["chains"])
     if paths is not None:
         parts += ["path error of the best designs (target anchored at the undeformed port):", paths,
                   family_text(s), PATH_KEY]
+    fabrication = fabrication_table(s["chains"])
+    if fabrication is not None:
+        parts += ["fabrication check of the best designs, as analysed:", fabrication, FABRICATION_KEY]
     rejected = rejection_table(s)
     return Group(*parts, *([rejected] if rejected is not None else []))
 
@@ -316,17 +331,24 @@ def chain_table(s):
     return table
 
 
-def path_error_table(chains):
-    """The designer's path error of each chain's best design, and the medians (None if none has one)."""
+def _table(names, left=()):
+    """A rich table with bold headers, the ``left`` columns left-aligned and the others right."""
     from rich.table import Table
 
+    table = Table(header_style="bold")
+    for name in names:
+        table.add_column(name, justify="left" if name in left else "right")
+    return table
+
+
+def path_error_table(chains):
+    """The designer's path error of each chain's best design, and the medians (None if none has one)."""
     rows = [c for c in chains if c.get("path_error")]
     if not rows:
         return None
-    table = Table(header_style="bold")
-    for name in ("chain", "target", "family", "Hausdorff mm", "H/L", "mean mm", "mean/L", "length ×",
-                 "direction °", "kink turn ° (target → traced, at contact)", "bar"):
-        table.add_column(name, justify="left" if name in ("target", "bar") or name.startswith("kink") else "right")
+    names = ("chain", "target", "family", "Hausdorff mm", "H/L", "mean mm", "mean/L", "length ×",
+             "direction °", "kink turn ° (target → traced, at contact)", "bar")
+    table = _table(names, left=[n for n in names if n in ("target", "bar") or n.startswith("kink")])
     for c in rows:
         e = c["path_error"]
         table.add_row(str(c["id"]), c["target"], str(c.get("family", c["id"])), _num(e["hausdorff"], 3),
@@ -437,6 +459,7 @@ def chain_renderable(s, d, store_path=None):
         ("path", _path_text(d)),
         ("lineage", _lineage_text(d.get("lineage"))),
         ("path error", _path_error_text(d.get("path_error"))),
+        ("fabrication", fabrication_text(d.get("fabrication"), d.get("dropped_discs", []))),
         ("contact", _contact_text(d)),
         ("self-contact", _self_contact_text(d)),
         ("detail", {"current": "the best design was re-analysed at the end of the chain (mesh, contact)",
@@ -487,6 +510,29 @@ def _path_error_text(e):
             f"length), mean {_num(e['mean'], 3)} mm ({_num(100 * e['mean_rel'], 3)} %), length × "
             f"{_num(e['length_ratio'], 3)}, initial direction off by {_num(e['direction_error'], 3)}°; "
             f"kinks: {kink_text(e)}; bar: {bar_text(e['meets'])}")
+
+
+def fabrication_table(chains):
+    """Per best design: pieces and their roles, volume without dead material, feature sizes, verdict."""
+    rows = [c for c in chains if c.get("fabrication")]
+    if not rows:
+        return None
+    table = _table(("chain", "pieces", "V", "V carrying", "thinnest mm", "gap mm", "disc clear mm", "left out",
+                    "check"), left=("pieces", "check"))
+    for c in rows:
+        f = c["fabrication"]
+        share = f["carrying_area"] / f["area"] if f["area"] > 0 else math.nan
+        table.add_row(str(c["id"]), pieces_text(f), _num(c["volume_fraction"], 3),
+                      _num(c["volume_fraction"] * share, 3), _num(f["thinnest_member"], 3),
+                      _num(f["narrowest_gap"], 3), _num(f["disc_clearance"], 3),
+                      str(len(c.get("dropped_discs", []))) or "-", verdict_text(f))
+    return table
+
+
+FABRICATION_KEY = ("[dim]pieces: mechanism holds the input port; touched: the mechanism presses on it; dead: carries "
+                   "nothing (export --without-dead leaves it out); unknown: not re-analysed yet. V carrying: "
+                   "volume fraction without dead pieces. left out: discs that met the material at rest, "
+                   "not analysed and not exported. check: against --min-feature MM[/dim]")
 
 
 def _contact_text(d):

@@ -27,6 +27,8 @@ def draw_analysis(result, ax=None, title=None):
                                          edgecolor=COLOURS["deformed"], linewidth=0.4, label="deformed"))
     active = result.contact[-1].active if result.contact else None
     for i, (x, y, r) in enumerate(result.discs):
+        if i in set(result.dropped_discs):  # left out of the analysis: not part of what was analysed
+            continue
         touched = active is not None and i < len(active) and active[i]
         ax.add_patch(Circle((x, y), r, facecolor=COLOURS["active" if touched else "disc"], alpha=0.6,
                             edgecolor="black", linewidth=0.5))

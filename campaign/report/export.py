@@ -29,6 +29,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from solver.contact import boundary_edges
+
 #: Every kind of file :func:`export_chain` can write, in the order written.
 KINDS = ("svg", "dxf", "design", "scene", "vtu")
 #: Margin around the outline in the SVG (mm).
@@ -44,28 +46,6 @@ class ExportError(RuntimeError):
 
 
 # -- outline geometry ---------------------------------------------------------
-def boundary_edges(cells):
-    """Directed boundary edges of a mesh of counter-clockwise polygons.
-
-    Parameters
-    ----------
-    cells : ndarray of int, shape (c, v)
-
-    Returns
-    -------
-    ndarray of int, shape (b, 2)
-        Node pairs (start, end), each an edge of exactly one cell, in that cell's direction.
-    """
-    cells = np.asarray(cells, dtype=np.int64)
-    if cells.size == 0:
-        return np.zeros((0, 2), dtype=np.int64)
-    edges = np.stack([cells, np.roll(cells, -1, axis=1)], axis=2).reshape(-1, 2)  # (c*v, 2)
-    n = int(cells.max()) + 1
-    forward = edges[:, 0] * n + edges[:, 1]
-    backward = edges[:, 1] * n + edges[:, 0]
-    return edges[~np.isin(forward, backward)]
-
-
 def outline_loops(cells):
     """Closed loops of boundary edges, as node-index arrays (first node not repeated).
 
@@ -248,11 +228,14 @@ def design_yaml(masks, load, header=""):
 
 
 # -- one chain of a store -------------------------------------------------------
-def chain_outline(state, chain_id, context=None):
-    """The :class:`Outline` of a chain's best design (smoothed mesh from the store or rebuilt)."""
-    from solver import Design
+def chain_outline(state, chain_id, context=None, without_dead=False):
+    """The :class:`Outline` of a chain's best design (smoothed mesh from the store or rebuilt).
 
-    from campaign.report.summary import ChainContext, best_mesh, find_chain
+    The discs are those the analysis simulated (:func:`campaign.report.summary.shown_discs`).
+    ``without_dead`` leaves out the pieces that carry nothing
+    (:mod:`campaign.report.fabrication`); pieces whose role is unknown are kept.
+    """
+    from campaign.report.summary import ChainContext, best_mesh, fabrication_of, find_chain, shown_discs
 
     context = context or ChainContext(state)
     rec = find_chain(state, chain_id)
@@ -262,13 +245,17 @@ def chain_outline(state, chain_id, context=None):
     if nodes is None:
         raise ExportError(f"chain {chain_id}: the best design leaves no material connected to the supports")
     scene = context.scene(rec.scene)
-    discs = np.vstack([scene.obstacle_array, Design(rec.best["masks"], rec.best["load"]).discs])
+    if without_dead:
+        dead = fabrication_of(rec, context).dead_cells()
+        cells = np.delete(cells, dead, axis=0)
+    discs = shown_discs(rec, context)
     title = (f"ccm-campaign {state.meta.get('name', '')}: best design of chain {chain_id} "
              f"(step {rec.best['step']}, objective {rec.best['objective']:.6g}), mm")
     return outline_of(nodes, cells, discs, len(scene.obstacle_array), title)
 
 
-def export_chain(state, chain_id, directory, kinds=KINDS, prefix=None, store_path="", min_hole=0.0):
+def export_chain(state, chain_id, directory, kinds=KINDS, prefix=None, store_path="", min_hole=0.0,
+                 without_dead=False):
     """Write the exports of one chain's best design into ``directory``.
 
     Parameters
@@ -285,6 +272,9 @@ def export_chain(state, chain_id, directory, kinds=KINDS, prefix=None, store_pat
     min_hole : float
         Leave holes enclosing less than this (mm^2) out of the SVG and DXF
         (default 0: the outline exactly as analysed).
+    without_dead : bool
+        Leave the pieces that carry nothing out of the SVG and DXF (they take no part
+        in the analysis: the analysed mechanism is unchanged).
 
     Returns
     -------
@@ -299,7 +289,7 @@ def export_chain(state, chain_id, directory, kinds=KINDS, prefix=None, store_pat
     KeyError
         No such chain.
     """
-    from campaign.report.summary import ChainContext, detail_status, find_chain
+    from campaign.report.summary import ChainContext, analysed_best, detail_status, find_chain
 
     context = ChainContext(state)
     rec = find_chain(state, chain_id)
@@ -317,7 +307,7 @@ def export_chain(state, chain_id, directory, kinds=KINDS, prefix=None, store_pat
                           "`ccm-campaign evaluate SCENE --design FILE --vtu OUT.pvd`")
     written = {}
     if "svg" in kinds or "dxf" in kinds:
-        outline = chain_outline(state, chain_id, context)
+        outline = chain_outline(state, chain_id, context, without_dead)
         if min_hole > 0:
             outline = without_small_holes(outline, min_hole)
         for kind, writer in (("svg", write_svg), ("dxf", write_dxf)):
@@ -325,15 +315,17 @@ def export_chain(state, chain_id, directory, kinds=KINDS, prefix=None, store_pat
                 writer(paths[kind], outline)
                 written[kind] = paths[kind]
     if "design" in kinds:
+        design, dropped = analysed_best(rec, context)
         header = (f"Best design of chain {chain_id} of campaign {state.meta.get('name', '')!r}"
                   f"{' (' + store_path + ')' if store_path else ''}: step {rec.best['step']}, "
                   f"objective {rec.best['objective']!r}.\n"
+                  f"{_dropped_note(design, dropped)}"
                   f"Re-check: ccm-campaign evaluate {os.path.basename(paths['scene'])} "
                   f"--design {os.path.basename(paths['design'])}")
-        _write_text(paths["design"], design_yaml(rec.best["masks"], rec.best["load"], header))
+        _write_text(paths["design"], design_yaml(design.masks, design.load, header))
         written["design"] = paths["design"]
     if "scene" in kinds:
-        _write_text(paths["scene"], context.scene_text(rec.scene))
+        _write_text(paths["scene"], _scene_header(context, rec.scene) + context.scene_text(rec.scene))
         written["scene"] = paths["scene"]
     if "vtu" in kinds:
         from campaign.report.vtu import write_vtu_series
@@ -343,6 +335,26 @@ def export_chain(state, chain_id, directory, kinds=KINDS, prefix=None, store_pat
                          np.asarray(d["displacements"]), np.asarray(d["load_factors"]))
         written["vtu"] = paths["vtu"]
     return written
+
+
+def _dropped_note(design, dropped):
+    """Header lines naming the masks whose disc the analysis left out ("" if none)."""
+    if len(dropped) == 0:
+        return ""
+    rows = ", ".join(str(int(r)) for r in design.disc_masks[dropped])
+    return (f"The disc of mask(s) {rows} (0-based rows) met the material at rest and was left out of the "
+            "analysis (evaluation.rest_overlap: drop): those masks hold f = 0 here, as analysed.\n")
+
+
+def _scene_header(context, index):
+    """Comment lines saying how the campaign changed the scene for its analyses ("" if it did not)."""
+    mode = (context.config().get("evaluation") or {}).get("rest_overlap", "scene")
+    if mode in (None, "scene"):
+        return ""
+    return (f"# The campaign analysed this scene with contact.rest_overlap: {mode} "
+            "(its evaluation.rest_overlap).\n"
+            "# The exported design holds only the discs that were analysed, so it re-checks with this file "
+            "as it is.\n")
 
 
 def _write_text(path, text):

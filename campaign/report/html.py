@@ -12,7 +12,8 @@ import html
 import math
 import time
 
-from campaign.report.summary import TERMS, evaluation_time_text
+from campaign.report.fabrication import fabrication_text, pieces_text, verdict_text
+from campaign.report.summary import TERMS, evaluation_time_text, versions_text
 
 STYLE = """
 body { font-family: system-ui, -apple-system, "Segoe UI", sans-serif; margin: 2em auto; max-width: 78em;
@@ -60,6 +61,7 @@ def write_html(path, summary, details, figures, store_path=""):
         _campaign_table(summary, store_path),
         "<h2>Chains</h2>", chains_table(summary),
         "<h2>Path error of the best designs</h2>", path_error_table(summary), _families_text(summary),
+        "<h2>Fabrication check of the best designs, as analysed</h2>", fabrication_table(summary),
         '<div class="grid">', *(_figure(f) for f in by_chain.get(None, [])), "</div>",
     ]
     for d in details:
@@ -92,6 +94,8 @@ def _campaign_table(s, store_path):
         ("statuses", counts),
         ("evaluation time", evaluation_time_text(s).removeprefix("evaluation time ")),
         ("reproducible", "yes" if s["reproducible"] else "no (a consumed evaluation timed out)"),
+        ("made with", versions_text(s)
+         + (f" — this install differs: {', '.join(s['version_changes'])}" if s["version_changes"] else "")),
     ]
     body = "".join(f'<tr><th class="l">{_e(r[0])}</th><td class="l">{r[1] if len(r) > 2 else _e(r[1])}</td></tr>'
                    for r in rows)
@@ -139,6 +143,23 @@ def path_error_table(s):
     return "<table>" + "".join(rows) + "</table>" if len(rows) > 1 else "<p>No best design yet.</p>"
 
 
+def fabrication_table(s):
+    """Pieces, material that carries nothing, feature sizes and the verdict of every best design."""
+    head = ["chain", "pieces", "volume fraction", "without dead pieces", "thinnest member (mm)",
+            "narrowest gap (mm)", "smallest disc clearance (mm)", "discs left out at rest", "check"]
+    rows = ["<tr>" + "".join(f"<th>{_e(h)}</th>" for h in head) + "</tr>"]
+    for c in s["chains"]:
+        f = c.get("fabrication")
+        if not f:
+            continue
+        share = f["carrying_area"] / f["area"] if f["area"] > 0 else math.nan
+        cells = [c["id"], _e(pieces_text(f)), _n(c["volume_fraction"], 3), _n(c["volume_fraction"] * share, 3),
+                 _n(f["thinnest_member"], 3), _n(f["narrowest_gap"], 3), _n(f["disc_clearance"], 3),
+                 len(c.get("dropped_discs", [])), _e(verdict_text(f, markup=False))]
+        rows.append("<tr>" + "".join(f"<td>{v}</td>" for v in cells) + "</tr>")
+    return "<table>" + "".join(rows) + "</table>" if len(rows) > 1 else "<p>No best design yet.</p>"
+
+
 def _families_text(s):
     f = s["families"]
     if not f["designs"]:
@@ -164,6 +185,7 @@ def _chain_table(d):
         ("contact", ", ".join(f"disc {e['disc']} from load {e['load_factor']:.3g}" for e in d["contact_events"])
          or ("none" if d["detail"] == "current" else "not re-analysed yet")),
         ("self-contact", _self_contact_cell(d)),
+        ("fabrication", fabrication_text(d.get("fabrication"), d.get("dropped_discs", []), markup=False)),
         ("rejections", "; ".join(f"{k} {v['count']} ({v['message'] or '-'})"
                                  for k, v in d["failure_messages"].items()) or "none"),
     ]

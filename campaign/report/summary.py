@@ -102,7 +102,7 @@ def run_state(status, writer):
     return status, notes.get(status, "")
 
 
-def campaign_summary(state, store_path=None):
+def campaign_summary(state, store_path=None, min_feature=None):
     """The campaign and every chain as plain, JSON-ready data.
 
     Parameters
@@ -110,6 +110,8 @@ def campaign_summary(state, store_path=None):
     state : CampaignState
     store_path : str, optional
         Used to look at the run lock (is a writer still alive?).
+    min_feature : float, optional
+        Process minimum (mm) the fabrication check of every best design is held to.
 
     Returns
     -------
@@ -126,7 +128,7 @@ def campaign_summary(state, store_path=None):
     n_eval = len(state.evaluations)
     runs = meta.get("runs") or []
     last = runs[-1] if runs else {}
-    context = ChainContext(state)
+    context = ChainContext(state, min_feature)
     chains = [chain_summary(rec, context) for rec in state.chains]
     for row, hops in zip(chains, best_lineages(state.chains)):
         row["lineage"] = hops
@@ -145,6 +147,7 @@ def campaign_summary(state, store_path=None):
         "config_source": meta.get("config_source", ""),
         "config_sha256": meta.get("config_sha256", ""),
         "physics_sha256": meta.get("physics_sha256", ""),
+        **made_with(meta),
         "evaluator": meta.get("evaluator", ""),
         "campaign_seed": meta.get("campaign_seed"),
         "created": meta.get("created"),
@@ -170,6 +173,27 @@ def campaign_summary(state, store_path=None):
         "families": families,
         "chains": chains,
     }
+
+
+def made_with(meta):
+    """``versions`` the store was made with (its last run) and ``version_changes`` to this install.
+
+    Digests and paths are reproduced bit for bit under the same versions
+    (``requirements.lock``); another numpy, numba or llvmlite may change round-off.
+    """
+    from campaign.service.store import package_versions, version_changes
+
+    recorded = dict(meta.get("versions") or {})
+    return {"versions": recorded,
+            "version_changes": version_changes(recorded, package_versions()) if recorded else []}
+
+
+def versions_text(s):
+    """``python 3.11.7, numpy 2.4.6, ...`` (the store's versions, code hash shortened)."""
+    v = s.get("versions") or {}
+    parts = [f"{k} {v[k]}" for k in v if k not in ("code_sha256", "ccm-campaign") and v[k]]
+    code = f"ccm-campaign {v.get('ccm-campaign') or '?'} (code {str(v.get('code_sha256', ''))[:12] or '?'})"
+    return ", ".join([code, *parts]) if v else "not recorded"
 
 
 def best_lineages(records):
@@ -275,12 +299,16 @@ class ChainContext:
     lazily and only for stores of the real evaluator or for figures.
     """
 
-    def __init__(self, state):
+    def __init__(self, state, min_feature=None):
         self.state = state
+        #: Process minimum (mm) of the fabrication checks (None: no verdict).
+        self.min_feature = min_feature
         self.scene_paths = [p for p, _ in state.inputs["scenes"]]
         self.target_paths = [p for p, _ in state.inputs["targets"]]
         self.evaluator = state.meta.get("evaluator", "")
         self._scenes, self._targets = {}, {}
+        #: chain id -> :func:`analysed_best` of its best design (best designs do not change in a report).
+        self.analysed = {}
 
     def scene(self, index):
         """The :class:`solver.Scene` of scene ``index``, from the text kept in the store."""
@@ -335,7 +363,9 @@ def chain_summary(rec, context):
         ``n_discs``, ``n_active_discs`` (at full load), ``accepted``,
         ``acceptance_rate``, ``restarts``, ``status_counts``, ``failures``,
         ``detail`` (``current``, ``stale`` or ``missing``), ``path_error``
-        (:func:`best_path_error`, None for the synthetic evaluator).
+        (:func:`best_path_error`, None for the synthetic evaluator), ``dropped_discs``
+        (discs left out of the analysis at rest, numbered with the scene's obstacles
+        first; :func:`analysed_best`), ``fabrication`` (:func:`best_fabrication`).
     """
     h = rec.history
     best = rec.best or {}
@@ -344,7 +374,8 @@ def chain_summary(rec, context):
     best_step = int(best.get("step", -1))
     row = _history_row(h, best_step)
     detail_state = detail_status(rec)
-    discs, active = _disc_counts(rec, detail_state)
+    discs, active = _disc_counts(rec, detail_state, context)
+    dropped = analysed_best(rec, context)[1] if rec.best else ()
     masks = np.asarray(best.get("masks", np.zeros((0, 5))), dtype=float).reshape(-1, 5)
     accepted = sum(bool(a) for a in h.get("accepted", ()))
     epochs = h.get("epoch", ())
@@ -372,6 +403,7 @@ def chain_summary(rec, context):
         "n_contact_masks": int(np.count_nonzero(masks[:, 3] >= 0.5)),
         "n_discs": discs,
         "n_active_discs": active,
+        "dropped_discs": [int(i) + len(context.scene(rec.scene).obstacle_array) for i in dropped],
         "accepted": accepted,
         "acceptance_rate": accepted / steps if steps else math.nan,
         "restarts": int(max(epochs)) if len(epochs) else 0,
@@ -379,8 +411,65 @@ def chain_summary(rec, context):
         "failures": sum(v for k, v in counts.items() if k != OK),
         "detail": detail_state,
         "path_error": best_path_error(rec, context) if rec.best and context.evaluator != "synthetic" else None,
+        "fabrication": best_fabrication(rec, context),
         **self_contact_summary(rec.detail if detail_state == "current" else None),
     }
+
+
+def best_fabrication(rec, context):
+    """The fabrication check of a chain's best design as analysed (:mod:`campaign.report.fabrication`).
+
+    Pieces that the mechanism touches are known from the stored re-analysis (self-contact
+    per level); without a current one they are ``unknown``. Discs are those of
+    :func:`shown_discs`; the process minimum is ``context.min_feature``.
+
+    Returns
+    -------
+    dict or None
+        :meth:`FabricationCheck.as_dict`; None for the synthetic evaluator, a chain without
+        a best design or a design without material.
+    """
+    if rec.best is None or context.evaluator == "synthetic":
+        return None
+    check = fabrication_of(rec, context)
+    return check.as_dict() if check is not None else None
+
+
+def fabrication_of(rec, context):
+    """The :class:`~campaign.report.fabrication.FabricationCheck` of a chain's best design (None without material)."""
+    from campaign.report.fabrication import fabrication_check
+
+    nodes, cells = best_mesh(rec, context)
+    if nodes is None or len(cells) == 0:
+        return None
+    scene = context.scene(rec.scene)
+    touching, approach = None, (None, None)
+    if detail_status(rec) == "current":
+        own = rec.detail.get("self_contact_active") if hasattr(rec.detail, "get") else None
+        touching = np.zeros((1, len(nodes)), dtype=bool) if own is None else np.asarray(own, dtype=bool)
+        approach = _closest_approaches(rec.detail)
+    if scene.effects.self_contact == "off":  # members may pass through each other unseen
+        touching = None
+    return fabrication_check(nodes, cells, _supported(nodes, scene), _node_at(nodes, scene.mesh.nodes[scene.input_node]),
+                             shown_discs(rec, context), touching, context.min_feature, *approach)
+
+
+def _closest_approaches(detail):
+    """(member-member, member-disc) closest approach of touching pairs over the levels (mm).
+
+    Minus the largest stored penetration at a level where something touches; None
+    where nothing ever touches or the detail does not hold it.
+    """
+    def approach(active_key, penetration_key):
+        if not (hasattr(detail, "get") and active_key in detail and penetration_key in detail):
+            return None
+        factors = len(np.asarray(detail["load_factors"]))
+        active = np.asarray(detail[active_key], dtype=bool).reshape(factors, -1).any(axis=1)
+        penetration = np.asarray(detail[penetration_key], dtype=float).reshape(-1)
+        return -float(penetration[active].max()) if active.any() and len(penetration) == factors else None
+
+    return (approach("self_contact_active", "self_contact_max_penetration"),
+            approach("contact_active", "contact_max_penetration"))
 
 
 def best_path_error(rec, context):
@@ -444,13 +533,46 @@ def detail_status(rec):
     return "current" if int(rec.detail.get("step", -2)) == int(rec.best["step"]) else "stale"
 
 
-def _disc_counts(rec, detail_state):
-    """(discs, discs active at full load) of the best design; (-1, -1) without a detail."""
+def _disc_counts(rec, detail_state, context):
+    """(discs, discs active at full load) of the best design; (-1, -1) without a detail.
+
+    Counted are the discs the analysis had: of radius > 0, those left out at rest
+    (:func:`analysed_best`) not included.
+    """
     if detail_state != "current":
         return -1, -1
     active = np.asarray(rec.detail["contact_active"], dtype=bool)
-    n = len(np.asarray(rec.detail["discs"]).reshape(-1, 3))
+    n = int(np.count_nonzero(shown_discs(rec, context)[:, 2] > 0))
     return n, int(np.count_nonzero(active[-1])) if len(active) else 0
+
+
+def analysed_best(rec, context):
+    """A chain's best design as its analysis simulated it, and the discs left out.
+
+    Returns
+    -------
+    design : solver.Design
+        The best design with every disc that the analysis left out at rest
+        (``evaluation.rest_overlap: drop``) at f = 0
+        (:func:`solver.contact.analysed_design`): the design to show, export and build.
+    dropped : ndarray of int
+        Indices into the design's discs (scene obstacles not counted) of those left out.
+    """
+    from solver import Design
+
+    design = Design(rec.best["masks"], rec.best["load"])
+    if context.evaluator == "synthetic":
+        return design, np.zeros(0, dtype=np.int64)
+    if rec.chain_id not in context.analysed:
+        from solver.contact import analysed_design
+
+        context.analysed[rec.chain_id] = analysed_design(context.scene(rec.scene), design)
+    return context.analysed[rec.chain_id]
+
+
+def shown_discs(rec, context):
+    """Scene obstacles, then the discs of :func:`analysed_best`: x, y, radius (mm), shape (k, 3)."""
+    return np.vstack([context.scene(rec.scene).obstacle_array, analysed_best(rec, context)[0].discs])
 
 
 def volume_fraction(rec, context):
@@ -491,7 +613,7 @@ def best_mesh(rec, context):
     return continuum.nodes, continuum.cells
 
 
-def chain_details(state, chain_id, store_path=None):
+def chain_details(state, chain_id, store_path=None, min_feature=None):
     """Everything about one chain for ``report --chain``: the summary row and more.
 
     Returns
@@ -507,7 +629,7 @@ def chain_details(state, chain_id, store_path=None):
         ``lineage`` and ``family`` (:func:`best_lineages`).
     """
     rec = find_chain(state, chain_id)
-    context = ChainContext(state)
+    context = ChainContext(state, min_feature)
     out = chain_summary(rec, context)
     best = rec.best or {}
     total = out["best_objective"]
@@ -775,7 +897,7 @@ def best_view(state, chain_id, context=None):
         d = rec.detail
         nodes, cells = np.asarray(d["nodes"], dtype=float), np.asarray(d["cells"], dtype=np.int64)
         disp, factors = np.asarray(d["displacements"], dtype=float), np.asarray(d["load_factors"], dtype=float)
-        discs = np.asarray(d["discs"], dtype=float).reshape(-1, 3)
+        discs = shown_discs(rec, context)
         active = np.asarray(d["contact_active"], dtype=bool).reshape(len(factors), len(discs))
         events, source = contact_events(d), "detail"
         own = d.get("self_contact_active") if hasattr(d, "get") else None
@@ -788,9 +910,7 @@ def best_view(state, chain_id, context=None):
         source = "rebuilt" if nodes is not None else "none"
         if nodes is None:
             nodes, cells = np.zeros((0, 2)), np.zeros((0, 6), dtype=np.int64)
-        from solver import Design
-
-        discs = np.vstack([scene.obstacle_array, Design(best["masks"], best["load"]).discs])
+        discs = shown_discs(rec, context)
         disp, factors = np.zeros((1, len(nodes), 2)), np.zeros(1)
         active, events = np.zeros((1, len(discs)), dtype=bool), []
     mesh = scene.mesh

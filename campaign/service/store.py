@@ -983,7 +983,7 @@ def package_versions():
     import platform
 
     out = {"python": platform.python_version()}
-    for name in ("ccm-campaign", "numpy", "scipy", "numba", "h5py", "mpi4py"):
+    for name in ("ccm-campaign", "numpy", "scipy", "numba", "llvmlite", "h5py", "mpi4py", "mpich"):
         try:
             out[name] = importlib.metadata.version(name)
         except importlib.metadata.PackageNotFoundError:
