@@ -335,7 +335,7 @@ class ChainContext:
 
             path, text = self.state.inputs["targets"][index]
             self._targets[index] = TargetPath.from_mapping(parse_yaml_text(text, path), source=path,
-                                                           name=stem(path))
+                                                           name=stem(path), files=self.state.inputs["files"])
         return self._targets[index]
 
     def config(self):

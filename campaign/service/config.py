@@ -161,8 +161,10 @@ class CampaignConfig:
         out = {}
         for dotted in PHYSICS_FIELDS:
             value = copy.deepcopy(_get(self.data, dotted))
-            if dotted in ("chains.scenes", "chains.targets"):
+            if dotted == "chains.scenes":
                 value = [_sha256(self.files[p]) for p in value]
+            elif dotted == "chains.targets":
+                value = [_target_sha256(self.files, p) for p in value]
             elif dotted == "initial" and "file" in value:
                 value["file"] = _sha256(self.files[value["file"]])
             _set(out, dotted, value)
@@ -295,11 +297,50 @@ def _name(root, source):
 
 
 def _chains(r, base, files):
-    return {
-        "scenes": _file_list(r, "scenes", base, files),
-        "targets": _file_list(r, "targets", base, files),
-        "replicas": r.integer("replicas", 1, low=1, high=10_000),
-    }
+    scenes = _file_list(r, "scenes", base, files)
+    _no_bare_drawings(r)
+    targets = _file_list(r, "targets", base, files)
+    _drawings(targets, files)
+    return {"scenes": scenes, "targets": targets, "replicas": r.integer("replicas", 1, low=1, high=10_000)}
+
+
+def _no_bare_drawings(r):
+    """A drawing listed as a target is named as such (it would otherwise fail as YAML)."""
+    from campaign.search.drawn_targets import FORMATS
+
+    value = r.raw("targets")
+    for i, item in enumerate([value] if isinstance(value, str) else value if isinstance(value, list) else []):
+        if isinstance(item, str) and os.path.splitext(item)[1].lower() in FORMATS:
+            raise r.error(f"targets[{i}]", f"is a drawing ({item}); list a target file that names it: "
+                          "'drawing: {file: NAME}' (docs/campaign.md, Target files)")
+
+
+def _drawings(targets, files):
+    """Keep the text of every drawing a target file names, so that it travels with the config."""
+    from campaign.search.drawn_targets import read_drawing_text
+
+    for path in targets:
+        drawing = target_drawing(parse_yaml_text(files[path], path), path)
+        if drawing is not None and drawing not in files:
+            files[drawing] = read_drawing_text(drawing, path)
+
+
+def target_drawing(data, path):
+    """Absolute path of the drawing a parsed target file names, or None for a point list."""
+    if not isinstance(data, dict) or "drawing" not in data:
+        return None
+    from campaign.search.drawn_targets import drawing_path
+
+    return drawing_path(data["drawing"], path)
+
+
+def _target_sha256(files, path):
+    """Content hash of a target: its file's text, and that of the drawing it names."""
+    text = files[path]
+    drawing = target_drawing(parse_yaml_text(text, path), path)
+    if drawing is None:
+        return _sha256(text)  # the hash of point-list targets is what it always was
+    return _sha256(_sha256(text) + _sha256(files[drawing]))
 
 
 def _evaluation(r):
@@ -527,11 +568,15 @@ def space_for_scene(scene, overrides, scene_source=None, source=None):
 
 
 def load_target(config, path):
-    """The TargetPath of a target file listed in ``config`` (named by its stem)."""
+    """The TargetPath of a target file listed in ``config`` (named by its stem).
+
+    A drawn target reads its drawing from the texts carried by ``config``
+    (kept there by :func:`resolve`), so workers never touch the disk for it.
+    """
     from campaign.search.targets import TargetPath
 
     stem = os.path.splitext(os.path.basename(path))[0]
-    return TargetPath.from_mapping(config.parsed_file(path), source=path, name=stem)
+    return TargetPath.from_mapping(config.parsed_file(path), source=path, name=stem, files=config.files)
 
 
 def anchor_points(scene):
