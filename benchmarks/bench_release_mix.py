@@ -49,6 +49,8 @@ for line in sys.stdin:
     c, w = time.process_time() - c, time.perf_counter() - w
     print(json.dumps({"i": i, "status": r.status.value, "cpu_s": c, "wall_s": w,
                       "iterations": int(r.newton_iterations), "factorizations": int(r.factorizations),
+                      "contact": bool(any(np.any(lv.active) for lv in r.contact)
+                                      or any(lv.pairs for lv in getattr(r, "self_contact", []))),
                       "path": np.asarray(r.path, float).tolist()}), flush=True)
 """
 
@@ -133,7 +135,10 @@ def main(argv=None):
     out = {k: summary(rows[k]) for k in names}
     changed, worst = compare(rows[names[0]], rows[names[1]])
     a, b = (out[k]["evaluations_per_cpu_s"] for k in names)
-    out["comparison"] = {"speedup": b / a, "status_changes": changed, "max_path_difference_mm": worst}
+    touching = [i for i in range(n) if any(rows[k][i].get("contact") for k in names)]
+    ca, cb = (sum(rows[k][i]["cpu_s"] for i in touching) for k in names)
+    out["comparison"] = {"speedup": b / a, "status_changes": changed, "max_path_difference_mm": worst,
+                         "contact_designs": len(touching), "contact_cpu_ratio": cb / ca if ca > 0 else None}
     if args.json:
         with open(args.json, "w", encoding="utf-8") as fh:
             json.dump({"summary": out, "rows": rows}, fh)
@@ -147,6 +152,9 @@ def main(argv=None):
                   f"mean {r['mean_s']:.3f} s  share {100 * r['share']:.1f} %")
     print(f"speed-up {names[1]} / {names[0]}: {b / a:.2f}x evaluations per CPU-second; "
           f"{len(changed)} status changes; largest path difference {worst:.3g} mm")
+    if touching:
+        print(f"designs in contact (discs or self-contact, either build): {len(touching)}; CPU {names[1]} / "
+              f"{names[0]} on them: {cb / ca:.3f}")
     for i, sa, sb in changed[:20]:
         print(f"    design {i}: {sa} -> {sb}")
     return 0

@@ -978,6 +978,11 @@ def _distance_squared_coefficients(r0, dr, radius):
 
 def _first_root(a2, a1, a0):
     """Smallest root in [0, 1] of a2 t^2 + a1 t + a0 per row, inf where there is none."""
+    return np.minimum(*_unit_roots(a2, a1, a0))
+
+
+def _unit_roots(a2, a1, a0):
+    """Both roots in [0, 1] of a2 t^2 + a1 t + a0 per row (inf where there is none)."""
     scale = np.abs(a2) + np.abs(a1) + np.abs(a0) + 1e-300
     quadratic = np.abs(a2) > 1e-12 * scale
     disc = a1 * a1 - 4.0 * a2 * a0
@@ -986,11 +991,7 @@ def _first_root(a2, a1, a0):
         r1 = np.where(quadratic, (-a1 - root) / (2.0 * a2), -a0 / a1)
         r2 = np.where(quadratic, (-a1 + root) / (2.0 * a2), np.inf)
     real = ~quadratic | (disc >= 0.0)
-    best = np.full(len(a0), np.inf)
-    for r in (r1, r2):
-        ok = real & np.isfinite(r) & (r >= 0.0) & (r <= 1.0)
-        best = np.where(ok & (r < best), r, best)
-    return best
+    return [np.where(real & np.isfinite(r) & (r >= 0.0) & (r <= 1.0), r, np.inf) for r in (r1, r2)]
 
 
 def contact_term(scene, continuum, discs, f_ext, motion=None):

@@ -35,7 +35,11 @@ bitwise the same path as one without contact. On top of it, per increment:
    leave every gap positive at the end. Each converged increment is swept (boundary
    and discs moving linearly from start to end): a disc centre that crossed an edge,
    or a penetration beyond the tolerance during the sweep, counts as a touch located
-   at the swept touching time; within an onset-sized step it is a cut-back.
+   at the swept touching time; within an onset-sized step it is a cut-back. The same
+   holds for a boundary node that went into an edge of another member deeper than the
+   tolerance and out again (:meth:`solver.self_contact.SelfContactTerm.swept`). A
+   self-contact search still short of the motion after ``_SelfHooks.MAX_MISSED``
+   redos cuts the increment back.
 
 State (multipliers, anchors, frozen flags) is snapshot before each increment and
 restored on every retry. Normal multipliers are warm-started from the previous levels
@@ -84,10 +88,12 @@ class ContactStepping(NewtonOnly):
         self.multipliers = [self.state.lam_n.copy(), self.state.lam_n.copy()]  # at the last two levels
         # onset_hi: least load with a change of the active set (a new contact or a lift-off);
         # onset_discs / release_discs: the discs that touched / let go there.
-        # onset_self: the change at onset_hi is the first touch of two members.
-        self.onset_hi, self.onset_discs, self.release_discs, self.onset_self = None, None, None, False
+        # onset_self / release_self: the change at onset_hi is a contact of two members
+        # that starts (away from every other) or that ends.
+        self.onset_hi, self.onset_discs, self.release_discs = None, None, None
+        self.onset_self = self.release_self = False
         self.record = self.touched = self.released = None  # of the increment under review
-        self.touched_self = False
+        self.touched_self = self.released_self = False
         self.selfc = _SelfHooks(system)
 
     def limit(self, level, target):
@@ -111,11 +117,16 @@ class ContactStepping(NewtonOnly):
         """Widen the broad phase, locate a contact onset or lift-off, or catch a disc passing through."""
         system, term, saved = run.system, self.term, self.saved
         t1 = time.perf_counter()
-        if self.selfc.missed(u, u_new):
-            # The self-contact search was short of the motion: search at both ends, redo.
+        missed = self.selfc.missed(u, u_new)
+        if missed is not None:
+            # The self-contact search was short of the motion: search at both ends, redo;
+            # still short after MAX_MISSED redos: cut the increment back.
             self.state = saved
             _charge(system, time.perf_counter() - t1)
-            return step
+            if missed:
+                return step
+            raise IncrementFailed(Status.CONTACT_NOT_CONVERGED, "the self-contact search missed a pair "
+                                  f"{_SelfHooks.MAX_MISSED} times in one increment")
         if term.outside_bound(u_new):
             self.selfc.restore()
             # The broad phase assumed less motion than happened: take every pair, redo.
@@ -126,17 +137,22 @@ class ContactStepping(NewtonOnly):
         self.record = term.level_record(self.state)
         self.touched = touched = self.record.active & ~self.history[-1].active
         self.released = released = self.history[-1].active & ~self.record.active
-        self.touched_self = touched_self = self.selfc.first_touch()
+        touched_self, released_self = self.selfc.changes()
+        self.touched_self, self.released_self = touched_self, released_self
         swept = term.swept(u, u_new, level, target, self.record.active)
         tunnelled = np.isfinite(swept)
+        swept_self = self.selfc.swept(u, u_new)
         long_step = target - level > self.onset_step * (1.0 + 1e-9)
-        if tunnelled.any() and not long_step:
-            # The sweep met a disc within an onset-sized step that the end state hides.
+        if (tunnelled.any() or np.isfinite(swept_self)) and not long_step:
+            # The sweep met a disc or a member within an onset-sized step that the end state hides.
             self.state = saved
             self.selfc.restore()
             _charge(system, time.perf_counter() - t1)
-            raise IncrementFailed(Status.CONTACT_NOT_CONVERGED, "a disc passed through the boundary")
-        if (touched.any() or released.any() or tunnelled.any() or touched_self) and long_step:
+            what = "a disc passed through the boundary" if tunnelled.any() else \
+                "a member passed into another and out within one increment"
+            raise IncrementFailed(Status.CONTACT_NOT_CONVERGED, what)
+        if (touched.any() or released.any() or tunnelled.any() or touched_self or released_self
+                or np.isfinite(swept_self)) and long_step:
             # Contact starts or ends inside this increment: redo it up to (about) the change.
             fraction = 1.0
             if touched.any():
@@ -147,11 +163,14 @@ class ContactStepping(NewtonOnly):
                 fraction = min(fraction, float(swept.min()))
             if touched_self:
                 fraction = min(fraction, self.selfc.onset_fraction(term, u, target, saved))
+            if released_self:  # no force history per contact region: bisect the bracket
+                fraction = min(fraction, 0.5)
+            fraction = min(fraction, swept_self)
             # Safeguard: a retry that touches again shrinks [level, onset_hi] by >= 20 %;
             # one that does not advances the level by at least an onset step.
             fraction = min(fraction, ONSET_SAFEGUARD)
             self.onset_hi, self.onset_discs, self.release_discs = target, touched | tunnelled, released
-            self.onset_self = touched_self
+            self.onset_self, self.release_self = touched_self, released_self
             self.state = saved
             self.selfc.restore()
             _charge(system, time.perf_counter() - t1)
@@ -160,7 +179,7 @@ class ContactStepping(NewtonOnly):
         return None
 
     def accept(self, run, u, level, step):
-        changed = self.touched.any() or self.released.any() or self.touched_self
+        changed = self.touched.any() or self.released.any() or self.touched_self or self.released_self
         located = changed and self.onset_hi is not None
         if changed or (self.onset_hi is not None and level >= self.onset_hi):
             self.onset_hi = None  # the change is located (or passed without one)
@@ -342,7 +361,7 @@ class _SelfHooks:
 
     def __init__(self, system):
         self.system, self.term = system, system.self_contact
-        self.saved, self.redos = None, 0
+        self.saved, self.redos, self.new_keys = None, 0, None
         if self.term is None:
             return
         self.term.bind(system.layout, system.timings)
@@ -359,7 +378,10 @@ class _SelfHooks:
             return guess
         self.saved = self.system.self_state.copy()
         state = self.system.self_state
-        state = self.term.search(state, u, guess if self.widen is None else self.widen)
+        if self.widen is None:
+            state = self.term.search(state, u, guess)
+        else:  # a redo: the pairs at the end state out to the depth the missed check looks
+            state = self.term.search(state, u, self.widen, radius=max(self.term.depth, self.term.delta))
         self.system.self_state = state
         alpha = self.term.step_limit(u, guess - u, state)
         return guess if alpha >= 1.0 else u + alpha * (guess - u)
@@ -380,23 +402,34 @@ class _SelfHooks:
             )
 
     def missed(self, u0, u1):
+        """None when the search found every pair that acts at ``u1``; else True (redo the
+        increment with the pairs of both ends) or, after ``MAX_MISSED`` redos, False
+        (cut it back)."""
         if self.term is None or not self.term.missed(u1, self.system.self_state):
             self.widen = None
-            return False
+            return None
         self.redos += 1
-        if self.redos > self.MAX_MISSED:
-            self.widen = None
-            return False
         self.restore()
+        if self.redos > self.MAX_MISSED:
+            self.widen, self.redos = None, 0
+            return False
         self.widen = u1
         return True
 
-    def first_touch(self):
-        """True if members act on each other at the end of the increment and did not at its start."""
-        if self.term is None or self.term.history[-1].pairs:
-            return False
-        last = self.system.self_state.last
-        return last is not None and bool(np.any(last.active))
+    def swept(self, u0, u1):
+        """Entry fraction of a member into another that the end state hides (inf: none)."""
+        if self.term is None:
+            return np.inf
+        return self.term.swept(u0, u1, self.system.self_state, self.term.history[-1].touching)
+
+    def changes(self):
+        """(a contact of members starts, one ends) within the increment under review
+        (:meth:`solver.self_contact.SelfContactTerm.contact_changes`)."""
+        if self.term is None:
+            self.new_keys = None
+            return False, False
+        self.new_keys, lifted = self.term.contact_changes(self.term.history[-1].touching, self.system.self_state)
+        return bool(len(self.new_keys)), lifted
 
     def onset_fraction(self, disc_term, u0, target, disc_state):
         """Fraction of the increment from ``u0`` to ``target`` at which the first of the pairs
@@ -411,6 +444,8 @@ class _SelfHooks:
         if last is None or not np.any(last.active):
             return 0.5
         keys = state.keys[last.active]
+        if self.new_keys is not None and len(self.new_keys):  # the contacts that start, not those going on
+            keys = self.new_keys
         held = state.copy()
         held.mode[:] = FROZEN_OFF
         disc_term.prepare(disc_state, target)

@@ -41,7 +41,7 @@ from scipy.spatial import cKDTree
 
 from . import _self_contact_kernels as kernels
 from ._self_contact_kernels import FREE, FROZEN_OFF, FROZEN_ON
-from .contact import boundary_edges, count_and_freeze, displacement_bound, next_edges
+from .contact import _cross, boundary_edges, count_and_freeze, displacement_bound, next_edges
 
 #: Boundary steps within which a node and an edge are never a pair (its own two edges
 #: and their neighbours along the boundary).
@@ -59,6 +59,9 @@ MIN_STEP_FRACTION = 1e-3
 #: its predictor; a pair the end state needs but the search missed makes the
 #: increment be redone with the pairs of both ends.
 SEARCH_CELLS = 0.25
+#: Contact nodes within this many boundary steps of each other belong to one contact
+#: region: a contact that spreads along a face by less per increment is not a new one.
+REGION_STEPS = 3
 #: Crossings shallower than this multiple of the penetration tolerance are the
 #: tolerated penetration of a contact, not a pass-through.
 CROSSING_TOL_FACTOR = 10.0
@@ -287,6 +290,92 @@ def boundary_crossings_numpy(x, edges, tol):
     return pairs[np.lexsort((pairs[:, 1], pairs[:, 0]))]
 
 
+def swept_pairs(boundary, x0, x1):
+    """(slave node, master edge) pairs whose paths may meet while the boundary moves
+    linearly from ``x0`` to ``x1`` (both (p, 2), mm): a conservative broad phase.
+
+    Every point of a node's path lies within half its motion of the path's midpoint,
+    every point of an edge at any time within half its longest length plus half the
+    larger motion of its ends of the edge's midpoint halfway; pairs farther apart
+    than the sum cannot meet.
+
+    Returns
+    -------
+    s, m : ndarray of int, shape (j,)
+        Without a node's own edges.
+    """
+    edges, nodes = boundary.edges, boundary.nodes
+    if len(edges) < 2:
+        return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
+    xm = 0.5 * (x0 + x1)
+    motion = np.linalg.norm(x1 - x0, axis=1)
+    length = np.maximum(np.linalg.norm(x0[edges[:, 1]] - x0[edges[:, 0]], axis=1),
+                        np.linalg.norm(x1[edges[:, 1]] - x1[edges[:, 0]], axis=1))
+    reach = 0.5 * length + 0.5 * np.maximum(motion[edges[:, 0]], motion[edges[:, 1]])
+    mid = 0.5 * (xm[edges[:, 0]] + xm[edges[:, 1]])
+    radius = 0.5 * float(motion[nodes].max()) + float(reach.max()) + 1e-12
+    close = cKDTree(xm[nodes]).sparse_distance_matrix(cKDTree(mid), radius, output_type="ndarray")
+    i, m = close["i"].astype(np.int64), close["j"].astype(np.int64)
+    s = nodes[i]
+    keep = (close["v"] <= 0.5 * motion[s] + reach[m] + 1e-12) & (s != edges[m, 0]) & (s != edges[m, 1])
+    order = np.argsort(s[keep] * len(edges) + m[keep], kind="stable")  # in key order, whatever the tree's
+    return s[keep][order], m[keep][order]
+
+
+def swept_entries(x0, x1, s, a, b, tol):
+    """When each node entered its edge, for nodes that then went deeper than ``tol``.
+
+    The node ``s`` and the edge ``a -> b`` (material on its left) move linearly from
+    ``x0`` to ``x1``; t is the fraction of that motion. The node's signed depth behind
+    the edge's line times the edge length is the quadratic cross(b - a, s - a) in t. A
+    pair counts when the node was outside at t = 0, first crossed the line where it
+    projects onto the edge (it entered through this edge), and later, still over the
+    edge, lay deeper than ``tol`` (mm). The depth over the edge is largest at an end of
+    [entry, 1], at the quadratic's apex or where the node's projection leaves the
+    edge, so those times are checked.
+
+    Parameters
+    ----------
+    x0, x1 : ndarray, shape (p, 2)
+        Positions at the start and the end of the increment (mm).
+    s, a, b : ndarray of int, shape (j,)
+    tol : float
+
+    Returns
+    -------
+    ndarray, shape (j,)
+        Entry fraction in [0, 1]; inf where the pair did not go deeper than ``tol``.
+    """
+    from .contact import _critical_times, _first_root, _unit_roots
+
+    q0, q1 = x0[b] - x0[a], x1[b] - x1[a]  # edge vectors
+    p0, p1 = x0[s] - x0[a], x1[s] - x1[a]  # node relative to the edge start
+    dq, dp = q1 - q0, p1 - p0
+    a2, a1, a0 = _cross(dq, dp), _cross(q0, dp) + _cross(dq, p0), _cross(q0, p0)
+    entry = _first_root(a2, a1, a0)
+    entered = (a0 < 0.0) & _over_edge(entry, q0, dq, p0, dp)
+    # p.q and p.q - q.q as quadratics: where the projection crosses the edge's ends
+    pq = (np.einsum("ij,ij->i", dp, dq), np.einsum("ij,ij->i", p0, dq) + np.einsum("ij,ij->i", dp, q0),
+          np.einsum("ij,ij->i", p0, q0))
+    qq = (np.einsum("ij,ij->i", dq, dq), 2.0 * np.einsum("ij,ij->i", q0, dq), np.einsum("ij,ij->i", q0, q0))
+    times = [*_critical_times(a2, a1), *_unit_roots(*pq), *_unit_roots(*(u - v for u, v in zip(pq, qq)))]
+    deep = np.zeros(len(s), dtype=bool)
+    for t in times:
+        t = np.where(np.isfinite(t), np.maximum(t, np.where(entered, entry, 0.0)), 1.0)
+        length = np.linalg.norm(q0 + t[:, None] * dq, axis=1)
+        deep |= (a2 * t * t + a1 * t + a0 > tol * length) & _over_edge(t, q0, dq, p0, dp)
+    return np.where(entered & deep, entry, np.inf)
+
+
+def _over_edge(t, q0, dq, p0, dp, slack=1e-9):
+    """The node projects onto the edge (to ``slack`` of its length) at times t (inf: no)."""
+    ok = np.isfinite(t)
+    tt = np.where(ok, t, 0.0)[:, None]
+    q, p = q0 + tt * dq, p0 + tt * dp
+    sigma = np.einsum("ij,ij->i", p, q) / np.maximum(np.einsum("ij,ij->i", q, q), 1e-300)
+    return ok & (sigma >= -slack) & (sigma <= 1.0 + slack)
+
+
 def crossing_counts(nodes, cells, displacements, tol):
     """Crossing boundary-edge pairs at every level: ndarray of int, shape (n+1,).
 
@@ -441,9 +530,10 @@ class SelfContactTerm:
         return len(boundary_crossings(x, self.boundary.edges, CROSSING_TOL_FACTOR * self.delta, self.boundary.nodes))
 
     # -- pair search --------------------------------------------------------------------
-    def search(self, state, u_now, u_next=None):
-        """Pairs for the next solve: every pair within the search radius of each other at
-        ``u_now`` or ``u_next`` (and every pair that carries a multiplier).
+    def search(self, state, u_now, u_next=None, radius=None):
+        """Pairs for the next solve: every pair within the search radius (or ``radius``,
+        mm) of each other at ``u_now`` or ``u_next``, every pair the motion between them
+        carries into each other, and every pair that carries a multiplier.
 
         Returns the state on the pair set.
         """
@@ -451,12 +541,35 @@ class SelfContactTerm:
         x_now = self.reference + u_now.reshape(-1, 2)
         keys = [state.keys[(state.lam_n > 0.0) | (state.lam_t != 0.0)], self._near(x_now, self.search_radius)]
         if u_next is not None:
-            keys.append(self._near(self.reference + u_next.reshape(-1, 2), self.search_radius))
+            x_next = self.reference + u_next.reshape(-1, 2)
+            # and every pair the predicted motion carries into each other on the way
+            far = self.search_radius if radius is None else max(radius, self.search_radius)
+            keys.append(self._near(x_next, far))
+            # Nodes and edges that move less than half the radius meet only pairs already
+            # within the radius at the start; only a longer motion needs the sweep.
+            if float(np.abs(x_next - x_now).max()) > 0.5 * self.search_radius / np.sqrt(2.0):
+                keys.append(self._swept_keys(x_now, x_next, 0.0))
         keys = np.unique(np.concatenate(keys))
         new = state.with_keys(keys) if not np.array_equal(keys, state.keys) else state
         new.eligible = self._eligible(u_now, new.keys)
         self.timings["self_contact"] = self.timings.get("self_contact", 0.0) + time.perf_counter() - t0
         return new
+
+    def _swept_keys(self, x0, x1, tol, skip=None):
+        """Keys of the candidate pairs whose node enters the edge deeper than ``tol`` (mm)
+        while the boundary moves linearly from ``x0`` to ``x1``, and their entry fractions.
+
+        Pairs of the nodes ``skip`` (bool, (p,)) are left out. Returns the keys (sorted)
+        when ``tol`` is 0 (the search), else the entry fractions of the caught pairs.
+        """
+        s, m = swept_pairs(self.boundary, x0, x1)
+        keys = s * self.ne + m
+        keep = np.ones(len(keys), dtype=bool) if skip is None else ~skip[s]
+        keep[keep] = candidate_rule(self.boundary, self.reference, s[keep], m[keep], self.delta, self.behind)
+        s, m, keys = s[keep], m[keep], keys[keep]
+        entries = swept_entries(x0, x1, s, self.boundary.edges[m, 0], self.boundary.edges[m, 1], tol)
+        caught = np.isfinite(entries)
+        return np.unique(keys[caught]) if tol == 0.0 else entries[caught]
 
     def _near(self, x, radius):
         """Candidate pairs within ``radius`` at ``x`` (keys, sorted)."""
@@ -486,11 +599,86 @@ class SelfContactTerm:
         return _line_gap_and_distance(x, s, self.boundary.edges[m, 0], self.boundary.edges[m, 1])[0]
 
     def _eligible(self, u, keys):
-        """Pairs whose node is not deeper than ``depth`` behind the edge's line at ``u``."""
+        """Pairs whose node is not deeper than ``depth`` behind the edge's line at ``u`` and,
+        when behind it, seen by the edge through the material (:meth:`_in_sight`): decided
+        in the configuration at the start of the increment, so a node that lies past another
+        face (the far side of a thin tip) never acts on the edge."""
         x = self.reference + u.reshape(-1, 2)
         s, m = keys // self.ne, keys % self.ne
         line, _ = _line_gap_and_distance(x, s, self.boundary.edges[m, 0], self.boundary.edges[m, 1])
-        return line > -self.depth
+        eligible = line > -self.depth
+        behind = np.flatnonzero(eligible & (line < 0.0))
+        if len(behind):
+            eligible[behind] = self._in_sight(x, s[behind], m[behind])
+        return eligible
+
+    def swept(self, u0, u1, state, touching=None):
+        """Fraction of the increment at which a node first passed into an edge, hidden at its end.
+
+        The boundary moves linearly from ``u0`` to ``u1``; a candidate pair (by the
+        rules of :func:`candidate_rule`) whose node went deeper than ``step_depth``
+        behind the edge during it is a contact that the end state does not show: a
+        corner that went through a thin member and out, or a touch that opened again
+        (:func:`swept_entries`). Nodes in contact at the start (``touching``, bool (p,))
+        or acting as a slave at the end are left to the contact itself: the chord of a
+        node sliding along a turning member cuts into it by far more than the tolerated
+        penetration, which is no pass-through. ``step_depth`` (0.05 cell radii) is the
+        depth at which a Newton step is already cut back, far above that chord's error
+        on the levels' motions and far below a member's thickness.
+
+        Returns
+        -------
+        float
+            The earliest entry (0..1), inf when the sweep met nothing.
+        """
+        t0 = time.perf_counter()
+        x0, x1 = self.reference + u0.reshape(-1, 2), self.reference + u1.reshape(-1, 2)
+        skip = np.zeros(len(x0), dtype=bool) if touching is None else np.asarray(touching, dtype=bool).copy()
+        if state.last is not None and len(state.keys):
+            skip[state.keys[state.last.active] // self.ne] = True
+        entries = self._swept_keys(x0, x1, self.step_depth, skip)
+        self.timings["self_contact"] = self.timings.get("self_contact", 0.0) + time.perf_counter() - t0
+        return float(entries.min()) if len(entries) else np.inf
+
+    def contact_changes(self, touching, state):
+        """Contacts that start and end within an increment, region by region.
+
+        A contact spreading along a face is not a new contact; one that appears away
+        from every contact of the start, or a contact of the start of which nothing is
+        left, is. Regions are told apart along the boundary: nodes within
+        ``REGION_STEPS`` boundary steps of each other belong together.
+
+        Parameters
+        ----------
+        touching : ndarray of bool, shape (p,)
+            Nodes in contact at the start of the increment (its last accepted level).
+        state : SelfContactState
+            At the end of the increment (its last evaluation).
+
+        Returns
+        -------
+        new_keys : ndarray of int
+            Acting pairs at the end whose node is away from every contact of the start.
+        lifted : bool
+            Some contact of the start has no contact left near it.
+        """
+        last = state.last
+        acting = state.keys[last.active] if last is not None and len(state.keys) else state.keys[:0]
+        end = np.zeros(len(touching), dtype=bool)
+        s, m = acting // self.ne, acting % self.ne
+        end[s] = True
+        end[self.boundary.edges[m].ravel()] = True
+        before, after = np.flatnonzero(touching), np.flatnonzero(end)
+        new_keys = acting[~self._near_along(s, before)] if len(acting) else acting
+        lifted = bool(len(before)) and not bool(np.all(self._near_along(before, after)))
+        return new_keys, lifted
+
+    def _near_along(self, nodes, others):
+        """Per node of ``nodes``: some node of ``others`` lies within REGION_STEPS boundary steps."""
+        if len(others) == 0 or len(nodes) == 0:
+            return np.zeros(len(nodes), dtype=bool)
+        steps = _steps_apart(self.boundary, nodes[:, None], others[None, :])
+        return np.any(steps <= REGION_STEPS, axis=1)
 
     def missed(self, u, state):
         """True if a pair outside the state's set would act at ``u`` (the search was short)."""
@@ -504,7 +692,35 @@ class SelfContactTerm:
         line, _ = _line_gap_and_distance(x, s, a, b)
         e = x[b] - x[a]
         xi = np.einsum("ij,ij->i", x[s] - x[a], e) / np.einsum("ij,ij->i", e, e)
-        return bool(np.any((line < 0.0) & (line > -self.depth) & (xi >= 0.0) & (xi <= 1.0)))
+        acts = (line < 0.0) & (line > -self.depth) & (xi >= 0.0) & (xi <= 1.0)
+        return bool(np.any(acts & self._in_sight(x, s, m)))
+
+    def _in_sight(self, x, s, m):
+        """Nodes ``s`` that the edges ``m`` see through the material: the segment from the
+        node's foot on the edge to the node crosses no other boundary edge.
+
+        A node behind an edge's line but past another face (the far side of a thin tip,
+        the void beyond a corner) does not penetrate that edge, however its line gap reads.
+        Only the boundary edges near each segment are tested (a k-d tree of edge midpoints).
+        """
+        edges = self.boundary.edges
+        a, b = x[edges[m, 0]], x[edges[m, 1]]
+        e = b - a
+        xi = np.clip(np.einsum("ij,ij->i", x[s] - a, e) / np.einsum("ij,ij->i", e, e), 0.0, 1.0)
+        foot, node = a + xi[:, None] * e, x[s]
+        c, d = x[edges[:, 0]], x[edges[:, 1]]
+        half = 0.5 * np.linalg.norm(d - c, axis=1).max() + 0.5 * np.linalg.norm(node - foot, axis=1).max() + 1e-12
+        near = cKDTree(0.5 * (foot + node)).sparse_distance_matrix(cKDTree(0.5 * (c + d)), half,
+                                                                   output_type="ndarray")
+        i, k = near["i"].astype(np.int64), near["j"].astype(np.int64)
+        other = (k != m[i]) & (edges[k, 0] != s[i]) & (edges[k, 1] != s[i])
+        i, k = i[other], k[other]
+        p, q = foot[i], node[i]
+        crosses = (np.sign(_cross(q - p, c[k] - p)) * np.sign(_cross(q - p, d[k] - p)) < 0) & \
+            (np.sign(_cross(d[k] - c[k], p - c[k])) * np.sign(_cross(d[k] - c[k], q - c[k])) < 0)
+        blocked = np.zeros(len(s), dtype=bool)
+        blocked[i[crosses]] = True
+        return ~blocked
 
     # -- Newton interface -----------------------------------------------------------------
     def prepare(self, state):

@@ -752,3 +752,42 @@ def test_a_sliding_node_keeps_its_stick_anchor_on_the_next_master_edge():
         assert trial(s, m, state.xi0[q], state.lam_t[q]) == pytest.approx(expected, rel=1e-9)
         handed += 1
     assert handed >= 2
+
+
+def e_shape(steps, load=120.0):
+    """An E clamped at the left (three arms two cells thick): a downward load at the upper
+    arm's tip closes the upper slit first and then, pushing the middle arm down, the lower."""
+    scene = Scene.from_mapping({
+        "domain": {"cells_x": 16, "cells_y": 11, "cell_radius": 1.0},
+        "supports": [{"box": [-0.1, -1.0, 0.1, 30.0], "fix": "xy"}],
+        "input": {"point": [26.0, 15.25], "direction": [0.0, -1.0]},
+        "output": {"point": [26.0, 15.25]},
+        "smoothing": {"passes": 0, "remove_unaffected_cells": False},
+        "effects": {"geometric_nonlinearity": True, "self_contact": "on"},
+        "fidelity": {"load_steps": steps},
+    })
+    row, col = cell_index(scene.mesh)
+    keep = (row <= 1) | ((row >= 4) & (row <= 5)) | (row >= 9) | (col <= 3)
+    lower_arm = np.unique(scene.mesh.cells[(row <= 1) & (col > 3)])
+    return scene, sculpted(scene, keep, load), scene.mesh.nodes[lower_arm, 1].max()
+
+
+def test_a_second_self_contact_is_located_inside_the_increment():
+    """The lower slit closes while the upper one is already closed: that second contact is
+    bracketed by two levels at most onset_tol / n apart, around the load at which it starts
+    at 40 times finer steps (to one fine step)."""
+    def second_onset(result, lower_top):
+        lower = result.nodes[:, 1] <= lower_top + 1e-9
+        k = next(i for i, level in enumerate(result.self_contact) if np.any(level.touching & lower))
+        assert any(level.pairs for level in result.self_contact[:k])  # the upper slit touched first
+        return result.load_factors[k - 1], result.load_factors[k]
+
+    scene, design, lower_top = e_shape(5)
+    coarse = analyze(scene, design)
+    fine_scene, _, _ = e_shape(200)
+    fine = analyze(fine_scene, design)
+    assert coarse.ok and fine.ok
+    below, touched = second_onset(coarse, lower_top)
+    assert touched - below <= scene.contact.onset_tol / 5 * (1 + 1e-9)
+    _, fine_touched = second_onset(fine, lower_top)
+    assert below - 1.0 / 200 <= fine_touched <= touched + 1.0 / 200, (below, touched, fine_touched)
