@@ -36,7 +36,7 @@ from scipy.sparse.linalg import splu
 
 def record_tangents(mix, friction, count):
     """Factorised tangents (CSR) grouped by design: list of (label, symmetric, [matrices])."""
-    import solver.newton as newton
+    import solver.mechanics.newton as newton
     from solver import analyze
 
     scenes = mix.scene_objects()
@@ -84,9 +84,9 @@ def superlu_colamd(matrix, rhs, state):
 
 
 def superlu_reordered(matrix, rhs, state):
-    """``solver.linsolve.factorize`` as adopted: the ordering of the design's first tangent
+    """``solver.mechanics.linsolve.factorize`` as adopted: the ordering of the design's first tangent
     re-used (NATURAL on the pre-permuted values), with its probe check."""
-    from solver.linsolve import factorize
+    from solver.mechanics.linsolve import factorize
 
     factor = factorize(matrix, True, state.get("ordering"))
     state["ordering"] = factor.ordering
@@ -94,8 +94,8 @@ def superlu_reordered(matrix, rhs, state):
 
 
 def superlu_checked(matrix, rhs, state):
-    """``solver.linsolve.factorize`` without an ordering (MMD every time, probe check)."""
-    from solver.linsolve import factorize
+    """``solver.mechanics.linsolve.factorize`` without an ordering (MMD every time, probe check)."""
+    from solver.mechanics.linsolve import factorize
 
     return factorize(matrix, True).solve(rhs)
 

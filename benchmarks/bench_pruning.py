@@ -1,6 +1,6 @@
 """What the contact pruning saves, and that it changes no path.
 
-For each case the analysis runs with ``solver.contact.PRUNE`` True and False,
+For each case the analysis runs with ``solver.contact.discs.PRUNE`` True and False,
 interleaved (so a loaded machine slows both alike), best of ``--repeats``; printed:
 the two times, their ratio and the largest path difference (mm, expected 0.0).
 
@@ -21,7 +21,7 @@ import time
 
 import numpy as np
 
-import solver.contact as contact_module
+import solver.contact.discs as contact_module
 from solver import Design, Scene, analyze
 
 from campaign.studies.random_designs import draw, scene_space

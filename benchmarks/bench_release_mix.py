@@ -12,8 +12,9 @@ reports per design the status, the CPU and wall time of ``solver.analyze`` and t
 path; the parent prints per build the evaluations per CPU-second, the time by status,
 and where the statuses or paths differ (largest path difference in mm).
 
-Only the public ``solver`` API (``Scene.from_mapping``, ``Design``, ``analyze``)
-is used, which every build since the first release provides.
+Only the public ``solver`` API (``Scene.from_mapping``, ``Design``, ``analyze``) and
+PyYAML are used (the scene texts of a mix are valid YAML), which every build since the
+first release provides whatever its module layout.
 """
 
 from __future__ import annotations
@@ -29,10 +30,10 @@ import numpy as np
 WORKER = r"""
 import json, sys, time
 import numpy as np
+import yaml
 from solver import Design, Scene, analyze
-from solver.yamlio import parse_yaml_text
 mix = json.load(open(sys.argv[1]))
-scenes = [Scene.from_mapping(parse_yaml_text(t, s), source=s).with_changes(**mix.get("overrides", {}))
+scenes = [Scene.from_mapping(yaml.safe_load(t), source=s).with_changes(**mix.get("overrides", {}))
           for s, t in mix["scenes"]]
 for sc in scenes:
     analyze(sc, Design(np.zeros((0, 5)), 1.0))

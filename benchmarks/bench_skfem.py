@@ -30,12 +30,12 @@ DEFAULT_SCENE = os.path.join(HERE, "..", "configs", "scenes", "paper2016.yaml")
 def ours(scene):
     """A callable doing one full Newton iteration of the solid region, and its unknowns."""
     from solver import Design
-    from solver.assembly import dof_layout
-    from solver.continuum import build_continuum
-    from solver.elements import build_element_geometry
-    from solver.linsolve import factorize
-    from solver.material import lame
-    from solver.newton import System, evaluate
+    from solver.geometry.continuum import build_continuum
+    from solver.geometry.elements import build_element_geometry
+    from solver.mechanics.assembly import dof_layout
+    from solver.mechanics.linsolve import factorize
+    from solver.mechanics.material import lame
+    from solver.mechanics.newton import System, evaluate
 
     solid = scene.with_changes(smoothing={"remove_unaffected_cells": False})
     continuum, _ = build_continuum(solid, Design(np.zeros((0, 5)), 200.0).masks)
@@ -73,7 +73,7 @@ def skfem_iteration(scene, unknowns):
     from skfem import Basis, BilinearForm, ElementTriP1, ElementVector, LinearForm, MeshTri, condense
     from skfem.helpers import ddot, det, grad, identity, inv, mul, transpose
 
-    from solver.material import lame
+    from solver.mechanics.material import lame
 
     mu, lam = lame(scene.E, scene.nu)
     x0, y0, x1, y1 = scene.mesh.bounds

@@ -35,11 +35,11 @@ import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-import solver.contact_stepping as contact_stepping  # noqa: E402
-import solver.stepping as stepping  # noqa: E402
+import solver.stepping.contact_stepping as contact_stepping  # noqa: E402
+import solver.stepping.loop as stepping  # noqa: E402
 from campaign.studies.campaign_mix import FAILED, Mix  # noqa: E402
 from solver import analyze  # noqa: E402
-from solver.newton import IncrementFailed  # noqa: E402
+from solver.mechanics.newton import IncrementFailed  # noqa: E402
 
 EVENTS = []
 

@@ -24,8 +24,8 @@ import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-import solver.newton as newton_module  # noqa: E402
-import solver.stepping as stepping_module  # noqa: E402
+import solver.mechanics.newton as newton_module  # noqa: E402
+import solver.stepping.loop as stepping_module  # noqa: E402
 from campaign.studies.campaign_mix import Mix  # noqa: E402
 from solver import analyze  # noqa: E402
 

@@ -6,9 +6,9 @@ or plotting.
 """
 
 from .analysis import analyze
-from .design import Design
-from .errors import InputError
-from .result import ContactLevel, Result, Status
-from .scene import Scene
+from .inputs.design import Design
+from .inputs.errors import InputError
+from .inputs.result import ContactLevel, Result, Status
+from .inputs.scene import Scene
 
 __all__ = ["Scene", "Design", "analyze", "Result", "Status", "ContactLevel", "InputError"]

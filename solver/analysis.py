@@ -7,14 +7,14 @@ import time
 
 import numpy as np
 
-from .assembly import dof_layout
-from .continuum import build_continuum, cell_areas
-from .elements import build_element_geometry
-from .material import lame
-from .newton import System
-from .resolution import TurnControl
-from .result import Result, Status
-from .stepping import NewtonOnly, linear_path, step_loads
+from .geometry.continuum import build_continuum, cell_areas
+from .geometry.elements import build_element_geometry
+from .inputs.result import Result, Status
+from .mechanics.assembly import dof_layout
+from .mechanics.material import lame
+from .mechanics.newton import System
+from .stepping.loop import NewtonOnly, linear_path, step_loads
+from .stepping.resolution import TurnControl
 
 PHASES = ("mesh", "shape_functions", "assembly", "linear_solve", "contact", "total")
 
@@ -93,7 +93,7 @@ def _analyze(scene, design, deadline, timings):
                "self_contact": False}
     discs = np.vstack([scene.obstacle_array, design.discs])
     if scene.effects.contact != "off" and len(discs):
-        from .contact import contact_term, drop_resting_discs
+        from .contact.discs import contact_term, drop_resting_discs
 
         contact_discs = discs
         if scene.contact.rest_overlap == "drop":
@@ -106,7 +106,7 @@ def _analyze(scene, design, deadline, timings):
     discs_built = system.contact is not None
     system.self_contact = _self_contact_term(scene, continuum, timings)
     if system.self_contact is not None and system.contact is None:
-        from .contact import idle_contact_term
+        from .contact.discs import idle_contact_term
 
         system.contact = idle_contact_term(scene, continuum, discs)  # the contact stepping runs it
     control = TurnControl.for_scene(scene, continuum.output_node)
@@ -137,7 +137,7 @@ def _self_contact_term(scene, continuum, timings):
     """The self-contact term, or None ('off', or 'auto' and no parts can meet)."""
     if scene.effects.self_contact == "off":
         return None
-    from .self_contact import self_contact_term
+    from .contact.self_contact import self_contact_term
 
     t0 = time.perf_counter()
     term = self_contact_term(scene, continuum)
@@ -147,7 +147,7 @@ def _self_contact_term(scene, continuum, timings):
 
 def _crossings(scene, continuum, displacements, timings):
     """Boundary-edge pairs that cross at every converged level (docs/contact.md, "Crossings")."""
-    from .self_contact import CROSSING_TOL_FACTOR, crossing_counts
+    from .contact.self_contact import CROSSING_TOL_FACTOR, crossing_counts
 
     t0 = time.perf_counter()
     tol = CROSSING_TOL_FACTOR * scene.contact.penetration_tol * scene.cell_radius
@@ -163,7 +163,7 @@ def _step(system, scene, deadline, effects, discs_built=True, control=None):
     analysis without contact traces a straight line and needs none.
     """
     if system.contact is not None:
-        from .contact_stepping import ContactStepping
+        from .stepping.contact_stepping import ContactStepping
 
         stepped = step_loads(system, scene, deadline, ContactStepping(), control)
         if discs_built:

@@ -88,7 +88,7 @@ def crossing_segments(nodes, cells, displacements, depth_fraction=0.0):
     distance of the four end points to the other edge's line): a contact's tolerated
     penetration, not a pass-through.
     """
-    from solver.contact import boundary_edges
+    from solver.contact.discs import boundary_edges
 
     edges = boundary_edges(np.asarray(cells))
     rest = np.median(np.linalg.norm(nodes[edges[:, 1]] - nodes[edges[:, 0]], axis=1))
@@ -159,11 +159,11 @@ class CountingClock:
     def install(cls, monkeypatch):
         """Put one counting clock in place of ``time`` in every solver module that reads the clock."""
         import solver.analysis
-        import solver.contact_stepping
-        import solver.newton
+        import solver.mechanics.newton
+        import solver.stepping.contact_stepping
 
         clock = cls()
-        for module in (solver.analysis, solver.newton, solver.contact_stepping):
+        for module in (solver.analysis, solver.mechanics.newton, solver.stepping.contact_stepping):
             monkeypatch.setattr(module, "time", clock)
         return clock
 

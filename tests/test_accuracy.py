@@ -271,7 +271,7 @@ def test_accuracy_refuses_bad_options(args, capsys):
 
 def test_the_saved_study_picks_the_presets_the_solver_ships():
     """docs/figures/accuracy.json (the measured study behind docs/accuracy.md), judged by
-    the current rules and its own robustness record, picks exactly ``solver.presets``."""
+    the current rules and its own robustness record, picks exactly ``solver.inputs.presets``."""
     from campaign.cli.args import PROJECT_ROOT
 
     with open(os.path.join(PROJECT_ROOT, "docs", "figures", "accuracy.json"), encoding="utf-8") as fh:
@@ -282,6 +282,6 @@ def test_the_saved_study_picks_the_presets_the_solver_ships():
 def test_the_scene_default_is_the_preset_the_study_justifies():
     from dataclasses import asdict
 
-    from solver.scene import Fidelity
+    from solver.inputs.scene import Fidelity
 
     assert asdict(Fidelity()) == PRESETS[accuracy.DEFAULT_PRESET]

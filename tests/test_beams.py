@@ -60,10 +60,10 @@ def test_large_deflection_matches_bisshopp_drucker(alpha):
 
 def test_quadrature_refinement_reduces_consistency_error(paper_scene):
     """Without the correction, more points per sub-triangle give a smaller patch error."""
-    from solver.assembly import assemble, dof_layout
-    from solver.continuum import build_continuum
-    from solver.elements import build_element_geometry
-    from solver.material import lame
+    from solver.geometry.continuum import build_continuum
+    from solver.geometry.elements import build_element_geometry
+    from solver.mechanics.assembly import assemble, dof_layout
+    from solver.mechanics.material import lame
 
     from helpers import grid_masks
 

@@ -15,7 +15,7 @@ from campaign.search import drawn_targets
 from campaign.search.targets import MAX_POINTS, TargetPath
 from campaign.service.config import chain_settings, load_config, load_target, physics_differences
 from helpers import ROOT, config_path
-from solver.errors import InputError
+from solver.inputs.errors import InputError
 
 DRAWN = config_path("targets", "drawn")
 

@@ -126,7 +126,7 @@ def test_self_contact_summary_takes_the_designs_with_fe_work():
 
 def test_analysed_designs_by_recorded_status():
     from campaign.studies.campaign_mix import FAILED, Mix, MixDesign
-    from solver.design import Design
+    from solver.inputs.design import Design
 
     statuses = ["converged", "infeasible", "not_converged", "converged", "contact_chattering", "converged"]
     designs = [MixDesign(0, i, 0, Design(np.zeros((0, 5)), 1.0), s) for i, s in enumerate(statuses)]

@@ -18,7 +18,7 @@ from campaign.search.stopping import (
     TargetObjective,
     stopping_from_mapping,
 )
-from solver.errors import InputError
+from solver.inputs.errors import InputError
 
 SPACE = DesignSpace((0.0, 10.0, 0.0, 8.0), grid=(2, 2))
 MUTATION = MutationSettings(probability=0.15)

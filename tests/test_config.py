@@ -9,7 +9,7 @@ import yaml
 from campaign.cli import validate as cli_validate
 from campaign.service.config import DELEGATED, SECTIONS, chain_settings, load_config, physics_differences
 from helpers import ROOT, config_path
-from solver.errors import InputError
+from solver.inputs.errors import InputError
 
 SMALL = config_path("test-small.yaml")
 

@@ -10,19 +10,19 @@ import time
 import numpy as np
 import pytest
 
-import solver._contact_kernels
-import solver.contact as contact_module
+import solver.contact._disc_kernels
+import solver.contact.discs as contact_module
 from solver import Design, Scene, Status, analyze
 from solver.analysis import PHASES
-from solver.assembly import assemble, dof_layout
-from solver.contact import DiscMotion, boundary_edges, contact_term
-from solver.contact_stepping import ContactStepping
-from solver.stepping import step_loads
-from solver.continuum import build_continuum
-from solver.elements import build_element_geometry
-from solver.material import lame
-from solver.newton import System
-from solver.scene import Obstacle
+from solver.contact.discs import DiscMotion, boundary_edges, contact_term
+from solver.geometry.continuum import build_continuum
+from solver.geometry.elements import build_element_geometry
+from solver.inputs.scene import Obstacle
+from solver.mechanics.assembly import assemble, dof_layout
+from solver.mechanics.material import lame
+from solver.mechanics.newton import System
+from solver.stepping.contact_stepping import ContactStepping
+from solver.stepping.loop import step_loads
 
 from helpers import central_difference_tangent
 
@@ -193,7 +193,7 @@ def test_contact_kernels_match_their_numpy_twins():
     probes = np.vstack([term.discs, [[10.0, 2.0, 1.0], [10.0, -2.0, 1.0], [40.0, 2.0, 1.0]]])
     ids = np.arange(len(probes))
     inside_numba, inside_numpy = np.zeros(len(ids), dtype=bool), np.zeros(len(ids), dtype=bool)
-    solver._contact_kernels.centres_inside(x, term.edges, probes, ids, inside_numba)
+    solver.contact._disc_kernels.centres_inside(x, term.edges, probes, ids, inside_numba)
     contact_module.centres_inside_numpy(x, term.edges, probes, ids, inside_numpy)
     assert np.array_equal(inside_numba, inside_numpy) and inside_numba[-3:].tolist() == [True, False, False]
 
@@ -211,7 +211,7 @@ def test_normal_kernel_matches_twin_for_centres_on_and_near_an_edge():
     lam = np.array([0.0, 0.5, 0.0, 0.2, 0.7, 0.0])
     eps, w, mode = np.full(m, 50.0), np.linspace(0.5, 1.5, m), np.zeros(m, dtype=np.int8)
     outs = []
-    for kernel in (solver._contact_kernels.normal_contact, contact_module.normal_contact_numpy):
+    for kernel in (solver.contact._disc_kernels.normal_contact, contact_module.normal_contact_numpy):
         out = dict(force=np.zeros(x.size), data=np.zeros(slots.size), gap=np.empty(m), pressure=np.empty(m),
                    normal=np.empty((m, 2)), dist=np.empty(m), xi=np.empty(m), regime=np.empty(m, dtype=np.int8),
                    active=np.empty(m, dtype=bool))
@@ -234,7 +234,7 @@ def test_pair_gap_kernel_matches_twin_and_disc_gaps_are_the_minimum_over_all_pai
     discs, e, d = term.discs, term.edges[term.pair_edge], term.pair_disc
     exact = contact_module.segment_gaps(x[e[:, 0]], x[e[:, 1]], discs[d, :2], discs[d, 2])
     rough = np.empty(term.npairs)
-    solver._contact_kernels.pair_gaps(x, term.edges, term.pair_edge, term.pair_disc, discs, rough)
+    solver.contact._disc_kernels.pair_gaps(x, term.edges, term.pair_edge, term.pair_disc, discs, rough)
     np.testing.assert_allclose(rough, exact, rtol=0.0, atol=1e-12)
     assert (exact < 0.0).any() and (exact > 1.0).any()  # touching and far pairs both present
     brute = np.full(len(discs), np.inf)
@@ -623,7 +623,7 @@ def _semismooth_residual(system, u, lam, level, state):
     The merit is the norm of (r, w g on active pairs, w lam / eps on open ones): the
     residual of the semismooth system, zero exactly at its solution.
     """
-    from solver.newton import evaluate
+    from solver.mechanics.newton import evaluate
 
     term = system.contact
     state.lam_n, state.load_factor = lam, level

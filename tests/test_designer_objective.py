@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from campaign.search.objective import DESIGNER_WEIGHTS, ObjectiveWeights, objective_terms
-from solver.errors import InputError
+from solver.inputs.errors import InputError
 
 TARGET = np.array([[0.0, 0.0], [0.0, 2.0], [-1.0, 3.0]])
 

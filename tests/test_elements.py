@@ -7,8 +7,8 @@ import warnings
 import numpy as np
 import pytest
 
-from solver import elements
-from solver.elements import (
+from solver.geometry import elements
+from solver.geometry.elements import (
     ElementGeometry,
     _kernel_centre,
     _kernel_centre_numpy,
@@ -16,7 +16,7 @@ from solver.elements import (
     build_element_geometry,
     regular_hexagon,
 )
-from solver.mvc import mvc
+from solver.geometry.mvc import mvc
 
 CELLS = {
     "regular": regular_hexagon(),

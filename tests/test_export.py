@@ -24,7 +24,7 @@ from campaign.report import export
 from campaign.report import summary as report
 from campaign.service.store import HDF5Store
 from solver import Design, Scene, analyze
-from solver.continuum import build_continuum, cell_areas
+from solver.geometry.continuum import build_continuum, cell_areas
 from helpers import pvd_levels
 from test_report import solver_store, synthetic_store  # noqa: F401 - session fixtures shared with test_report
 

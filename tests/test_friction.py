@@ -5,14 +5,14 @@ import time
 import numpy as np
 import pytest
 
-import solver._contact_kernels as kernels
-import solver.contact as contact_module
+import solver.contact._disc_kernels as kernels
+import solver.contact.discs as contact_module
 from solver import Design, Scene, Status, analyze
-from solver.contact import DiscMotion, friction_contact_numpy, normal_contact_numpy
-from solver.contact_stepping import ContactStepping
-from solver.stepping import step_loads
-from solver.continuum import build_continuum
-from solver.scene import Obstacle
+from solver.contact.discs import DiscMotion, friction_contact_numpy, normal_contact_numpy
+from solver.geometry.continuum import build_continuum
+from solver.inputs.scene import Obstacle
+from solver.stepping.contact_stepping import ContactStepping
+from solver.stepping.loop import step_loads
 from test_contact import (
     TIP, NO_MASKS, _equilibrium_errors, _lever_setup, _perturbed_contact, _tangent_error, active_discs, build_system,
     cantilever, internal_forces,

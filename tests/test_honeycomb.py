@@ -2,8 +2,8 @@
 
 import numpy as np
 
-from solver.continuum import build_continuum, cell_areas, smooth, solid_cells
-from solver.honeycomb import honeycomb
+from solver.geometry.continuum import build_continuum, cell_areas, smooth, solid_cells
+from solver.inputs.honeycomb import honeycomb
 
 
 def test_paper_honeycomb_counts_and_extent():
@@ -101,7 +101,7 @@ def test_kept_cells_are_edge_connected_to_supports(paper_scene):
 
 def test_fidelity_preset_sets_defaults_and_keys_override_it():
     from solver import InputError, Scene
-    from solver.presets import PRESETS
+    from solver.inputs.presets import PRESETS
 
     base = {"supports": [{"box": [-1, -1, 0.5, 40]}], "input": {"point": [43, 19]}, "output": {"point": [43, 37]}}
     paper = Scene.from_mapping({**base, "fidelity": {"preset": "paper", "load_steps": 30}}).fidelity

@@ -6,7 +6,7 @@ import pytest
 import scipy.sparse as sp
 from scipy.sparse.linalg import spsolve
 
-from solver.linsolve import SingularSystem, factorize, factorize_and_solve
+from solver.mechanics.linsolve import SingularSystem, factorize, factorize_and_solve
 
 
 def spd_pattern(n=300, seed=0):

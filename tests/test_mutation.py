@@ -7,8 +7,8 @@ import pytest
 
 from campaign.search.design_space import DesignSpace
 from campaign.search.mutation import MutationSettings, mutate
-from solver.design import Design
-from solver.errors import InputError
+from solver.inputs.design import Design
+from solver.inputs.errors import InputError
 
 PAPER_BOX = (0.0, 43.30, -0.25, 37.75)
 

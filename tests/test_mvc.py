@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from solver.elements import regular_hexagon
-from solver.mvc import mvc, mvc_batch, mvc_batch_numpy
+from solver.geometry.elements import regular_hexagon
+from solver.geometry.mvc import mvc, mvc_batch, mvc_batch_numpy
 
 POLYGONS = {
     "regular": regular_hexagon(),

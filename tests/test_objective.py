@@ -18,7 +18,7 @@ from campaign.search.objective import (
     wrap_angle,
 )
 from campaign.search.targets import TargetPath
-from solver.errors import InputError
+from solver.inputs.errors import InputError
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 TERMS = ("shape_a", "shape_b", "length", "orientation", "volume", "total")
@@ -220,7 +220,7 @@ def test_score_result_rules():
 
 
 def test_score_result_accepts_the_solver_status_enum():
-    from solver.result import Status
+    from solver.inputs.result import Status
 
     assert score_result(fake_result(Status.CONVERGED), TARGET)[0] == "converged"
     assert score_result(fake_result(Status.INFEASIBLE), TARGET)[0] == "infeasible"

@@ -11,7 +11,7 @@ from campaign.service.digest import NONDETERMINISTIC_HISTORY, digest
 from campaign.service.evaluator import SyntheticEvaluator
 from campaign.service.scheduler import COMPLETE
 from campaign.service.transport import SerialTransport
-from solver.errors import InputError
+from solver.inputs.errors import InputError
 from test_scheduler import ShuffledTransport, campaign, run_campaign
 
 

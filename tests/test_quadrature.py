@@ -6,7 +6,7 @@ from math import comb, factorial
 import numpy as np
 import pytest
 
-from solver.quadrature import SUPPORTED_RULES, rule_degree, triangle_rule
+from solver.geometry.quadrature import SUPPORTED_RULES, rule_degree, triangle_rule
 
 # A non-trivial triangle (not right-angled, not symmetric, away from the origin
 # so that every monomial integral is positive and a relative error is meaningful).

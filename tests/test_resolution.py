@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from solver import Design, analyze
-from solver.scene import Obstacle
+from solver.inputs.scene import Obstacle
 
 from helpers import cantilever_scene
 

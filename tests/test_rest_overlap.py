@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from solver import Design, Scene, Status, analyze
-from solver.errors import InputError
+from solver.inputs.errors import InputError
 
 
 def beam(rest_overlap=None, obstacles=()):

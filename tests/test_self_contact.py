@@ -1,8 +1,8 @@
 """Self-contact between boundary segments: kernels, tangent, pair rules, pruning, physics.
 
 References come from outside the self-contact code: finite differences, the rigid-disc
-contact of ``solver.contact`` (a very large disc is a flat), the elastic internal
-forces of ``solver.assembly`` (reactions, for equilibrium), and segment intersections
+contact of ``solver.contact.discs`` (a very large disc is a flat), the elastic internal
+forces of ``solver.mechanics.assembly`` (reactions, for equilibrium), and segment intersections
 written out here.
 """
 
@@ -11,18 +11,18 @@ import time
 import numpy as np
 import pytest
 
-import solver._self_contact_kernels as kernels
-import solver.self_contact as sc
+import solver.contact._self_contact_kernels as kernels
+import solver.contact.self_contact as sc
 from solver import Design, Scene, Status, analyze
 from solver.analysis import PHASES
-from solver.assembly import assemble, dof_layout
-from solver.contact import contact_term, idle_contact_term
-from solver.contact_stepping import ContactStepping
-from solver.continuum import Continuum
-from solver.elements import build_element_geometry
-from solver.material import lame
-from solver.newton import System
-from solver.stepping import step_loads
+from solver.contact.discs import contact_term, idle_contact_term
+from solver.geometry.continuum import Continuum
+from solver.geometry.elements import build_element_geometry
+from solver.mechanics.assembly import assemble, dof_layout
+from solver.mechanics.material import lame
+from solver.mechanics.newton import System
+from solver.stepping.contact_stepping import ContactStepping
+from solver.stepping.loop import step_loads
 
 from tests.hard.hardcase import cell_index, sculpted
 from tests.helpers import central_difference_tangent, crossing_segments
@@ -188,7 +188,7 @@ def _shaken_boundary(seed, amplitude):
     """The C's continuum with its slit closed (the upper arm moved down onto the lower
     one) and every node moved at random by ~``amplitude`` (mm): many near pairs and
     crossings of all kinds, for the grid kernels to find the same as their twins."""
-    from solver.continuum import build_continuum
+    from solver.geometry.continuum import build_continuum
 
     scene, design = cshape()
     continuum, _ = build_continuum(scene, design.masks)
@@ -467,7 +467,7 @@ def test_global_equilibrium_with_self_contact(mu):
     scene, design = cshape("on", mu=mu)
     result = analyze(scene, design)
     assert result.ok and result.touches_itself is not None
-    from solver.continuum import build_continuum
+    from solver.geometry.continuum import build_continuum
 
     continuum, _ = build_continuum(scene, design.masks)
     layout = dof_layout(continuum.cells, continuum.fixed)
@@ -495,7 +495,7 @@ def test_global_equilibrium_with_self_contact(mu):
 def _free_residual(scene, design, result, level):
     """f_int - f_ext per node at a level, from the element assembly alone (N): the
     contact forces the continuum receives, up to sign, where nothing else acts."""
-    from solver.continuum import build_continuum
+    from solver.geometry.continuum import build_continuum
 
     continuum, _ = build_continuum(scene, design.masks)
     layout = dof_layout(continuum.cells, continuum.fixed)
@@ -656,7 +656,7 @@ def _arm_gap(nodes, cells, displacement):
     overlap: the least height of a node of one arm above (below, for the lower arm's
     nodes) the facing boundary of the other arm. Written out here from the deformed
     boundary."""
-    from solver.contact import boundary_edges
+    from solver.contact.discs import boundary_edges
 
     x = nodes + displacement
     arms = nodes[:, 0] > 8.0

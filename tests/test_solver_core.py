@@ -5,11 +5,11 @@ import pytest
 
 
 from solver import Design, Scene, Status, analyze
-from solver import _kernels
-from solver.assembly import assemble, dof_layout, element_forces
-from solver.continuum import build_continuum
-from solver.elements import build_element_geometry
-from solver.material import lame
+from solver.geometry.continuum import build_continuum
+from solver.geometry.elements import build_element_geometry
+from solver.mechanics import _kernels
+from solver.mechanics.assembly import assemble, dof_layout, element_forces
+from solver.mechanics.material import lame
 
 from helpers import CountingClock, cantilever_scene, grid_masks
 
@@ -259,7 +259,7 @@ def test_newton_budget_stops_the_analysis_by_counted_work(small_scene):
     design = Design(np.zeros((0, 5)), 50.0)
     free = analyze(small_scene.with_changes(limits={"newton_budget_per_step": 0}), design)
     assert free.status is Status.CONVERGED
-    from solver.stepping import BUDGET_MIN_STEPS
+    from solver.stepping.loop import BUDGET_MIN_STEPS
 
     n = max(small_scene.fidelity.load_steps, BUDGET_MIN_STEPS)
     per_step = max(1, free.newton_iterations // (2 * n))  # half of what the design needs

@@ -146,18 +146,18 @@ def disc_designs(scene, designs):
 
 def time_contact(scene, designs):
     """Median time with contact and broad-phase pruning, without pruning, and contact off."""
-    import solver.contact as contact
+    import solver.contact.discs as discs
 
     def median_time(sc):
         results = [analyze(sc, d) for d in designs]
         return float(np.median([r.timings["total"] for r in results])), results
 
     pruned, results = median_time(scene)
-    contact.PRUNE = False
+    discs.PRUNE = False
     try:
         unpruned, _ = median_time(scene)
     finally:
-        contact.PRUNE = True
+        discs.PRUNE = True
     off, _ = median_time(scene.with_changes(effects={"contact": "off"}))
     touching = sum(bool(r.contact and np.any([lvl.active.any() for lvl in r.contact])) for r in results)
     share = [r.timings["contact"] / r.timings["total"] for r in results if r.timings["total"] > 0]

@@ -160,7 +160,7 @@ def parse_fidelity(text):
 
 def _scene(path, reference, overrides):
     """The scene from ``path`` (else the campaign's), with fidelity overrides, validated."""
-    from solver.yamlio import load_yaml_file, parse_yaml_text
+    from solver.inputs.yamlio import load_yaml_file, parse_yaml_text
 
     if path is not None:
         data, source = load_yaml_file(path), path

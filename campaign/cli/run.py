@@ -114,7 +114,7 @@ def prepare(args):
     InputError, StoreError
         For anything the user has to fix; nothing has been written then.
     """
-    from solver.errors import InputError
+    from solver.inputs.errors import InputError
 
     from campaign.service.config import load_config
     from campaign.service.store import HDF5Store, RunLock
@@ -141,7 +141,7 @@ def prepare(args):
 
 
 def _prepare_locked(config, store, lock, args):
-    from solver.errors import InputError
+    from solver.inputs.errors import InputError
 
     from campaign.service.scheduler import build_drivers
     from campaign.service.store import new_state, update_for_resume
@@ -179,7 +179,7 @@ def check_resumable(state, config):
     """Refuse a resume whose physics (anything that shapes past steps) changed."""
     import json
 
-    from solver.errors import InputError
+    from solver.inputs.errors import InputError
 
     from campaign.service.config import physics_differences
 
@@ -224,7 +224,7 @@ def _main_local(args):
 
 def _prepare_or_report(args):
     """``prepare(args)``, or the exit code after printing why it failed."""
-    from solver.errors import InputError
+    from solver.inputs.errors import InputError
 
     from campaign.service.store import StoreError
 

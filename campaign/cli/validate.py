@@ -22,7 +22,7 @@ def build_parser():
 
 def main(argv=None):
     """Entry point; returns the exit code."""
-    from solver.errors import InputError
+    from solver.inputs.errors import InputError
 
     args = build_parser().parse_args(argv)
     try:
@@ -50,7 +50,7 @@ def check(path, steps=None):
     if steps is not None:
         config = config.with_steps(steps)
     if os.path.isdir(config.output):
-        from solver.errors import InputError
+        from solver.inputs.errors import InputError
 
         raise InputError("output", f"{config.output} is a directory, not a store file", config.source)
     settings = chain_settings(config)  # scenes, targets, design spaces, initial designs

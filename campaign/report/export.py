@@ -29,7 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from solver.contact import boundary_edges
+from solver.contact.discs import boundary_edges
 
 #: Every kind of file :func:`export_chain` can write, in the order written.
 KINDS = ("svg", "dxf", "design", "scene", "vtu")

@@ -33,7 +33,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from solver.contact import boundary_edges
+from solver.contact.discs import boundary_edges
 
 #: Roles of a piece, in the order they are listed.
 ROLES = ("mechanism", "touched", "unknown", "dead")
@@ -178,7 +178,7 @@ def classify_pieces(nodes, cells, fixed, input_node, touching=None):
     touching : ndarray of bool, shape (n+1, p) or (p,), optional
         Nodes in self-contact, per converged level; None when not recorded.
     """
-    from solver.continuum import cell_areas
+    from solver.geometry.continuum import cell_areas
 
     labels = cell_pieces(cells, len(nodes))
     areas = cell_areas(nodes, cells)
@@ -290,7 +290,7 @@ def fabrication_check(nodes, cells, fixed, input_node, discs=np.zeros((0, 3)), t
     member_approach, disc_approach : float, optional
         Closest approach of touching members, of a member and a disc (mm), when known.
     """
-    from solver.contact import rest_overlaps
+    from solver.contact.discs import rest_overlaps
 
     nodes, cells = np.asarray(nodes, dtype=float), np.asarray(cells, dtype=np.int64)
     pieces = classify_pieces(nodes, cells, np.asarray(fixed, dtype=bool), int(input_node), touching)

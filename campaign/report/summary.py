@@ -314,7 +314,7 @@ class ChainContext:
         """The :class:`solver.Scene` of scene ``index``, from the text kept in the store."""
         if index not in self._scenes:
             from solver import Scene
-            from solver.yamlio import parse_yaml_text
+            from solver.inputs.yamlio import parse_yaml_text
 
             from campaign.service.config import campaign_scene
 
@@ -329,7 +329,7 @@ class ChainContext:
     def target(self, index):
         """The :class:`~campaign.search.targets.TargetPath` of target ``index``."""
         if index not in self._targets:
-            from solver.yamlio import parse_yaml_text
+            from solver.inputs.yamlio import parse_yaml_text
 
             from campaign.search.targets import TargetPath
 
@@ -554,7 +554,7 @@ def analysed_best(rec, context):
     design : solver.Design
         The best design with every disc that the analysis left out at rest
         (``evaluation.rest_overlap: drop``) at f = 0
-        (:func:`solver.contact.analysed_design`): the design to show, export and build.
+        (:func:`solver.contact.discs.analysed_design`): the design to show, export and build.
     dropped : ndarray of int
         Indices into the design's discs (scene obstacles not counted) of those left out.
     """
@@ -564,7 +564,7 @@ def analysed_best(rec, context):
     if context.evaluator == "synthetic":
         return design, np.zeros(0, dtype=np.int64)
     if rec.chain_id not in context.analysed:
-        from solver.contact import analysed_design
+        from solver.contact.discs import analysed_design
 
         context.analysed[rec.chain_id] = analysed_design(context.scene(rec.scene), design)
     return context.analysed[rec.chain_id]
@@ -591,7 +591,7 @@ def volume_fraction(rec, context):
     nodes, cells = best_mesh(rec, context)
     if nodes is None:
         return math.nan
-    from solver.continuum import cell_areas
+    from solver.geometry.continuum import cell_areas
 
     return float(cell_areas(nodes, cells).sum()) / context.scene(rec.scene).mesh.region_area
 
@@ -605,7 +605,7 @@ def best_mesh(rec, context):
     """
     if detail_status(rec) == "current" and context.evaluator != "synthetic":
         return np.asarray(rec.detail["nodes"], dtype=float), np.asarray(rec.detail["cells"], dtype=np.int64)
-    from solver.continuum import build_continuum
+    from solver.geometry.continuum import build_continuum
 
     continuum, _ = build_continuum(context.scene(rec.scene), np.asarray(rec.best["masks"], dtype=float))
     if continuum is None:

@@ -28,7 +28,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from solver.design import Design
+from solver.inputs.design import Design
 
 from campaign.search.mutation import mutate
 from campaign.search.objective import CONVERGED, NON_FINITE

@@ -15,8 +15,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from solver.design import Design
-from solver.errors import InputError
+from solver.inputs.design import Design
+from solver.inputs.errors import InputError
 
 #: Column index of each mask variable in a (m, 5) mask array.
 X, Y, R, S, F = range(5)

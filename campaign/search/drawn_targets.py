@@ -40,9 +40,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from solver.errors import InputError
-from solver.schema import Reader
-from solver.yamlio import MAX_FILE_BYTES
+from solver.inputs.errors import InputError
+from solver.inputs.schema import Reader
+from solver.inputs.yamlio import MAX_FILE_BYTES
 
 #: Keys of a ``drawing`` mapping.
 KEYS = ("file", "id", "layer", "spacing", "scale")
@@ -104,7 +104,7 @@ def drawing_reader(spec, source):
 
     Returns
     -------
-    reader : solver.schema.Reader
+    reader : solver.inputs.schema.Reader
     extension : str
         ``".svg"`` or ``".dxf"``.
     """
@@ -148,7 +148,7 @@ def read_drawing_text(path, source):
     ------
     InputError
         If the file is missing, unreadable, larger than
-        :data:`solver.yamlio.MAX_FILE_BYTES`, binary, or not decodable.
+        :data:`solver.inputs.yamlio.MAX_FILE_BYTES`, binary, or not decodable.
     """
     if not os.path.isfile(path):
         raise InputError("drawing.file", f"file not found: {path}", source)

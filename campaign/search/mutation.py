@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from solver.errors import InputError
+from solver.inputs.errors import InputError
 
 from campaign.search.design_space import DesignSpace
 

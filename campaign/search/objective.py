@@ -26,7 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from solver.errors import InputError
+from solver.inputs.errors import InputError
 
 #: Status of a scored candidate; every other status is a rejection.
 CONVERGED = "converged"
@@ -426,7 +426,7 @@ def score_result(result, target, weights=None):
     result : object
         Anything with ``status`` (a str or str-enum), ``path`` (n+1, 2) mm,
         ``load_factors`` (n+1,) and ``volume_fraction`` -- e.g. a
-        ``solver.result.Result``.
+        ``solver.inputs.result.Result``.
     target : TargetPath or array_like, shape (q, 2)
     weights : ObjectiveWeights, optional
 

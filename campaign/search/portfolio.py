@@ -24,7 +24,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from solver.errors import InputError
+from solver.inputs.errors import InputError
 
 
 @dataclass(frozen=True)

@@ -17,7 +17,7 @@ import math
 
 import numpy as np
 
-from solver.errors import InputError
+from solver.inputs.errors import InputError
 
 #: Second entropy word of restart draws, which keeps them apart from the
 #: mutation streams SeedSequence(seed, spawn_key=(chain, step)).

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from solver.errors import InputError
+from solver.inputs.errors import InputError
 
 #: Largest number of points a target may hold.
 MAX_POINTS = 10_000
@@ -120,7 +120,7 @@ class TargetPath:
         """Read and validate a target file; the name defaults to the file stem."""
         import os
 
-        from solver.yamlio import load_yaml_file
+        from solver.inputs.yamlio import load_yaml_file
 
         stem = os.path.splitext(os.path.basename(os.fspath(path)))[0]
         return cls.from_mapping(load_yaml_file(path), source=str(path), name=stem)

@@ -3,7 +3,7 @@
 A campaign file is read once (by rank 0 under MPI), validated here and turned
 into a :class:`CampaignConfig`, a plain, picklable object that is broadcast to
 every rank. Every key is documented in ``docs/campaign.md``; every problem
-raises :class:`~solver.errors.InputError` naming the dotted field and the file.
+raises :class:`~solver.inputs.errors.InputError` naming the dotted field and the file.
 
 Paths of scene, target and design files are relative to the campaign file's
 directory; ``output`` is relative to the current working directory.
@@ -19,9 +19,9 @@ import os
 import numpy as np
 from dataclasses import dataclass, field, replace
 
-from solver.errors import InputError
-from solver.schema import Reader
-from solver.yamlio import load_yaml_file, parse_yaml_text
+from solver.inputs.errors import InputError
+from solver.inputs.schema import Reader
+from solver.inputs.yamlio import load_yaml_file, parse_yaml_text
 
 #: Schema version of campaign files this code reads.
 CONFIG_VERSION = 1
@@ -581,7 +581,7 @@ def load_target(config, path):
 
 def anchor_points(scene):
     """Positions (mm) the initial design keeps in material: both ports and every supported node."""
-    from solver.scene import support_mask
+    from solver.inputs.scene import support_mask
 
     nodes = scene.mesh.nodes
     fixed = support_mask(scene).any(axis=1)
@@ -589,7 +589,7 @@ def anchor_points(scene):
 
 
 def _initial_design(config, space, keep_clear=None):
-    from solver.design import Design
+    from solver.inputs.design import Design
 
     spec = config.data["initial"]
     if "file" not in spec:

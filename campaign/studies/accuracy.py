@@ -51,7 +51,7 @@ import numpy as np
 #: 0.274 / 9.8e-4 / 0.997 / 1.000. Every faster draft candidate (3 points; 6 points plain or
 #: with 5 plain steps) fails a sweep design.
 #: The named presets live with the solver, which reads them for ``fidelity.preset``.
-from solver.presets import PRESETS  # noqa: E402
+from solver.inputs.presets import PRESETS  # noqa: E402
 #: The preset the measurements justify as the scene default.
 DEFAULT_PRESET = "standard"
 

@@ -24,7 +24,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from solver import Design, Scene, analyze
-from solver.yamlio import parse_yaml_text
+from solver.inputs.yamlio import parse_yaml_text
 
 from campaign.search.chain import Evaluation, HillClimberChain
 

@@ -30,7 +30,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from solver.design import Design
+from solver.inputs.design import Design
 
 from campaign.search.design_space import R, S, X, Y, F
 from campaign.search.mutation import MutationSettings, mutate

@@ -81,7 +81,7 @@ def interior_angles(nodes, cells):
 
 def cell_area_fractions(result, scene):
     """Smoothed area of every analysed cell over a regular cell's area: (c,)."""
-    from solver.continuum import cell_areas
+    from solver.geometry.continuum import cell_areas
 
     return cell_areas(result.nodes, result.cells) / scene.mesh.cell_area
 

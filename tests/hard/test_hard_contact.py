@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from solver import Design, Status
-from solver.contact import boundary_edges, segment_gaps
-from solver.scene import Obstacle
+from solver.contact.discs import boundary_edges, segment_gaps
+from solver.inputs.scene import Obstacle
 
 from hardcase import run_case
 from helpers import cantilever_scene

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from solver import Design, Scene, Status
-from solver.elements import build_element_geometry
+from solver.geometry.elements import build_element_geometry
 
 from hardcase import cell_area_fractions, cell_index, interior_angles, run_case, sculpted
 from helpers import config_path

@@ -173,7 +173,7 @@ def build_element_geometry(nodes, cells, points_per_triangle=3, gradient_correct
         Node indices of each cell, counter-clockwise; n >= 3 (6 for honeycombs).
     points_per_triangle : int
         Triangle rule per sub-triangle, one of
-        :data:`solver.quadrature.SUPPORTED_RULES`.
+        :data:`solver.geometry.quadrature.SUPPORTED_RULES`.
     gradient_correction : bool
         Apply the divergence-consistency correction to dN/dX.
 

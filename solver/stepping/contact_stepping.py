@@ -1,7 +1,7 @@
 """Contact strategy of load stepping: nested Uzawa augmentations, anti-chattering, onset and lift-off location.
 
 :class:`ContactStepping` plugs into the one increment loop of every analysis,
-:func:`solver.stepping.step_loads` (nominal levels k/n are never stepped over, the
+:func:`solver.stepping.loop.step_loads` (nominal levels k/n are never stepped over, the
 secant predictor, halving cut-backs, doubling regrowth capped at 1/n, the increment
 cap and the deadline), so that an analysis whose discs are never touched follows
 bitwise the same path as one without contact. On top of it, per increment:
@@ -48,12 +48,12 @@ import time
 
 import numpy as np
 
-from ._contact_kernels import FROZEN_OFF
-from .contact import empty_level
-from .linsolve import SingularSystem, solve
-from .newton import IncrementFailed, evaluate, tangent_matrix
-from .result import Status
-from .stepping import NewtonOnly
+from ..contact._disc_kernels import FROZEN_OFF
+from ..contact.discs import empty_level
+from ..inputs.result import Status
+from ..mechanics.linsolve import SingularSystem, solve
+from ..mechanics.newton import IncrementFailed, evaluate, tangent_matrix
+from .loop import NewtonOnly
 
 #: Unfrozen re-solves allowed per increment before the active set counts as chattering.
 MAX_RECHECKS = 1
@@ -62,10 +62,10 @@ ONSET_SAFEGUARD = 0.8
 
 
 class ContactStepping(NewtonOnly):
-    """Strategy of :func:`solver.stepping.step_loads` for a system with a contact term.
+    """Strategy of :func:`solver.stepping.loop.step_loads` for a system with a contact term.
 
-    ``run.system.contact`` is a :class:`solver.contact.ContactTerm`. After the loop,
-    :attr:`history` holds one :class:`~solver.result.ContactLevel` per converged
+    ``run.system.contact`` is a :class:`solver.contact.discs.ContactTerm`. After the loop,
+    :attr:`history` holds one :class:`~solver.inputs.result.ContactLevel` per converged
     level, level 0 included.
     """
 

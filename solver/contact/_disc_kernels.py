@@ -1,7 +1,7 @@
 """Numba kernels of the contact integrals (private).
 
-Each kernel has a plain NumPy twin in :mod:`solver.contact`
-(:func:`~solver.contact.normal_contact_numpy`, :func:`~solver.contact.friction_contact_numpy`)
+Each kernel has a plain NumPy twin in :mod:`solver.contact.discs`
+(:func:`~solver.contact.discs.normal_contact_numpy`, :func:`~solver.contact.discs.friction_contact_numpy`)
 that the tests compare against. The kernels write into arrays the caller allocated,
 allocate nothing per pair and never raise: a disc centre exactly on an edge gets the
 reversed outward normal instead of a division by zero.
@@ -16,7 +16,7 @@ segment a -> b to the disc centre c (``docs/contact.md``):
 * pressure p = lam - eps g when active (MPa); weight w = reference length x thickness
   (mm^2), so w p is the pair's force (N);
 * force (gradient of the energy, the "internal force" convention of
-  :func:`solver.assembly.assemble`) -w p [(1 - xi) n, xi n] on the dofs (a, b).
+  :func:`solver.mechanics.assembly.assemble`) -w p [(1 - xi) n, xi n] on the dofs (a, b).
 
 The consistent tangent of the interior regime includes the rotation of the edge
 normal and the sliding of the closest point along the edge:
@@ -31,7 +31,7 @@ import math
 import numpy as np
 from numba import njit
 
-#: Frozen-flag values shared with :mod:`solver.contact`.
+#: Frozen-flag values shared with :mod:`solver.contact.discs`.
 FREE, FROZEN_ON, FROZEN_OFF = 0, 1, 2
 #: Where the closest point lies.
 INTERIOR, VERTEX, OWNED_BY_NEXT = 0, 1, 2
@@ -338,7 +338,7 @@ def pair_gaps(x, edges, pair_edge, pair_disc, discs, gaps):
     """Gap of every (edge, disc) pair: distance of the disc centre to the straight edge
     minus the radius (mm), into ``gaps`` (m,).
 
-    The same formula as :func:`solver.contact.segment_gaps` (its NumPy twin) in one pass
+    The same formula as :func:`solver.contact.discs.segment_gaps` (its NumPy twin) in one pass
     without temporaries; the two may differ in the last bits (the twin's dot products
     may fuse multiply and add), so callers use it to pick candidates with a margin and
     evaluate those with the twin.

@@ -59,7 +59,7 @@ class System:
     reference : ndarray (p, 2)
         Reference node positions (mm).
     contact : object or None
-        A contact term (see :mod:`solver.contact`) or None.
+        A contact term (see :mod:`solver.contact.discs`) or None.
     timings : dict
         Accumulates seconds per phase.
     """
@@ -75,19 +75,19 @@ class System:
     contact: object
     timings: dict
     factor: object = None  #: the last factorised tangent, reused while it still converges
-    ordering: object = None  #: fill-reducing ordering of the tangent's pattern (solver.linsolve.Ordering)
+    ordering: object = None  #: fill-reducing ordering of the tangent's pattern (solver.mechanics.linsolve.Ordering)
     factorizations: int = 0  #: tangent factorisations so far
     failed_increments: int = 0  #: increment solves that failed (each one cut back)
     augmentations: int = 0  #: contact multiplier updates
     reversed_directions: int = 0  #: Newton directions reversed because the potential rose along them
-    self_contact: object = None  #: a self-contact term (see :mod:`solver.self_contact`) or None
+    self_contact: object = None  #: a self-contact term (see :mod:`solver.contact.self_contact`) or None
     self_state: object = None  #: its current state (pairs, multipliers), owned by the stepping
     _constant_parts: tuple = None
 
     def constant_parts(self):
         """The deformation-independent parts of the cells' force and tangent, made once.
 
-        See :func:`solver._kernels.constant_parts`; None for linear elasticity.
+        See :func:`solver.mechanics._kernels.constant_parts`; None for linear elasticity.
         """
         if self._constant_parts is None and self.nonlinear:
             self._constant_parts = constant_parts(self.dNdX, self.weights, self.mu)
@@ -174,7 +174,7 @@ def newton(system, u, load_factor, contact_state, tol, max_iterations, deadline,
     ------
     IncrementFailed
     """
-    from .result import Status
+    from ..inputs.result import Status
 
     u = u.copy()
     free = system.layout.free
@@ -273,7 +273,7 @@ def _keep_factor_if_cheap(system, iterations):
 
 def _factorize_and_solve(system, evaluation, symmetric, rhs):
     """Factorise the tangent of ``evaluation`` and solve for ``rhs``: (Factor, x)."""
-    from .result import Status
+    from ..inputs.result import Status
 
     system.factorizations += 1
     t0 = time.perf_counter()
@@ -288,7 +288,7 @@ def _factorize_and_solve(system, evaluation, symmetric, rhs):
 
 
 def _back_solve(system, factor, rhs):
-    from .result import Status
+    from ..inputs.result import Status
 
     t0 = time.perf_counter()
     try:
@@ -304,7 +304,7 @@ def _line_search(system, u, du, current, load_factor, contact_state, variational
 
     ``first`` is the first step tried (1 unless a contact term caps it).
     """
-    from .result import Status
+    from ..inputs.result import Status
 
     slope = float(current.residual @ du[system.layout.free])
     norm0 = np.linalg.norm(current.residual)

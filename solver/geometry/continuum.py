@@ -26,7 +26,7 @@ import numpy as np
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
-from .scene import support_mask
+from ..inputs.scene import support_mask
 
 
 @dataclass(frozen=True)

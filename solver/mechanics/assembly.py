@@ -82,7 +82,7 @@ def dof_layout(cells, fixed):
 
 
 def element_forces(u_e, dNdX, weights, mu, lam, nonlinear, with_tangent=True):
-    """Readable NumPy twin of :func:`solver._kernels.element_forces` (same outputs)."""
+    """Readable NumPy twin of :func:`solver.mechanics._kernels.element_forces` (same outputs)."""
     ncell, nq = weights.shape
     u = u_e.reshape(ncell, 6, 2)
     F = np.eye(2) + np.einsum("cai,cqaJ->cqiJ", u, dNdX)
@@ -118,7 +118,7 @@ def assemble(layout, u, dNdX, weights, mu, lam, nonlinear, use_numba=True, with_
     with_tangent : bool
         False skips the tangent; ``data`` is then None.
     constant : tuple of ndarray, optional
-        :func:`solver._kernels.constant_parts` of these cells (computed when needed and
+        :func:`solver.mechanics._kernels.constant_parts` of these cells (computed when needed and
         not given; the NumPy twin does not use it).
     stop_at_bad : bool
         Stop at the first bad cell (numba kernel only): ``bad_cells`` then holds that

@@ -1,8 +1,8 @@
 """Numba kernels of self-contact between boundary segments (private).
 
-Each kernel has a plain NumPy twin in :mod:`solver.self_contact`
-(:func:`~solver.self_contact.normal_self_contact_numpy`,
-:func:`~solver.self_contact.friction_self_contact_numpy`) that the tests compare
+Each kernel has a plain NumPy twin in :mod:`solver.contact.self_contact`
+(:func:`~solver.contact.self_contact.normal_self_contact_numpy`,
+:func:`~solver.contact.self_contact.friction_self_contact_numpy`) that the tests compare
 against. The kernels write into arrays the caller allocated and never raise.
 
 One contact point per (slave node s, master edge a -> b) pair (``docs/contact.md``,
@@ -389,8 +389,8 @@ def candidate_pairs(x, reference, nodes, edges, loop, position, loop_length, rad
                     neighbour_steps, out):
     """Keys s ne + m of the candidate (node, edge) pairs within ``radius`` of each other at ``x``.
 
-    The grid search of :func:`solver.self_contact.near_pairs` followed by
-    :func:`solver.self_contact.candidate_rule` (its NumPy twin): the node s is not an end of
+    The grid search of :func:`solver.contact.self_contact.near_pairs` followed by
+    :func:`solver.contact.self_contact.candidate_rule` (its NumPy twin): the node s is not an end of
     edge m, its segment distance at ``x`` is at most ``radius``, it is more than
     ``neighbour_steps`` boundary steps from both ends, and at rest (``reference``) it is
     at least ``clearance`` from the edge and not behind the edge's line within ``behind``.
@@ -463,7 +463,7 @@ def _crossing_depth(x, edges, i, j):
 def crossing_pairs(x, nodes, edges, tol, out):
     """Pairs of boundary edges (i < j, no shared node) that cross deeper than ``tol``.
 
-    The grid version of :func:`solver.self_contact.boundary_crossings_numpy` (its NumPy
+    The grid version of :func:`solver.contact.self_contact.boundary_crossings_numpy` (its NumPy
     twin). Two crossing segments have overlapping boxes; each such pair is looked at
     once, in the grid cell holding the lower-left corner of the boxes' overlap.
 
@@ -516,7 +516,7 @@ def step_fraction(x0, x1, pair_node, pair_edge, edges, eligible, cap):
     """Longest fraction (<= 1) of the straight move x0 -> x1 before an eligible pair goes
     deeper than ``cap`` (mm) behind its edge while projecting onto it at x1.
 
-    The NumPy twin is :func:`solver.self_contact.step_fraction_numpy`; the gaps along
+    The NumPy twin is :func:`solver.contact.self_contact.step_fraction_numpy`; the gaps along
     the move are interpolated linearly between the two ends.
     """
     alpha = 1.0

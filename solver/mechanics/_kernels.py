@@ -2,7 +2,7 @@
 
 :func:`element_forces` (with :func:`constant_parts`, the part of the element that does
 not depend on the deformation, made once per analysis) has a plain NumPy twin in
-:mod:`solver.assembly` that the tests compare against. Kernels allocate nothing per
+:mod:`solver.mechanics.assembly` that the tests compare against. Kernels allocate nothing per
 quadrature point and flag inadmissible states (J <= 0 or non-finite) instead of raising.
 """
 

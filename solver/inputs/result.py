@@ -97,7 +97,7 @@ class Result:
         multiplier updates) and ``reversed_directions`` (Newton directions reversed
         because the potential rose along them: an indefinite tangent).
     self_contact : list of SelfContactLevel
-        One per converged level when self-contact ran (see :mod:`solver.self_contact`),
+        One per converged level when self-contact ran (see :mod:`solver.contact.self_contact`),
         else empty.
     crossings : ndarray of int, shape (n+1,)
         Pairs of deformed boundary edges that cross (deeper than the crossing

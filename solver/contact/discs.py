@@ -14,12 +14,12 @@ The formulation (``docs/contact.md`` has the derivations and the measurements):
 * **Augmented Lagrangian.** Per pair a multiplier lam >= 0 (MPa, mean pressure over the
   edge) and the penalty eps; active when lam - eps g > 0, with pressure
   p = lam - eps g. The nested Uzawa update lam <- p runs in
-  :mod:`solver.contact_stepping` after each converged Newton solve.
+  :mod:`solver.stepping.contact_stepping` after each converged Newton solve.
 * **Coulomb friction** (mu > 0 only): stick/slip return mapping on the slip measured
   against the disc, with tangential multipliers and anchors
-  (:func:`solver._contact_kernels.friction_contact`).
+  (:func:`solver.contact._disc_kernels.friction_contact`).
 
-The numba kernels are in :mod:`solver._contact_kernels`; their NumPy twins are
+The numba kernels are in :mod:`solver.contact._disc_kernels`; their NumPy twins are
 :func:`normal_contact_numpy` and :func:`friction_contact_numpy`.
 """
 
@@ -32,9 +32,9 @@ import numpy as np
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import dijkstra
 
-from . import _contact_kernels as kernels
-from ._contact_kernels import FREE, FROZEN_OFF, FROZEN_ON, INTERIOR, OWNED_BY_NEXT, VERTEX
-from .result import ContactLevel
+from ..inputs.result import ContactLevel
+from . import _disc_kernels as kernels
+from ._disc_kernels import FREE, FROZEN_OFF, FROZEN_ON, INTERIOR, OWNED_BY_NEXT, VERTEX
 
 #: Broad phase: largest stretch assumed along any material path (-). A boundary point
 #: at path distance rho from a fully fixed node then moves at most (1 + STRETCH) rho.
@@ -81,7 +81,7 @@ def next_edges(edges):
     return starting[edges[:, 1]]
 
 
-#: Pairs whose rough gap (``_contact_kernels.pair_gaps``) is within this of a threshold
+#: Pairs whose rough gap (``_disc_kernels.pair_gaps``) is within this of a threshold
 #: are evaluated exactly (mm): far above the round-off of the two formulas (~1e-13 mm).
 CANDIDATE_MARGIN = 1e-9
 
@@ -247,7 +247,7 @@ def analysed_design(scene, design, continuum=None):
     if scene.contact.rest_overlap != "drop" or scene.effects.contact == "off" or len(design.discs) == 0:
         return design, none
     if continuum is None:
-        from .continuum import build_continuum
+        from ..geometry.continuum import build_continuum
 
         continuum, _ = build_continuum(scene, design.masks)
         if continuum is None:
@@ -423,7 +423,7 @@ class ContactTerm:
 
     Built by :func:`contact_term`; :meth:`bind` attaches the dof layout. Newton calls
     :meth:`add_to` per evaluation and :meth:`iteration` per iteration and reads
-    :attr:`symmetric`; :mod:`solver.contact_stepping` drives the rest.
+    :attr:`symmetric`; :mod:`solver.stepping.contact_stepping` drives the rest.
     """
 
     reference: np.ndarray  #: (p, 2) reference node positions (mm)
@@ -777,7 +777,7 @@ class ContactTerm:
 
     # -- history and increment checks -------------------------------------------------------------
     def level_record(self, state):
-        """:class:`~solver.result.ContactLevel` of the last augmentation's evaluation."""
+        """:class:`~solver.inputs.result.ContactLevel` of the last augmentation's evaluation."""
         k = len(self.discs)
         ev = state.last
         if ev is None or self.npairs == 0:
@@ -1085,7 +1085,7 @@ def normal_contact_numpy(
     x, discs, edges, edge_dofs, edge_slots, pair_edge, pair_disc, pair_eps, w, lam, mode,
     force, data, gap, pressure, normal, dist, xi, regime, active,
 ):
-    """Readable NumPy twin of :func:`solver._contact_kernels.normal_contact` (same outputs)."""
+    """Readable NumPy twin of :func:`solver.contact._disc_kernels.normal_contact` (same outputs)."""
     a, b = x[edges[pair_edge, 0]], x[edges[pair_edge, 1]]
     c, radius = discs[pair_disc, :2], discs[pair_disc, 2]
     t, where = _closest_numpy(a, b, c)
@@ -1129,7 +1129,7 @@ def friction_contact_numpy(
     lam_t, xi0, theta0, anchor, fmode, mu, eps_t_factor,
     force, data, tau, trial, slip, theta, grad,
 ):
-    """Readable NumPy twin of :func:`solver._contact_kernels.friction_contact` (same outputs)."""
+    """Readable NumPy twin of :func:`solver.contact._disc_kernels.friction_contact` (same outputs)."""
     on = active & (anchor == regime)
     radius = discs[pair_disc, 2]
     eps = pair_eps
@@ -1180,7 +1180,7 @@ def friction_contact_numpy(
 
 
 def centres_inside_numpy(x, edges, discs, disc_ids, inside):
-    """NumPy twin of :func:`solver._contact_kernels.centres_inside` (same output)."""
+    """NumPy twin of :func:`solver.contact._disc_kernels.centres_inside` (same output)."""
     inside[:] = inside_material(x, edges, discs[disc_ids, :2]) if len(disc_ids) else []
 
 

@@ -11,7 +11,7 @@ with a status.
 
 How one increment is solved, and what is checked around it, is the strategy's part
 (the methods of :class:`NewtonOnly`): :class:`NewtonOnly` solves it by Newton alone,
-:class:`solver.contact_stepping.ContactStepping` adds the contact augmentations,
+:class:`solver.stepping.contact_stepping.ContactStepping` adds the contact augmentations,
 onset location and sweeps. Both run in this same loop, so an analysis whose discs
 are never touched follows bitwise the same path as one without contact.
 """
@@ -23,8 +23,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .newton import IncrementFailed, newton
-from .result import Status
+from ..inputs.result import Status
+from ..mechanics.newton import IncrementFailed, newton
 
 #: Smallest increment, as a fraction of a nominal one: cut-backs that would go below it
 #: stop the analysis (accepted steps that keep halving would otherwise never end).
@@ -49,7 +49,7 @@ class LoadRun:
 
     Attributes
     ----------
-    system : solver.newton.System
+    system : solver.mechanics.newton.System
     scene : Scene
     deadline : float
         ``time.monotonic()`` value after which the analysis stops.
@@ -159,12 +159,12 @@ def step_loads(system, scene, deadline, strategy, control=None):
 
     Parameters
     ----------
-    system : solver.newton.System
+    system : solver.mechanics.newton.System
     scene : Scene
     deadline : float
         ``time.monotonic()`` value after which the analysis stops.
-    strategy : NewtonOnly or solver.contact_stepping.ContactStepping
-    control : solver.resolution.TurnControl, optional
+    strategy : NewtonOnly or solver.stepping.contact_stepping.ContactStepping
+    control : solver.stepping.resolution.TurnControl, optional
         Refines the increments where the traced path turns (after the strategy's review).
 
     Returns

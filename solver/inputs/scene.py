@@ -48,7 +48,7 @@ class Effects:
 
 @dataclass(frozen=True)
 class Fidelity:
-    # The defaults are the measured "standard" preset (solver/presets.py, docs/accuracy.md).
+    # The defaults are the measured "standard" preset (solver/inputs/presets.py, docs/accuracy.md).
     quadrature: int = 12  #: points per sub-triangle: 1, 3, 6, 7, 12 or 25
     gradient_correction: bool = True
     load_steps: int = 5  #: nominal equal load increments
@@ -84,7 +84,7 @@ class Limits:
     newton_budget_per_step: int = 100
     #: Newton gives up an increment (it is cut back) when the smallest residual of this
     #: many iterations in a row is not below ``STALL_REDUCTION`` of the smallest of the
-    #: iterations before them (solver.newton); 0: off (every increment may use
+    #: iterations before them (solver.mechanics.newton); 0: off (every increment may use
     #: ``fidelity.max_newton_iterations``).
     newton_stall: int = 10
     #: Increments failing after an accepted one (a run of halvings counts once) allowed
@@ -146,7 +146,7 @@ class Scene:
 
     @property
     def mesh(self):
-        """The full regular :class:`~solver.honeycomb.Honeycomb` (cached)."""
+        """The full regular :class:`~solver.inputs.honeycomb.Honeycomb` (cached)."""
         return honeycomb(self.cells_x, self.cells_y, self.cell_radius)
 
     @property

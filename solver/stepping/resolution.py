@@ -28,8 +28,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .linsolve import SingularSystem, factorize
-from .newton import evaluate
+from ..mechanics.linsolve import SingularSystem, factorize
+from ..mechanics.newton import evaluate
 
 #: A retry aims at this fraction of the turn tolerance (a margin for the estimate).
 AIM = 0.9

@@ -1,7 +1,7 @@
 """Named fidelity presets, chosen from the measured accuracy-cost front (docs/accuracy.md).
 
 Each preset is a complete ``fidelity`` section; ``standard`` is also the default of
-:class:`solver.scene.Fidelity`: of the settings that converge on all 226 stress designs
+:class:`solver.inputs.scene.Fidelity`: of the settings that converge on all 226 stress designs
 it is the most accurate within 15 % of the fastest (p90 curve distance 0.97 % of the
 path, 6.6x smaller than 3 points at 20 load steps for at most the same time); its
 ``turn_tol`` (the traced path refined where it turns by more than 5 deg) keeps the shape

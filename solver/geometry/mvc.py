@@ -20,7 +20,7 @@ polygon is an undeformed cell in mm.
 
 Round-off grows like eps * (cell size) / (distance to the boundary) and like
 eps * (distance to the origin) / (cell size): pass coordinates relative to a
-point near the polygon (as :mod:`solver.elements` does) for full accuracy.
+point near the polygon (as :mod:`solver.geometry.elements` does) for full accuracy.
 
 :func:`mvc_batch` is a compiled (numba) kernel; :func:`mvc_batch_numpy` is its
 vectorised NumPy twin, kept as the readable reference and compared with it in

@@ -24,7 +24,7 @@ The formulation (``docs/contact.md``, "Self-contact", has the choices and the re
   cross deeper than the crossing tolerance; every analysis checks its converged
   levels with it, whatever the effect switch.
 
-The numba kernels are in :mod:`solver._self_contact_kernels`; their NumPy twins are
+The numba kernels are in :mod:`solver.contact._self_contact_kernels`; their NumPy twins are
 :func:`normal_self_contact_numpy`, :func:`friction_self_contact_numpy`,
 :func:`near_pairs` with :func:`candidate_rule` (the grid search),
 :func:`boundary_crossings_numpy` and :func:`step_fraction_numpy`.
@@ -41,7 +41,7 @@ from scipy.spatial import cKDTree
 
 from . import _self_contact_kernels as kernels
 from ._self_contact_kernels import FREE, FROZEN_OFF, FROZEN_ON
-from .contact import boundary_edges, count_and_freeze, displacement_bound, next_edges
+from .discs import boundary_edges, count_and_freeze, displacement_bound, next_edges
 
 #: Boundary steps within which a node and an edge are never a pair (its own two edges
 #: and their neighbours along the boundary).
@@ -204,7 +204,7 @@ def near_pairs(boundary, x, radius):
 def candidate_keys(boundary, reference, x, radius, clearance, behind):
     """Keys s * ne + m (sorted) of the candidate pairs within ``radius`` at ``x``.
 
-    The grid kernel :func:`solver._self_contact_kernels.candidate_pairs`; its NumPy twin
+    The grid kernel :func:`solver.contact._self_contact_kernels.candidate_pairs`; its NumPy twin
     is :func:`near_pairs` followed by :func:`candidate_rule` (same pairs).
 
     Parameters
@@ -235,7 +235,7 @@ def candidate_keys(boundary, reference, x, radius, clearance, behind):
 def boundary_crossings(x, edges, tol, nodes=None):
     """Pairs of boundary edges that cross deeper than ``tol`` (mm).
 
-    The grid kernel :func:`solver._self_contact_kernels.crossing_pairs`; its NumPy twin
+    The grid kernel :func:`solver.contact._self_contact_kernels.crossing_pairs`; its NumPy twin
     is :func:`boundary_crossings_numpy` (same pairs, same order). ``nodes`` are the
     boundary nodes (default: the edges' start nodes). Parameters and return value as
     in the twin.
@@ -257,7 +257,7 @@ def boundary_crossings_numpy(x, edges, tol):
 
     Edges sharing a node never count. The depth of a crossing is how far the deeper
     end of each segment lies behind the other one, the smaller of the two
-    (:func:`solver._self_contact_kernels.crossing_depths`), so the tolerated penetration
+    (:func:`solver.contact._self_contact_kernels.crossing_depths`), so the tolerated penetration
     of a contact (a node a few um inside an edge) is not a crossing.
 
     Parameters
@@ -803,7 +803,7 @@ def _can_meet(boundary, continuum, delta, behind):
 def _gap_derivatives_numpy(z, normal, xi0, hessian=True):
     """Gap, projection parameter, gradient (m, 6) and Hessian (m, 6, 6) on z = (s, a, b).
 
-    The readable form of :func:`solver._self_contact_kernels._gap_derivatives`:
+    The readable form of :func:`solver.contact._self_contact_kernels._gap_derivatives`:
     c = e^T M r, g = c / L with e = E z, r = R z.
     """
     m = len(z)
@@ -840,7 +840,7 @@ def _gap_derivatives_numpy(z, normal, xi0, hessian=True):
 
 
 def step_fraction_numpy(x0, x1, pair_node, pair_edge, edges, eligible, cap):
-    """Readable NumPy twin of :func:`solver._self_contact_kernels.step_fraction`."""
+    """Readable NumPy twin of :func:`solver.contact._self_contact_kernels.step_fraction`."""
     a, b = edges[pair_edge, 0], edges[pair_edge, 1]
     g0, _ = _line_gap_and_distance(x0, pair_node, a, b)
     g1, _ = _line_gap_and_distance(x1, pair_node, a, b)
@@ -873,7 +873,7 @@ def normal_self_contact_numpy(
     x, pair_node, pair_edge, edges, free_of, pair_eps, w, lam, mode, eligible,
     force, rows, cols, vals, gap, xi, pressure, active,
 ):
-    """Readable NumPy twin of :func:`solver._self_contact_kernels.normal_self_contact`."""
+    """Readable NumPy twin of :func:`solver.contact._self_contact_kernels.normal_self_contact`."""
     z, dofs = _pair_z(x, pair_node, pair_edge, edges)
     g, t, grad, hess = _gap_derivatives_numpy(z, True, np.zeros(len(z)))
     trial = lam - pair_eps * g
@@ -893,7 +893,7 @@ def friction_self_contact_numpy(
     lam_t, xi0, anchored, fmode, mu, eps_t_factor, count,
     force, rows, cols, vals, tau, trial, slip,
 ):
-    """Readable NumPy twin of :func:`solver._self_contact_kernels.friction_self_contact`."""
+    """Readable NumPy twin of :func:`solver.contact._self_contact_kernels.friction_self_contact`."""
     z, dofs = _pair_z(x, pair_node, pair_edge, edges)
     _, _, gn, _ = _gap_derivatives_numpy(z, True, np.zeros(len(z)))
     gt, _, gt_grad, ht = _gap_derivatives_numpy(z, False, xi0)

@@ -1,6 +1,6 @@
 """Tiny helpers for strict validation of parsed YAML mappings.
 
-Every check raises :class:`~solver.errors.InputError` naming the dotted field.
+Every check raises :class:`~solver.inputs.errors.InputError` naming the dotted field.
 """
 
 from __future__ import annotations
