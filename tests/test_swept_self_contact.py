@@ -8,8 +8,8 @@ through within one increment is found although the end state hides it.
 import numpy as np
 import pytest
 
-import solver.self_contact as sc
-from solver.continuum import Continuum
+import solver.contact.self_contact as sc
+from solver.geometry.continuum import Continuum
 
 from tests.test_self_contact import join, rect_block, settings_scene
 
