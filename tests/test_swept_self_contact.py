@@ -135,3 +135,18 @@ def test_a_node_past_the_far_face_of_a_thin_member_is_not_a_missed_pair():
     gaps = term.gaps(below, term._near(nodes + below.reshape(-1, 2), term.depth))
     assert np.any((gaps < 0.0) & (gaps > -term.depth))  # the line gaps alone would call it contact
     assert not term.missed(below, empty)
+
+
+def test_a_loop_turned_inside_out_is_counted():
+    """Mirroring the block (x -> 2 * 2.75 - x, a reflection) turns its loop clockwise; the
+    strip's loop keeps its turn; a rigid motion of both turns none."""
+    nodes, cells = strip_and_block()
+    term = term_of(nodes, cells)
+    block = nodes[:, 1] > 0.75
+    assert term.inverted_loops(np.zeros(nodes.size)) == 0
+    mirrored = np.zeros_like(nodes)
+    mirrored[block, 0] = 2.0 * (2.75 - nodes[block, 0])
+    assert term.inverted_loops(mirrored.ravel()) == 1
+    c, s = np.cos(2.0), np.sin(2.0)
+    turned = nodes @ np.array([[c, s], [-s, c]]) + [3.0, -1.0] - nodes
+    assert term.inverted_loops(turned.ravel()) == 0

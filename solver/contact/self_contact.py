@@ -529,6 +529,20 @@ class SelfContactTerm:
         x = self.reference + u.reshape(-1, 2)
         return len(boundary_crossings(x, self.boundary.edges, CROSSING_TOL_FACTOR * self.delta, self.boundary.nodes))
 
+    def inverted_loops(self, u):
+        """Boundary loops whose signed area at ``u`` has the other sign than at rest (a hole
+        or a piece turned inside out, which edge crossings alone need not show)."""
+        rest = self._loop_areas(self.reference)
+        now = self._loop_areas(self.reference + u.reshape(-1, 2))
+        return int(np.count_nonzero(np.sign(now) != np.sign(rest)))
+
+    def _loop_areas(self, x):
+        """Signed area of every boundary loop at positions ``x`` (mm^2; outer loops > 0, holes < 0)."""
+        edges = self.boundary.edges
+        loops = self.boundary.loop[edges[:, 0]]
+        parts = 0.5 * _cross(x[edges[:, 0]], x[edges[:, 1]])
+        return np.bincount(loops, weights=parts, minlength=int(loops.max(initial=-1)) + 1)
+
     # -- pair search --------------------------------------------------------------------
     def search(self, state, u_now, u_next=None, radius=None):
         """Pairs for the next solve: every pair within the search radius (or ``radius``,

@@ -391,9 +391,14 @@ class _SelfHooks:
             self.system.self_state = self.saved
 
     def check(self, u0, u1):
-        """Fail the increment if its end state crosses itself beyond the tolerance."""
+        """Fail the increment if its end state crosses itself beyond the tolerance, or a
+        boundary loop turned inside out."""
         if self.term is None:
             return
+        inverted = self.term.inverted_loops(u1)
+        if inverted:
+            raise IncrementFailed(Status.CONTACT_NOT_CONVERGED,
+                                  f"{inverted} boundary loop(s) of the deformed part turned inside out")
         crossing = self.crossing = self.term.crossings(u1)
         if crossing and not (self.redos < self.MAX_MISSED and self.term.missed(u1, self.system.self_state)):
             raise IncrementFailed(
