@@ -10,10 +10,10 @@ bracket.
 
 Cases: the six best designs of the README's main job (tests/hard/designs/mainjob-*),
 and hand-made ones on the C of tests/hard/test_hard_self_contact.py: the tip reaching
-the lower arm within a single load step, and a lower arm cut short so that the tip
-grazes its end and slides off (a touch that reopens).
+the lower arm within a single load step, and the same with a lower arm one cell thick
+(a thin member hit within one increment).
 
-    python -m pytest -m slow tests/hard/test_hard_fine_steps.py
+    python -m pytest -m slow tests/hard/test_hard_fine_steps.py -s    # -s: the numbers of each case
 """
 
 import os
@@ -48,13 +48,10 @@ def overlap_areas(result):
 
 
 def allowed_overlap(scene, result):
-    """Tolerated penetration delta over the whole boundary length at rest (mm^2): far below
-    what one member crossing another shows (its thickness squared, ~0.1-1 mm^2)."""
-    from shapely.geometry import Polygon
-    from shapely.ops import unary_union
-
-    outline = unary_union([Polygon(result.nodes[c]) for c in result.cells]).boundary.length
-    return scene.contact.penetration_tol * scene.cell_radius * outline
+    """The tolerated penetration delta over ten cell radii of contact (mm^2): a contact's
+    overlap, far below what one member passing into another shows (the member's thickness
+    squared, 0.1-1 mm^2)."""
+    return scene.contact.penetration_tol * scene.cell_radius * 10.0 * scene.cell_radius
 
 
 def path_at(result, factors):
@@ -79,8 +76,10 @@ def verify(scene, design, path_tol, finer=FINER):
     fine = analyze(fine_scene, design, deadline=1800.0)
     assert coarse.status == Status.CONVERGED, coarse.reason
     assert fine.status == Status.CONVERGED, fine.reason
+    overlaps = []
     for result in (coarse, fine):
         overlap = overlap_areas(result)
+        overlaps.append(overlap.max())
         assert overlap.max() <= allowed_overlap(scene, result), (overlap.max(), int(np.argmax(overlap)))
     # Paths at the coarse levels, against their length (the target scale of a designer).
     length = np.sum(np.linalg.norm(np.diff(fine.path, axis=0), axis=1))
@@ -89,6 +88,9 @@ def verify(scene, design, path_tol, finer=FINER):
     # The first touch: the coarse bracket [previous level, touching level] holds the fine one's
     # touching level to within one fine nominal step.
     touch, fine_touch = first_touch(coarse), first_touch(fine)
+    print(f"\n  {len(coarse.load_factors)} / {len(fine.load_factors)} levels; largest overlap {overlaps[0]:.2g} / "
+          f"{overlaps[1]:.2g} mm^2 (allowed {allowed_overlap(scene, coarse):.2g}); path gap {gap:.3g} mm = "
+          f"{100 * gap / max(length, 1e-9):.3g} % of {length:.3g} mm; first touch {touch} / {fine_touch}")
     assert (touch is None) == (fine_touch is None)
     if touch is not None:
         k = int(np.searchsorted(coarse.load_factors, touch))
@@ -117,3 +119,13 @@ def test_the_c_closing_within_one_load_step(load):
     """One nominal step: the tip meets the lower arm inside it; the step is cut where it touches."""
     scene, keep = c_scene(steps=1)
     verify(scene, sculpted(scene, keep, load), path_tol=0.01)
+
+
+@pytest.mark.parametrize("load", [60.0, 150.0])
+def test_a_thin_member_hit_within_one_load_step(load):
+    """The C with a lower arm one cell thick: the tip hits it within the one nominal step."""
+    from hardcase import cell_index
+
+    scene, keep = c_scene(steps=1)
+    row, col = cell_index(scene.mesh)
+    verify(scene, sculpted(scene, keep & ~((row == 1) & (col > 3)), load), path_tol=0.01)
