@@ -74,3 +74,28 @@ def test_campaign_chooses_the_rule_for_its_analyses(tmp_path):
     assert plain.physics_sha256() != drop.physics_sha256()  # it changes trajectories: part of the identity
     with pytest.raises(InputError, match="evaluation.rest_overlap"):
         config("evaluation: {rest_overlap: maybe}\n")
+
+
+def test_a_disc_below_the_penetration_tolerance_is_not_part_of_the_analysed_design():
+    """A contact mask whose disc (radius r f) is no larger than delta inside the material is
+    never simulated: the analysed design holds it at f = 0 under either rest rule, and that
+    design traces bitwise the same path."""
+    from solver import Design, Scene, analyze
+    from solver.contact.discs import analysed_design, unsimulated_discs
+
+    from helpers import config_path
+
+    scene = Scene.from_yaml(config_path("scenes", "paper2016.yaml"))
+    delta = scene.contact.penetration_tol * scene.cell_radius
+    x, y = scene.mesh.centroids[len(scene.mesh.centroids) // 2]
+    masks = np.array([[x + 0.3 * scene.cell_radius, y, 0.1, 1.0, 0.5 * delta / 0.1],  # in the material
+                      [x + 6.0, y, 2.0, 1.0, 0.4]])
+    design = Design(masks, 300.0)
+    assert list(unsimulated_discs(scene, design)) == [0]
+    for rule in ("void", "drop"):
+        ruled = scene.with_changes(contact={"rest_overlap": rule})
+        shown, dropped = analysed_design(ruled, design)
+        assert shown.masks[0, 4] == 0.0 and shown.masks[1, 4] == 0.4 and len(dropped) == 0
+        a, b = analyze(ruled, design), analyze(ruled, shown)
+        assert a.status == b.status
+        np.testing.assert_array_equal(a.path, b.path)

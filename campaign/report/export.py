@@ -319,7 +319,7 @@ def export_chain(state, chain_id, directory, kinds=KINDS, prefix=None, store_pat
         header = (f"Best design of chain {chain_id} of campaign {state.meta.get('name', '')!r}"
                   f"{' (' + store_path + ')' if store_path else ''}: step {rec.best['step']}, "
                   f"objective {rec.best['objective']!r}.\n"
-                  f"{_dropped_note(design, dropped)}"
+                  f"{_dropped_note(design, dropped, _unsimulated(rec, context))}"
                   f"Re-check: ccm-campaign evaluate {os.path.basename(paths['scene'])} "
                   f"--design {os.path.basename(paths['design'])}")
         _write_text(paths["design"], design_yaml(design.masks, design.load, header))
@@ -337,13 +337,28 @@ def export_chain(state, chain_id, directory, kinds=KINDS, prefix=None, store_pat
     return written
 
 
-def _dropped_note(design, dropped):
+def _unsimulated(rec, context):
+    """Indices of the best design's discs too small to be simulated (none for the synthetic evaluator)."""
+    if context.evaluator == "synthetic":
+        return ()
+    from solver import Design
+    from solver.contact.discs import unsimulated_discs
+
+    return unsimulated_discs(context.scene(rec.scene), Design(rec.best["masks"], rec.best["load"]))
+
+
+def _dropped_note(design, dropped, tiny=()):
     """Header lines naming the masks whose disc the analysis left out ("" if none)."""
-    if len(dropped) == 0:
-        return ""
-    rows = ", ".join(str(int(r)) for r in design.disc_masks[dropped])
-    return (f"The disc of mask(s) {rows} (0-based rows) met the material at rest and was left out of the "
-            "analysis (evaluation.rest_overlap: drop): those masks hold f = 0 here, as analysed.\n")
+    note = ""
+    if len(dropped):
+        rows = ", ".join(str(int(r)) for r in design.disc_masks[dropped])
+        note += (f"The disc of mask(s) {rows} (0-based rows) met the material at rest and was left out of the "
+                 "analysis (evaluation.rest_overlap: drop): those masks hold f = 0 here, as analysed.\n")
+    if len(tiny):
+        rows = ", ".join(str(int(r)) for r in design.disc_masks[tiny])
+        note += (f"The disc of mask(s) {rows} (0-based rows) was no larger than the contact's penetration "
+                 "tolerance, which the analysis never simulates: f = 0 here, as analysed.\n")
+    return note
 
 
 def _scene_header(context, index):

@@ -228,7 +228,9 @@ def analysed_design(scene, design, continuum=None):
     left out of the analysis (:func:`drop_resting_discs`); the design returned has
     them at f = 0, so that what is shown, exported and fabricated holds exactly the
     discs that were analysed, and re-analysing it under either rest rule traces the
-    same path. Otherwise, or without a continuum, ``design`` itself.
+    same path. Discs no larger than the penetration tolerance are never simulated
+    (:func:`contact_term`); they are at f = 0 too (:func:`unsimulated_discs`).
+    Otherwise, or without a continuum, ``design`` itself.
 
     Parameters
     ----------
@@ -244,7 +246,10 @@ def analysed_design(scene, design, continuum=None):
         Indices into ``design.discs`` of the discs left out.
     """
     none = np.zeros(0, dtype=np.int64)
-    if scene.contact.rest_overlap != "drop" or scene.effects.contact == "off" or len(design.discs) == 0:
+    if scene.effects.contact == "off" or len(design.discs) == 0:
+        return design, none
+    design = design.without_discs(unsimulated_discs(scene, design))
+    if scene.contact.rest_overlap != "drop":
         return design, none
     if continuum is None:
         from ..geometry.continuum import build_continuum
@@ -256,6 +261,14 @@ def analysed_design(scene, design, continuum=None):
     _, dropped = drop_resting_discs(scene, continuum, np.vstack([scene.obstacle_array, design.discs]))
     dropped = dropped - first
     return design.without_discs(dropped), dropped
+
+
+def unsimulated_discs(scene, design):
+    """Indices into ``design.discs`` of the discs of radius in (0, delta]: too small for the
+    contact to simulate (delta = ``contact.penetration_tol`` x cell radius)."""
+    radius = design.discs[:, 2]
+    delta = scene.contact.penetration_tol * scene.cell_radius
+    return np.flatnonzero((radius > 0.0) & (radius <= delta))
 
 
 def displacement_bound(nodes, cells, fixed):
