@@ -10,8 +10,9 @@ bracket.
 
 Cases: the six best designs of the README's main job (tests/hard/designs/mainjob-*),
 and hand-made ones on the C of tests/hard/test_hard_self_contact.py: the tip reaching
-the lower arm within a single load step, and the same with a lower arm one cell thick
-(a thin member hit within one increment).
+the lower arm within a single load step, the same with a lower arm one cell thick
+(a thin member hit within one increment), and the E of tests/test_self_contact.py (a second
+contact while the first holds).
 
     python -m pytest -m slow tests/hard/test_hard_fine_steps.py -s    # -s: the numbers of each case
 """
@@ -129,3 +130,11 @@ def test_a_thin_member_hit_within_one_load_step(load):
     scene, keep = c_scene(steps=1)
     row, col = cell_index(scene.mesh)
     verify(scene, sculpted(scene, keep & ~((row == 1) & (col > 3)), load), path_tol=0.01)
+
+
+def test_a_second_contact_while_the_first_holds():
+    """The E of tests/test_self_contact.py: the lower slit closes while the upper one is closed."""
+    from test_self_contact import e_shape
+
+    scene, design, _ = e_shape(5)
+    verify(scene, design, path_tol=0.01)
