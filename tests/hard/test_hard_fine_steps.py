@@ -4,7 +4,8 @@ The check shares no code with the solver: the deformed cells of every converged 
 become shapely polygons, and the area by which they overlap (the sum of the cell areas
 minus the area of their union) is what members that pass into each other would show.
 Each case is analysed at its own load stepping and at 40 times as many nominal steps;
-both must overlap nowhere beyond the contact's tolerated penetration, their paths must
+neither members nor discs may overlap the material beyond the contact's tolerated
+penetration, their paths must
 agree at the coarse levels, and the load at which contact starts must lie in the same
 bracket.
 
@@ -36,16 +37,21 @@ FINER = 40
 
 
 def overlap_areas(result):
-    """Area (mm^2) by which the deformed cells overlap, at every converged level (shapely only)."""
-    from shapely.geometry import Polygon
+    """Per converged level, the area (mm^2) by which the deformed cells overlap each other and
+    the largest area by which a disc overlaps them (shapely only; the discs of these cases
+    do not move; a disc is a 256-gon on its circle)."""
+    from shapely.geometry import Point, Polygon
     from shapely.ops import unary_union
 
-    out = []
+    discs = [Point(x, y).buffer(r, quad_segs=64) for x, y, r in np.asarray(result.discs).reshape(-1, 3) if r > 0]
+    members, pinned = [], []
     for d in result.displacements:
         x = result.nodes + d
         polygons = [Polygon(x[c]) for c in result.cells]
-        out.append(sum(p.area for p in polygons) - unary_union(polygons).area)
-    return np.array(out)
+        material = unary_union(polygons)
+        members.append(sum(p.area for p in polygons) - material.area)
+        pinned.append(max((disc.intersection(material).area for disc in discs), default=0.0))
+    return np.array(members), np.array(pinned)
 
 
 def allowed_overlap(scene, result):
@@ -73,15 +79,18 @@ def verify(scene, design, path_tol, finer=FINER):
     """Coarse and fine analyses of one case; returns (coarse, fine) after the checks."""
     coarse = analyze(scene, design, deadline=900.0)
     steps = scene.fidelity.load_steps * finer
-    fine_scene = scene.with_changes(fidelity={"load_steps": steps})
+    # The reference runs without the campaign's budget on unstable increments, which can end
+    # a finely stepped analysis at a limit point that coarse steps pass.
+    fine_scene = scene.with_changes(fidelity={"load_steps": steps}, limits={"max_unstable_failures": 0})
     fine = analyze(fine_scene, design, deadline=1800.0)
     assert coarse.status == Status.CONVERGED, coarse.reason
     assert fine.status == Status.CONVERGED, fine.reason
     overlaps = []
     for result in (coarse, fine):
-        overlap = overlap_areas(result)
-        overlaps.append(overlap.max())
-        assert overlap.max() <= allowed_overlap(scene, result), (overlap.max(), int(np.argmax(overlap)))
+        members, pinned = overlap_areas(result)
+        overlaps.append((members.max(), pinned.max()))
+        assert members.max() <= allowed_overlap(scene, result), (members.max(), int(np.argmax(members)))
+        assert pinned.max() <= allowed_overlap(scene, result), (pinned.max(), int(np.argmax(pinned)))
     # Paths at the coarse levels, against their length (the target scale of a designer).
     length = np.sum(np.linalg.norm(np.diff(fine.path, axis=0), axis=1))
     gap = np.linalg.norm(coarse.path - path_at(fine, coarse.load_factors), axis=1).max()
@@ -89,8 +98,9 @@ def verify(scene, design, path_tol, finer=FINER):
     # The first touch: the coarse bracket [previous level, touching level] holds the fine one's
     # touching level to within one fine nominal step.
     touch, fine_touch = first_touch(coarse), first_touch(fine)
-    print(f"\n  {len(coarse.load_factors)} / {len(fine.load_factors)} levels; largest overlap {overlaps[0]:.2g} / "
-          f"{overlaps[1]:.2g} mm^2 (allowed {allowed_overlap(scene, coarse):.2g}); path gap {gap:.3g} mm = "
+    print(f"\n  {len(coarse.load_factors)} / {len(fine.load_factors)} levels; largest overlap of members "
+          f"{overlaps[0][0]:.2g} / {overlaps[1][0]:.2g}, of a disc {overlaps[0][1]:.2g} / {overlaps[1][1]:.2g} mm^2 "
+          f"(allowed {allowed_overlap(scene, coarse):.2g}); path gap {gap:.3g} mm = "
           f"{100 * gap / max(length, 1e-9):.3g} % of {length:.3g} mm; first touch {touch} / {fine_touch}")
     assert (touch is None) == (fine_touch is None)
     if touch is not None:
@@ -101,10 +111,6 @@ def verify(scene, design, path_tol, finer=FINER):
 
 
 MAIN_JOB = [f"mainjob-chain{c}.yaml" for c in range(6)]
-#: Chain 5 at 200 steps stops at load 0.58, where Newton stalls at a residual of 3e-3 N
-#: with an indefinite tangent in 6 failed increments (the same on the code before the
-#: swept check); at 100 steps it converges. Its reference is 20 times finer.
-FINER_FOR = {"mainjob-chain5.yaml": 20}
 
 
 @pytest.mark.parametrize("name", MAIN_JOB)
@@ -112,7 +118,7 @@ def test_main_job_best_design_at_forty_times_finer_steps(name):
     """Path within 1 % of its length at every coarse level, no overlap, same first touch."""
     scene = Scene.from_yaml(config_path("scenes", "paper2016.yaml")).with_changes(contact={"rest_overlap": "drop"})
     design = Design.from_yaml(os.path.join(os.path.dirname(__file__), "designs", name))
-    verify(scene, design, path_tol=0.01, finer=FINER_FOR.get(name, FINER))
+    verify(scene, design, path_tol=0.01)
 
 
 @pytest.mark.parametrize("load", [40.0, 80.0])
