@@ -150,3 +150,36 @@ def test_a_loop_turned_inside_out_is_counted():
     c, s = np.cos(2.0), np.sin(2.0)
     turned = nodes @ np.array([[c, s], [-s, c]]) + [3.0, -1.0] - nodes
     assert term.inverted_loops(turned.ravel()) == 0
+
+
+def test_contacts_are_told_apart_along_the_boundary():
+    """contact_changes: a contact that spreads along a face is not a new one; one away from
+    every contact of the start is (its pairs are returned); a contact of the start with
+    nothing left near it has lifted off."""
+    from types import SimpleNamespace
+
+    nodes, cells = strip_and_block()
+    term = term_of(nodes, cells)
+    boundary, ne = term.boundary, term.ne
+    strip_top = np.flatnonzero(np.isclose(nodes[:, 1], 0.5) & (nodes[:, 0] > 0.2) & (nodes[:, 0] < 5.8))
+    order = np.argsort(boundary.position[strip_top])
+    strip_top = strip_top[order]  # consecutive along the strip's boundary loop
+    block_bottom_edge = int(np.flatnonzero(np.isclose(nodes[boundary.edges[:, 0], 1], 1.0)
+                                           & np.isclose(nodes[boundary.edges[:, 1], 1], 1.0))[0])
+
+    def state_acting(slaves):
+        keys = np.sort(np.asarray(slaves, dtype=np.int64) * ne + block_bottom_edge)
+        state = sc.SelfContactState.empty(keys)
+        state.last = SimpleNamespace(active=np.ones(len(keys), dtype=bool))
+        return state
+
+    touching = np.zeros(len(nodes), dtype=bool)
+    touching[strip_top[3]] = True
+    new, lifted = term.contact_changes(touching, state_acting([strip_top[3], strip_top[5]]))  # spread by 2 steps
+    assert len(new) == 0 and not lifted
+    new, lifted = term.contact_changes(touching, state_acting([strip_top[3], strip_top[8]]))  # 5 steps away
+    assert list(new // ne) == [strip_top[8]] and not lifted
+    new, lifted = term.contact_changes(touching, state_acting([]))
+    assert len(new) == 0 and lifted
+    new, lifted = term.contact_changes(np.zeros(len(nodes), dtype=bool), state_acting([strip_top[3]]))  # first touch
+    assert list(new // ne) == [strip_top[3]] and not lifted
