@@ -96,7 +96,7 @@ def test_disc_in_the_material_fails_any_minimum():
     nodes, cells = square_mesh(frame())
     check = fabrication_check(nodes, cells, nodes[:, 1] == 0, 0, np.array([[1.0, 5.0, 0.3]]), min_feature=0.01)
     assert check.disc_clearance[0] == -np.inf
-    assert any("disc" in f for f in check.failures)
+    assert check.failures == ["1 disc(s) clear the material by less (a disc's centre is inside the material)"]
 
 
 def test_closest_approach_is_reported():

@@ -321,7 +321,9 @@ def _failures(check, minimum):
         out.append(f"narrowest gap {check.narrowest_gap:.3g} mm at ({x:.3g}, {y:.3g}) mm")
     tight = int(np.count_nonzero(check.disc_clearance < minimum))
     if tight:
-        out.append(f"{tight} disc(s) clear the material by less (smallest {check.disc_clearance.min():.3g} mm)")
+        smallest = check.disc_clearance.min()
+        worst = "a disc's centre is inside the material" if smallest == -np.inf else f"smallest {smallest:.3g} mm"
+        out.append(f"{tight} disc(s) clear the material by less ({worst})")
     return out
 
 
