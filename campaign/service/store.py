@@ -972,8 +972,13 @@ def update_for_resume(state, config):
 
 
 def version_changes(recorded, current):
-    """``name: old -> new`` for every package whose version differs (empty if none)."""
-    return [f"{k}: {recorded.get(k) or '-'} -> {current.get(k) or '-'}"
+    """``name: old -> new`` for every package whose version differs (empty if none; hashes
+    shortened to 12 characters)."""
+    def shown(value):
+        text = str(value or "-")
+        return text[:12] if len(text) == 64 else text
+
+    return [f"{k}: {shown(recorded.get(k))} -> {shown(current.get(k))}"
             for k in sorted(set(recorded) | set(current)) if recorded.get(k) != current.get(k)]
 
 
