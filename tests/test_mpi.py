@@ -240,3 +240,15 @@ def test_real_solver_gives_the_same_digest_serial_n2_and_n3(tmp_path, capsys):
         digests[f"-n {n}"] = digest_of(store, capsys)
     assert HDF5Store(serial).read().meta["reproducible"] is True
     assert len(set(digests.values())) == 1, digests
+
+
+def test_without_thread_multiple_a_busy_rank_is_not_declared_dead(tmp_path, capsys):
+    """Where the MPI library grants less than MPI_THREAD_MULTIPLE, workers send no heartbeats:
+    a rank evaluating for longer than parallel.heartbeat_timeout_s is busy, not dead. The run
+    finishes (exit 0) with the serial digest; hung ranks are still caught by kill_after_s."""
+    cfg, out = write_config(tmp_path, steps=2, cost=2.5, replicas=1, parallel={"heartbeat_timeout_s": 1.0})
+    reference = reference_store(cfg)
+    run = mpirun(2, cfg, env={**os.environ, "MPI4PY_RC_THREAD_LEVEL": "serialized"})
+    assert run.returncode == 0, run.stderr
+    assert "is dead" not in run.stderr
+    assert digest_of(out, capsys) == digest_of(reference, capsys)

@@ -448,9 +448,7 @@ class HeartbeatWatch:
 
 def heartbeat_watch(comm, timeout_s):
     """A :class:`HeartbeatWatch`, or None where :func:`start_heartbeat` sends none (no ``MPI_THREAD_MULTIPLE``)."""
-    from mpi4py import MPI
-
-    return HeartbeatWatch(comm, timeout_s) if MPI.Query_thread() == MPI.THREAD_MULTIPLE else None
+    return HeartbeatWatch(comm, timeout_s) if _heartbeats_granted() else None
 
 
 #: The evaluator of an executor's worker process (built by :func:`executor_initializer`).
@@ -532,6 +530,9 @@ class MPITransport:
         self.lost, self.gone = [], set()
         now = time.monotonic()
         self.last_seen = dict.fromkeys(self.remote, now)
+        # Workers beat only where the library grants MPI_THREAD_MULTIPLE (start_heartbeat);
+        # without beats a busy or idle rank is silent, so silence proves nothing there.
+        self.silence_is_death = _heartbeats_granted()
         self.held = {w: {} for w in self.workers}
         self.running = dict.fromkeys(self.workers)
         self._sends = []
@@ -595,7 +596,7 @@ class MPITransport:
                 who = "the master's evaluating thread" if w == 0 else f"worker rank {w}"
                 self._lose(w, HUNG_STATUS, f"{who} hung: evaluation ran past evaluation.kill_after_s = "
                                            f"{self.kill_after_s:g} s", out)
-            elif w != 0 and now - self.last_seen[w] > self.heartbeat_timeout_s:
+            elif w != 0 and self.silence_is_death and now - self.last_seen[w] > self.heartbeat_timeout_s:
                 self._lose(w, CRASHED_STATUS, f"worker rank {w} is dead: nothing heard for "
                                               f"parallel.heartbeat_timeout_s = {self.heartbeat_timeout_s:g} s", out)
 
@@ -666,12 +667,17 @@ def launcher_name():
 CRASHED_STATUS, HUNG_STATUS = "crashed", "hung"
 
 
+def _heartbeats_granted():
+    """True where workers send heartbeats: the MPI library granted ``MPI_THREAD_MULTIPLE``."""
+    from mpi4py import MPI
+
+    return MPI.Query_thread() == MPI.THREAD_MULTIPLE
+
+
 def start_heartbeat(comm, heartbeat_timeout_s):
     """A :class:`Heartbeat` every ``heartbeat_timeout_s / 6`` s, or None without
     ``MPI_THREAD_MULTIPLE`` (then the master relies on ``evaluation.kill_after_s``)."""
-    from mpi4py import MPI
-
-    return Heartbeat(comm, heartbeat_timeout_s / 6.0) if MPI.Query_thread() == MPI.THREAD_MULTIPLE else None
+    return Heartbeat(comm, heartbeat_timeout_s / 6.0) if _heartbeats_granted() else None
 
 
 def mpi_worker(comm, evaluator, deadline_s, beat=None):
