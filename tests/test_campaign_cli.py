@@ -405,3 +405,22 @@ def test_mpi_info_names_the_library_and_the_launcher(tmp_path):
     facts = _json.loads(run.stdout)
     assert facts["world_size"] == 1 and facts["launcher"] == "none (singleton)"
     assert facts["mpi_library"] and all(os.path.exists(p) for p in facts["library_files"])
+
+
+@pytest.mark.parametrize("before", [{"enabled": True, "window": 5}, {"enabled": False, "window": 5}])
+def test_resume_with_a_wider_circuit_breaker_window_continues_exactly(tmp_path, capsys, before):
+    """A campaign run with a 5-step breaker window (or none), then resumed with a longer budget
+    and a 50-step window: the chains in memory kept only 5 steps of history, but the store
+    holds them all, so the resume neither fails nor differs from a fresh run of the final
+    config."""
+    cfg, out = write_config(tmp_path, steps=20, cost=0.0, replicas=1, circuit_breaker=before)
+    assert cli_run.main([cfg, "--serial"]) == 0
+    data = yaml.safe_load(open(cfg))
+    data.update(circuit_breaker={"enabled": True, "window": 50}, stopping={"steps": 60})
+    yaml.safe_dump(data, open(cfg, "w"))
+    assert cli_run.main([cfg, "--serial", "--resume"]) == 0
+    fresh = dict(data, output=str(tmp_path / "fresh.h5"))
+    path = tmp_path / "fresh.yaml"
+    path.write_text(yaml.safe_dump(fresh))
+    assert cli_run.main([str(path), "--serial"]) == 0
+    assert digest_of(out, capsys) == digest_of(fresh["output"], capsys)
