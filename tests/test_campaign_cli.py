@@ -424,3 +424,24 @@ def test_resume_with_a_wider_circuit_breaker_window_continues_exactly(tmp_path, 
     path.write_text(yaml.safe_dump(fresh))
     assert cli_run.main([str(path), "--serial"]) == 0
     assert digest_of(out, capsys) == digest_of(fresh["output"], capsys)
+
+
+def test_a_signal_while_the_workers_close_raises_nothing_and_releases_the_lock(tmp_path, monkeypatch):
+    """SIGINT and SIGTERM arriving while the run shuts its workers down (after the last
+    checkpoint) only set the stop flag: no KeyboardInterrupt, the lock is released, the
+    campaign's outcome stands."""
+    from campaign.service import transport
+
+    closing = transport.SerialTransport.close
+
+    def close_under_signals(self, grace_s=0.0):
+        os.kill(os.getpid(), signal.SIGINT)
+        os.kill(os.getpid(), signal.SIGTERM)
+        os.kill(os.getpid(), signal.SIGINT)
+        return closing(self, grace_s)
+
+    monkeypatch.setattr(transport.SerialTransport, "close", close_under_signals)
+    cfg, out = write_config(tmp_path, steps=5, cost=0.0, replicas=1)
+    assert cli_run.main([cfg, "--serial"]) == 0
+    assert not os.path.exists(out + ".lock")
+    assert HDF5Store(out).read().status == "complete"

@@ -423,10 +423,14 @@ def run_master(prep, transport, args):
         _checkpoint_after_failure(scheduler, err)
         raise
     finally:
-        stop.restore()
-        progress.close()
-        clean = transport.close(URGENT_GRACE_S if stop.urgent else CLOSE_GRACE_S)
-        prep.lock.release()
+        # The stop handlers stay until the workers are closed and the lock is released: a
+        # further SIGINT/SIGTERM in that window only sets the flag, never raises here.
+        try:
+            progress.close()
+            clean = transport.close(URGENT_GRACE_S if stop.urgent else CLOSE_GRACE_S)
+        finally:
+            prep.lock.release()
+            stop.restore()
     code = _report_outcome(outcome, scheduler, prep, _resume_command(prep, transport, args))
     if not clean and transport.kind == "mpi":
         # A worker is stuck in an evaluation past the grace period, or gone: the
