@@ -317,3 +317,27 @@ def test_eval_log_arrays_have_the_documented_dtypes():
     assert set(arrays) == set(store_mod.EVAL_COLUMNS)
     assert arrays["objective"].dtype == np.float64 and arrays["used"].dtype == bool
     assert len(EvalLog()) == 0
+
+
+@pytest.mark.parametrize("damage", ["length", "magic", "payload"])
+def test_a_damaged_journal_batch_is_refused_without_reading_past_the_committed_end(tmp_path, damage):
+    """A batch frame whose length field says 2^60 bytes (or whose magic or checksum is wrong)
+    is refused with a StoreError naming the batch; nothing reads or allocates that length."""
+    s = HDF5Store(tmp_path / "c.h5")
+    state = sample_state(3)
+    s.write(state)
+    more_rows(state)
+    s.write(state)
+    with open(s.journal_path, "r+b") as fh:
+        fh.seek(store_mod._JOURNAL_HEADER)
+        magic, n, crc = store_mod._FRAME.unpack(fh.read(store_mod._FRAME.size))
+        fh.seek(store_mod._JOURNAL_HEADER)
+        if damage == "length":
+            fh.write(store_mod._FRAME.pack(magic, 1 << 60, crc))
+        elif damage == "magic":
+            fh.write(b"XXXXXXXX")
+        else:
+            fh.seek(store_mod._JOURNAL_HEADER + store_mod._FRAME.size + n // 2)
+            fh.write(b"\xff\x00\xff")
+    with pytest.raises(StoreError, match="batch 0 at byte"):
+        HDF5Store(s.path).read()

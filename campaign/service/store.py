@@ -515,9 +515,13 @@ def _read_journal(path, journal):
         fh.seek(_JOURNAL_HEADER)
         pos = _JOURNAL_HEADER
         while pos < end:
-            magic, n, crc = _FRAME.unpack(fh.read(_FRAME.size))
+            frame = fh.read(_FRAME.size)
+            magic, n, crc = _FRAME.unpack(frame) if len(frame) == _FRAME.size else (b"", 0, 0)
+            # A damaged length must not make us read (or allocate) past the committed end.
+            if magic != BATCH_MAGIC or n > end - pos - _FRAME.size:
+                raise StoreError(f"{path}: batch {len(out)} at byte {pos} is damaged")
             payload = fh.read(n)
-            if magic != BATCH_MAGIC or len(payload) != n or zlib.crc32(payload) != crc:
+            if len(payload) != n or zlib.crc32(payload) != crc:
                 raise StoreError(f"{path}: batch {len(out)} at byte {pos} is damaged")
             out.append(_decode_batch(payload))
             pos += _FRAME.size + n
