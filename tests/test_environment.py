@@ -31,7 +31,9 @@ def _lock():
 
 def test_lock_file_pins_every_declared_dependency_within_its_range():
     """requirements.lock (the versions of the documented digests) fits pyproject.toml."""
-    import tomllib
+    import pytest
+
+    tomllib = pytest.importorskip("tomllib")  # Python >= 3.11, the lock's own Python
 
     from packaging.requirements import Requirement
     from packaging.utils import canonicalize_name
