@@ -70,6 +70,8 @@ def _analyze(scene, design, deadline, timings):
     geometry = build_element_geometry(
         continuum.nodes, continuum.cells, scene.fidelity.quadrature, scene.fidelity.gradient_correction
     )
+    if scene.fidelity.subcell and not np.any(geometry.bad_cells):
+        continuum, geometry = _refined(continuum, scene.fidelity.subcell)
     timings["shape_functions"] = time.perf_counter() - t0
     base = dict(
         volume_fraction=continuum.area / region,
@@ -131,6 +133,14 @@ def _analyze(scene, design, deadline, timings):
               "reversed_directions": system.reversed_directions},
         discs=discs, contact=history, self_contact=self_history, crossings=crossings, **base,
     )
+
+
+def _refined(continuum, level):
+    """The continuum cut into quadratic triangles and their element geometry (solver/geometry/subcell.py)."""
+    from .geometry.subcell import p2_element_geometry, refine_continuum
+
+    refined = refine_continuum(continuum, level)
+    return refined, p2_element_geometry(refined.nodes, refined.cells)
 
 
 def _self_contact_term(scene, continuum, timings):

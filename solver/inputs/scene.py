@@ -55,6 +55,9 @@ class Fidelity:
     residual_tol: float = 1e-6  #: Newton: |R_free| <= tol * max(|F_ext|, 1 N)
     max_newton_iterations: int = 25  #: per increment
     turn_tol: float = 5.0  #: largest turn (deg) of the traced path between successive chords; 0: off
+    #: Elements per honeycomb cell: 0 is one MVC element (the paper's); k >= 1 cuts each cell
+    #: into 6 * 4**(k - 1) quadratic triangles (solver/geometry/subcell.py, docs/accuracy.md).
+    subcell: int = 0
 
 
 @dataclass(frozen=True)
@@ -221,6 +224,7 @@ FIDELITY_RULES = {
     "residual_tol": ("num", 1e-14, 1e-2),
     "max_newton_iterations": ("int", 1, 200),
     "turn_tol": ("num", 0.0, 90.0),
+    "subcell": ("int", 0, 3),
 }
 CONTACT_RULES = {
     "penalty": ("num", 1e-3, 1e6),
