@@ -84,11 +84,38 @@ def dxf_geometry(path):
     return loops, discs
 
 
-def header_command(design_file):
+def header_command(design_file, what="Re-check"):
     """The re-check command in a design file's header, as an argv list (after ``evaluate``)."""
-    lines = [ln for ln in open(design_file) if ln.startswith("# Re-check: ccm-campaign evaluate ")]
+    lines = [ln for ln in open(design_file) if ln.startswith(f"# {what}: ccm-campaign evaluate ")]
     assert len(lines) == 1
     return lines[0].split("ccm-campaign evaluate ", 1)[1].split()
+
+
+def evaluated_in(directory, argv, capsys):
+    """``ccm-campaign evaluate ARGV --json`` run in ``directory`` (where the header's files lie)."""
+    cwd = os.getcwd()
+    os.chdir(directory)
+    try:
+        capsys.readouterr()
+        assert cli_evaluate.main([*argv, "--json"]) == 0
+        return json.loads(capsys.readouterr().out)
+    finally:
+        os.chdir(cwd)
+
+
+def check_verification(rec, prefix, out, capsys):
+    """The verification the store holds re-checks from the exported files, and the paths CSV holds it."""
+    import csv
+
+    assert rec.verified["step"] == rec.best["step"] and rec.verified["subcell"] == 2
+    again = evaluated_in(out, header_command(prefix + "-design.yaml", "Re-check the verification"), capsys)
+    assert again["status"] == rec.verified["status"] == "converged"
+    np.testing.assert_allclose(np.asarray(again["path"]), rec.verified["path"], rtol=0, atol=1e-12)
+    with open(prefix + "-paths.csv", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    for name, path in (("search", rec.best["path"]), ("verified subcell 2", rec.verified["path"])):
+        xy = np.array([[float(r["x_mm"]), float(r["y_mm"])] for r in rows if r["path"] == name])
+        np.testing.assert_array_equal(xy, np.asarray(path).reshape(-1, 2))
 
 
 def check_exports(store, out, capsys):
@@ -111,16 +138,10 @@ def check_exports(store, out, capsys):
             gap = Point(x, y).distance(solid) - r  # 0 - r when the centre is in the material
             assert gap > 0, f"chain {rec.chain_id}: {layer} disc at ({x:.3f}, {y:.3f}) r {r:.3f} meets the material"
         argv = header_command(prefix + "-design.yaml")
-        cwd = os.getcwd()
-        os.chdir(out)  # the header names the files as they lie side by side
-        try:
-            capsys.readouterr()
-            assert cli_evaluate.main([*argv, "--json"]) == 0
-            alone = json.loads(capsys.readouterr().out)
-            assert cli_evaluate.main([*argv, "--json", "--compare-store", store, "--chain", str(rec.chain_id)]) == 0
-            compared = json.loads(capsys.readouterr().out)["comparison"]
-        finally:
-            os.chdir(cwd)
+        alone = evaluated_in(out, argv, capsys)  # the header names the files as they lie side by side
+        compared = evaluated_in(out, [*argv, "--compare-store", store, "--chain", str(rec.chain_id)],
+                                capsys)["comparison"]
+        check_verification(rec, prefix, out, capsys)
         stored_status = state.chains[rec.chain_id].history["status"][
             list(rec.history["step"]).index(rec.best["step"])]
         assert alone["status"] == str(stored_status) == "converged"
@@ -191,3 +212,31 @@ def test_bad_process_minimum_is_refused(campaign, command, value, tmp_path, caps
     assert main(argv) == 2
     assert "--min-feature" in capsys.readouterr().err
     assert not (tmp_path / "x").exists()
+
+
+def test_report_shows_the_search_and_the_verified_path(campaign, capsys):
+    """Each best design's verification is in the report: its path error measured on the verified
+    path against the target, and the distance between the two paths."""
+    from campaign.cli import report as cli_report
+    from campaign.search.path_error import point_polyline_distance
+    from campaign.search.targets import TargetPath
+
+    _, store, _ = campaign
+    state = HDF5Store(store).read()
+    capsys.readouterr()
+    assert cli_report.main([store, "--json"]) == 0
+    chains = json.loads(capsys.readouterr().out)["chains"]
+    target = TargetPath.from_yaml(config_path("targets", "kink1_late_60.yaml")).points
+    for c, rec in zip(chains, state.chains):
+        v = c["verification"]
+        assert v["subcell"] == 2 and v["status"] == "converged" and v["current"]
+        verified, search = np.asarray(rec.verified["path"]), np.asarray(rec.best["path"])
+        placed = target - target[0] + verified[0]
+        # Hausdorff distance of the verified path to the target, from the vertices outwards (a lower
+        # bound of the sampled one the report gives, and close to it).
+        lower = max(point_polyline_distance(verified, placed).max(), point_polyline_distance(placed, verified).max())
+        assert lower <= v["path_error"]["hausdorff"] + 1e-12 <= 1.05 * lower + 1e-9
+        gap = max(point_polyline_distance(verified, search).max(), point_polyline_distance(search, verified).max())
+        assert gap <= v["search_gap"] + 1e-12 <= 1.05 * gap + 1e-9
+    assert cli_report.main([store]) == 0
+    assert "verified against the continuum" in capsys.readouterr().out

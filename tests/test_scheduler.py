@@ -109,8 +109,10 @@ def test_each_chain_runs_exactly_its_own_budget(tmp_path):
     assert all(rec.done and rec.budget == 17 for rec in state.chains)
     used = np.asarray(state.evaluations.columns["used"])
     assert used.sum() == 4 * 17  # each consumed step logged once, as used
-    # the best of every chain was re-evaluated once for its mesh and contact history
-    assert sum(state.evaluations.columns["detail"]) == 4
+    # the best of every chain was re-evaluated once for its mesh and contact history, and once
+    # at the verification fidelity (evaluation.verify_subcell, 2 by default)
+    assert sum(state.evaluations.columns["detail"]) == 8
+    assert all(rec.verified["step"] == rec.best["step"] and rec.verified["subcell"] == 2 for rec in state.chains)
     assert all(rec.detail["step"] == rec.best["step"] for rec in state.chains)
 
 

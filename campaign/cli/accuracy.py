@@ -55,6 +55,12 @@ def build_parser():
     parser.add_argument("--save", metavar="FILE",
                         help="write the report as JSON to FILE after the sweep and again after the robustness "
                              "stage (resume the stage with --from-json FILE)")
+    parser.add_argument("--continuum", nargs="+", metavar="DESIGN",
+                        help="instead of the sweep, the study against the continuum on these design YAML files "
+                             "(campaign/studies/continuum.py): a Richardson reference from quadratic triangles "
+                             "at fidelity.subcell 1-3, with and without contact")
+    parser.add_argument("--rest-overlap", choices=("void", "drop"),
+                        help="contact.rest_overlap for --continuum (a campaign's evaluation.rest_overlap)")
     parser.add_argument("--quiet", action="store_true", help="no progress on stderr")
     return parser
 
@@ -73,6 +79,8 @@ def main(argv=None):
 
     from campaign.studies import accuracy
 
+    if args.continuum:
+        return _continuum(args, scene, targets, argv)
     if args.from_json:
         report = _saved_report(args.from_json, scene)
         if report is None:
@@ -108,6 +116,41 @@ def main(argv=None):
         shown = [os.path.relpath(p, os.path.dirname(os.path.abspath(args.docs))) for p in figures]
         accuracy.write_doc_section(args.docs, "accuracy",
                                    accuracy.markdown_report(report, shown, report.get("command", "")))
+    return 0
+
+
+def _continuum(args, scene, targets, argv):
+    """``--continuum``: the study against the continuum (campaign/studies/continuum.py)."""
+    from solver import Design
+
+    from campaign.studies import accuracy, continuum
+
+    try:
+        designs = [Design.from_yaml(path) for path in args.continuum]
+    except InputError as err:
+        print(f"ccm-campaign accuracy: --continuum: {err}", file=sys.stderr)
+        return 2
+    if args.rest_overlap:
+        scene = scene.with_changes(contact={"rest_overlap": args.rest_overlap})
+    labels = [os.path.splitext(os.path.basename(p))[0] for p in args.continuum]
+    start = time.perf_counter()
+
+    def progress(message):
+        if not args.quiet:
+            print(f"continuum [{time.perf_counter() - start:6.0f} s] {message}", file=sys.stderr)
+
+    report = continuum.run_continuum_study(scene, designs, labels, targets, progress=progress)
+    shown = argv if argv is not None else sys.argv[1:]
+    report["command"] = ("ccm-campaign accuracy " + " ".join(_quoted(a) for a in shown)).strip()
+    report["wall_s"] = time.perf_counter() - start
+    if args.save:
+        _save(report, args.save)
+    if args.json:
+        print(json.dumps(report, indent=1, default=_plain))
+    else:
+        print(continuum.markdown_continuum(report))
+    if args.docs:
+        accuracy.write_doc_section(args.docs, "continuum", continuum.markdown_continuum(report, report["command"]))
     return 0
 
 

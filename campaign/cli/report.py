@@ -299,6 +299,10 @@ def summary_renderable(s, store_path=None):
     if paths is not None:
         parts += ["path error of the best designs (target anchored at the undeformed port):", paths,
                   family_text(s), PATH_KEY]
+    verified = verification_table(s["chains"])
+    if verified is not None:
+        parts += ["the best designs verified against the continuum (what the fabricated part does):", verified,
+                  VERIFICATION_KEY]
     fabrication = fabrication_table(s["chains"])
     if fabrication is not None:
         parts += ["fabrication check of the best designs, as analysed:", fabrication, FABRICATION_KEY]
@@ -358,6 +362,38 @@ def path_error_table(chains):
     median = h[len(h) // 2] if len(h) % 2 else 0.5 * (h[len(h) // 2 - 1] + h[len(h) // 2])
     table.add_row("median", "", "", "", _num(median, 2), "", "", "", "", "", "", style="bold")
     return table
+
+
+def verification_table(chains):
+    """Search and verified path of each chain's best design side by side (None if none is verified)."""
+    rows = [c for c in chains if c.get("verification")]
+    if not rows:
+        return None
+    names = ("chain", "target", "verified at", "status", "H/L search", "H/L verified", "gap/L",
+             "kink turn ° verified", "contact at (search → verified)", "objective (search → verified)", "bar verified")
+    table = _table(names, left=("target", "verified at", "status", "kink turn ° verified", "bar verified"))
+    for c in rows:
+        v, e = c["verification"], c["verification"]["path_error"]
+        search = (c.get("path_error") or {}).get("hausdorff_rel")
+        onsets = f"{_num(v['onset'], 3)} → {_num(v['onset_verified'], 3)}"
+        status = v["status"] + ("" if v["current"] else " (of an earlier best)")
+        table.add_row(str(c["id"]), c["target"], f"subcell {v['subcell']}", status if v["status"] == OK else
+                      f"[red]{_escape(status)}[/]", _num(search, 2), _num(e["hausdorff_rel"], 2) if e else "-",
+                      _num(v["search_gap_rel"], 2), kink_text(e) if e else "-", onsets,
+                      f"{_num(v['objective'], 4)} → {_num(v['objective_verified'], 4)}", bar_text(e["meets"]) if e else "-")
+    verified = sorted(c["verification"]["path_error"]["hausdorff_rel"] for c in rows if c["verification"]["path_error"])
+    if verified:
+        n = len(verified)
+        median = verified[n // 2] if n % 2 else 0.5 * (verified[n // 2 - 1] + verified[n // 2])
+        table.add_row("median", "", "", "", "", _num(median, 2), "", "", "", "", "", style="bold")
+    return table
+
+
+VERIFICATION_KEY = ("[dim]verified at: the same design analysed with quadratic triangles (fidelity.subcell, "
+                    "evaluation.verify_subcell; within 2 % of the converged continuum, docs/accuracy.md); H/L: "
+                    "largest distance to the target over its length on the search's and on the verified path; "
+                    "gap/L: largest distance between the two paths over the target length; contact at: load "
+                    "fraction of the first contact[/dim]")
 
 
 def family_text(s):

@@ -161,7 +161,7 @@ def _prepare_locked(config, store, lock, args):
     else:
         state = new_state(config)
     drivers = build_drivers(config, state)
-    nothing = resumed and state.status == "complete" and all(d.chain.done and not d.needs_detail() for d in drivers)
+    nothing = resumed and state.status == "complete" and all(d.settled() for d in drivers)
     return Prepared(config, store, lock, state, drivers, resumed, nothing)
 
 

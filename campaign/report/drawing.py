@@ -64,6 +64,7 @@ ROLE_COLOURS = {
     "obstacle": "#444444",   # a disc fixed by the scene
     "load": "#E69F00",
     "path": "#D55E00",
+    "verified": "#0072B2",   # the traced path at the verification fidelity (path figures only)
     "target": "#000000",
     "support": "#000000",
 }

@@ -20,6 +20,9 @@ fraction is computed from.
   ``ccm-campaign evaluate``; the scene YAML is the text the campaign used.
 * ParaView time series: ``.pvd`` collection of one ``.vtu`` per converged load
   level, the load factor as time (:func:`campaign.report.vtu.write_vtu_series`).
+* paths CSV: the output port's path at the search fidelity, at the verification
+  fidelity (``evaluation.verify_subcell``) and the target placed at the port, one row per
+  point: ``path, load_factor, x_mm, y_mm``.
 """
 
 from __future__ import annotations
@@ -32,7 +35,7 @@ import numpy as np
 from solver.contact.discs import boundary_edges
 
 #: Every kind of file :func:`export_chain` can write, in the order written.
-KINDS = ("svg", "dxf", "design", "scene", "vtu")
+KINDS = ("svg", "dxf", "design", "scene", "vtu", "paths")
 #: Margin around the outline in the SVG (mm).
 SVG_MARGIN = 1.0
 #: Stroke width in the SVG (mm): a hairline for cutters.
@@ -299,7 +302,7 @@ def export_chain(state, chain_id, directory, kinds=KINDS, prefix=None, store_pat
     prefix = prefix or f"chain{chain_id:03d}"
     paths = {k: os.path.join(directory, f"{prefix}{suffix}") for k, suffix in (
         ("svg", "-outline.svg"), ("dxf", "-outline.dxf"), ("design", "-design.yaml"),
-        ("scene", "-scene.yaml"), ("vtu", ".pvd"))}
+        ("scene", "-scene.yaml"), ("vtu", ".pvd"), ("paths", "-paths.csv"))}
     kinds = [k for k in KINDS if k in set(kinds)]
     if "vtu" in kinds and detail_status(rec) != "current":
         raise ExportError(f"chain {chain_id} has no analysis of its best design in the store "
@@ -321,7 +324,8 @@ def export_chain(state, chain_id, directory, kinds=KINDS, prefix=None, store_pat
                   f"objective {rec.best['objective']!r}.\n"
                   f"{_dropped_note(design, dropped, _unsimulated(rec, context))}"
                   f"Re-check: ccm-campaign evaluate {os.path.basename(paths['scene'])} "
-                  f"--design {os.path.basename(paths['design'])}")
+                  f"--design {os.path.basename(paths['design'])}"
+                  f"{_verified_note(rec, context, paths)}")
         _write_text(paths["design"], design_yaml(design.masks, design.load, header))
         written["design"] = paths["design"]
     if "scene" in kinds:
@@ -334,7 +338,54 @@ def export_chain(state, chain_id, directory, kinds=KINDS, prefix=None, store_pat
         write_vtu_series(paths["vtu"], np.asarray(d["nodes"]), np.asarray(d["cells"]),
                          np.asarray(d["displacements"]), np.asarray(d["load_factors"]))
         written["vtu"] = paths["vtu"]
+    if "paths" in kinds:
+        _write_text(paths["paths"], paths_csv(rec, context))
+        written["paths"] = paths["paths"]
     return written
+
+
+def paths_csv(rec, context):
+    """The search path, the verified path and the target as CSV text (see the module docstring)."""
+    import csv
+    import io
+
+    best = np.asarray(rec.best["path"], dtype=float).reshape(-1, 2)
+    factors = np.asarray(rec.detail["load_factors"], dtype=float) if rec.detail is not None else np.zeros(0)
+    rows = [("search", f, *p) for f, p in zip(factors if len(factors) == len(best) else [np.nan] * len(best), best)]
+    v = rec.verified
+    if v is not None and v.get("step") == rec.best["step"]:
+        label = f"verified subcell {int(v['subcell'])}"
+        rows += [(label, f, *p) for f, p in zip(np.asarray(v.get("load_factors", [])),
+                                               np.asarray(v.get("path", np.zeros((0, 2)))).reshape(-1, 2))]
+    target = context.target(rec.target).points
+    origin = best[0] if len(best) else target[0]
+    rows += [("target", np.nan, *p) for p in target - target[0] + origin]
+    out = io.StringIO()
+    writer = csv.writer(out, lineterminator="\n")
+    writer.writerow(("path", "load_factor", "x_mm", "y_mm"))
+    writer.writerows((name, repr(float(f)), repr(float(x)), repr(float(y))) for name, f, x, y in rows)
+    return out.getvalue()
+
+
+def _verified_note(rec, context, paths):
+    """Header lines on the best design's verification (empty without one)."""
+    from campaign.report.summary import verification_summary
+
+    v = verification_summary(rec, context)
+    if v is None or not v["current"]:
+        return ""
+    e = v["path_error"]
+    if e:
+        from campaign.report.summary import best_path_error
+
+        search = (best_path_error(rec, context) or {}).get("hausdorff_rel", float("nan"))
+        result = (f"path error {e['hausdorff_rel']:.3g} of the target length (the search's analysis: {search:.3g}); "
+                  f"the paths differ by up to {v['search_gap_rel']:.3g} of it")
+    else:
+        result = v["status"] + (f" ({v['message']})" if v["message"] else "")
+    return (f"\nVerified with fidelity.subcell {v['subcell']} (quadratic triangles, docs/accuracy.md): {result}.\n"
+            f"Re-check the verification: ccm-campaign evaluate {os.path.basename(paths['scene'])} "
+            f"--design {os.path.basename(paths['design'])} --fidelity subcell={v['subcell']} --deadline 600")
 
 
 def _unsimulated(rec, context):

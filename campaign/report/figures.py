@@ -222,6 +222,11 @@ def path_figure(view, title=""):
                 label=f"traced path ({lp:.3g} mm)")
         ax.plot(*p[0], "o", color="black", markerfacecolor="white", markersize=7, label="undeformed port",
                 zorder=5)
+    v = view.verified_path
+    if len(v):
+        lv = float(np.sum(np.hypot(*np.diff(v, axis=0).T)))
+        ax.plot(v[:, 0], v[:, 1], "-", color=ROLE_COLOURS["verified"], lw=1.4,
+                label=f"verified, subcell {view.verification['subcell']} ({lv:.3g} mm)")
     onsets = [e for e in view.contact_events if e["level"] < len(p)]
     for i, e in enumerate(onsets):
         q = p[e["level"]]
@@ -229,10 +234,15 @@ def path_figure(view, title=""):
                 label="contact onset" if i == 0 else None)
         ax.annotate(f"disc {e['disc']} at {e['load_factor']:.2f}", q, xytext=(6, -12 - 10 * (i % 3)),
                     textcoords="offset points", fontsize=8)
-    limits = _square(_limits([t, p], margin=0.12))
+    limits = _square(_limits([t, p, v], margin=0.12))
     _apply_limits(ax, limits, title or f"chain {view.chain_id}: target and traced output path (true scale)")
     if view.path_error:
-        ax.text(0.02, 0.02, path_error_note(view.path_error), transform=ax.transAxes, fontsize=7.5,
+        note = path_error_note(view.path_error)
+        if len(v):
+            e = view.verification["path_error"]
+            note += (f"\nverified: Hausdorff {100 * e['hausdorff_rel']:.0f} % of target length, "
+                     f"{100 * view.verification['search_gap_rel']:.0f} % from the traced path")
+        ax.text(0.02, 0.02, note, transform=ax.transAxes, fontsize=7.5,
                 va="bottom", ha="left", family="monospace",
                 bbox=dict(boxstyle="round", facecolor="white", alpha=0.85, lw=0.5))
     ax.grid(True, lw=0.3, alpha=0.5)

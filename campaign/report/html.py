@@ -61,6 +61,7 @@ def write_html(path, summary, details, figures, store_path=""):
         _campaign_table(summary, store_path),
         "<h2>Chains</h2>", chains_table(summary),
         "<h2>Path error of the best designs</h2>", path_error_table(summary), _families_text(summary),
+        "<h2>The best designs verified against the continuum</h2>", verification_table(summary),
         "<h2>Fabrication check of the best designs, as analysed</h2>", fabrication_table(summary),
         '<div class="grid">', *(_figure(f) for f in by_chain.get(None, [])), "</div>",
     ]
@@ -141,6 +142,29 @@ def path_error_table(s):
                  "yes" if not meets else _e("no: " + meets)]
         rows.append("<tr>" + "".join(f"<td>{v}</td>" for v in cells) + "</tr>")
     return "<table>" + "".join(rows) + "</table>" if len(rows) > 1 else "<p>No best design yet.</p>"
+
+
+def verification_table(s):
+    """Search and verified path of every chain's best design (quadratic triangles, fidelity.subcell)."""
+    head = ["chain", "target", "verified at", "status", "Hausdorff / L, search", "Hausdorff / L, verified",
+            "search–verified gap / L", "kink turn, verified", "first contact at (search → verified)",
+            "objective (search → verified)", "meets the bar, verified"]
+    rows = ["<tr>" + "".join(f"<th>{_e(h)}</th>" for h in head) + "</tr>"]
+    for c in s["chains"]:
+        v = c.get("verification")
+        if not v:
+            continue
+        e = v["path_error"]
+        kinks = "; ".join(f"{k['target_turn']:+.0f}° → " + (_n(k["traced_turn"], 3) + "°") for k in e["kinks"]) if e else "-"
+        misses = ", ".join(k for k, ok in e["meets"].items() if not ok and k != "all") if e else "-"
+        cells = [c["id"], _e(c["target"]), f"subcell {v['subcell']}",
+                 _e(v["status"] + ("" if v["current"] else " (of an earlier best)")),
+                 _n((c.get("path_error") or {}).get("hausdorff_rel"), 2), _n(e["hausdorff_rel"], 2) if e else "-",
+                 _n(v["search_gap_rel"], 2), _e(kinks), f"{_n(v['onset'], 3)} → {_n(v['onset_verified'], 3)}",
+                 f"{_n(v['objective'], 4)} → {_n(v['objective_verified'], 4)}",
+                 ("yes" if not misses else _e("no: " + misses)) if e else "-"]
+        rows.append("<tr>" + "".join(f"<td>{x}</td>" for x in cells) + "</tr>")
+    return "<table>" + "".join(rows) + "</table>" if len(rows) > 1 else "<p>No best design verified yet.</p>"
 
 
 def fabrication_table(s):

@@ -20,7 +20,7 @@ import math
 import os
 import socket
 from collections import Counter
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -365,7 +365,8 @@ def chain_summary(rec, context):
         ``detail`` (``current``, ``stale`` or ``missing``), ``path_error``
         (:func:`best_path_error`, None for the synthetic evaluator), ``dropped_discs``
         (discs left out of the analysis at rest, numbered with the scene's obstacles
-        first; :func:`analysed_best`), ``fabrication`` (:func:`best_fabrication`).
+        first; :func:`analysed_best`), ``fabrication`` (:func:`best_fabrication`), ``verification``
+        (:func:`verification_summary`).
     """
     h = rec.history
     best = rec.best or {}
@@ -411,6 +412,7 @@ def chain_summary(rec, context):
         "failures": sum(v for k, v in counts.items() if k != OK),
         "detail": detail_state,
         "path_error": best_path_error(rec, context) if rec.best and context.evaluator != "synthetic" else None,
+        "verification": verification_summary(rec, context),
         "fabrication": best_fabrication(rec, context),
         **self_contact_summary(rec.detail if detail_state == "current" else None),
     }
@@ -500,6 +502,59 @@ def best_path_error(rec, context):
     out = err.as_dict()
     out["meets"] = err.meets()
     return out
+
+
+def verification_summary(rec, context):
+    """The best design at the verification fidelity beside the search's own analysis.
+
+    The campaign analyses every finished chain's best design once more with
+    ``fidelity.subcell`` = ``evaluation.verify_subcell`` (quadratic triangles within 2 % of
+    the converged continuum, docs/accuracy.md); this is what a fabricated part does.
+
+    Returns
+    -------
+    dict or None
+        None without a verification. Else ``subcell``, ``status``, ``message``, ``current``
+        (it is of the current best design), ``objective`` (search) and ``objective_verified``,
+        ``path_error`` (as :func:`best_path_error`, on the verified path; None if it failed),
+        ``search_gap`` (largest distance between the search and the verified path, mm) and
+        ``search_gap_rel`` (over the target length), ``onset`` and ``onset_verified`` (load
+        fraction of the first contact, None: none or unknown), ``cpu_s``.
+    """
+    from campaign.search.path_error import curve_gap, path_error
+
+    v, best = rec.verified, rec.best
+    if v is None or best is None or context.evaluator == "synthetic":
+        return None
+    out = {"subcell": int(v.get("subcell", 0)), "status": str(v.get("status", "")), "message": str(v.get("message", "")),
+           "current": int(v.get("step", -1)) == int(best.get("step", -2)),
+           "objective": float(best.get("objective", math.nan)), "objective_verified": math.nan,
+           "path_error": None, "search_gap": math.nan, "search_gap_rel": math.nan,
+           "onset": _search_onset(rec), "onset_verified": None, "cpu_s": float(v.get("cpu_s", math.nan))}
+    path = np.asarray(v.get("path", np.zeros((0, 2))), dtype=float).reshape(-1, 2)
+    if out["status"] != OK or len(path) < 2 or not np.all(np.isfinite(path)):
+        return out
+    factors = np.asarray(v.get("load_factors", np.zeros(0)), dtype=float)
+    onset = float(v.get("onset", math.nan))
+    onsets = [int(np.argmin(np.abs(factors - onset)))] if math.isfinite(onset) and len(factors) else []
+    target = context.target(rec.target)
+    err = path_error(path, target, onset_levels=onsets)
+    search = np.asarray(best.get("path", np.zeros((0, 2))), dtype=float).reshape(-1, 2)
+    gap = curve_gap(search, path) if len(search) else math.nan
+    out.update(objective_verified=float(v.get("objective", math.nan)),
+               path_error={**err.as_dict(), "meets": err.meets()}, search_gap=gap,
+               search_gap_rel=gap / err.target_length if err.target_length > 0 else math.nan,
+               onset_verified=onset if math.isfinite(onset) else None)
+    return out
+
+
+def _search_onset(rec):
+    """Load fraction of the first contact of the best design at the search fidelity (None: none or unknown)."""
+    if detail_status(rec) != "current":
+        return None
+    levels = onset_levels(rec.detail)
+    factors = np.asarray(rec.detail["load_factors"], dtype=float)
+    return float(factors[levels[0]]) if levels else None
 
 
 def onset_levels(detail):
@@ -856,6 +911,10 @@ class BestView:
         :func:`best_path_error` of the chain.
     self_touching : ndarray of bool, shape (n+1, p) or None
         Nodes where members touch each other, per level (None when not recorded).
+    verified_path : ndarray, shape (m, 2)
+        The output port at the verification fidelity (empty without a converged one).
+    verification : dict or None
+        :func:`verification_summary` of the chain.
     """
 
     chain_id: int
@@ -878,6 +937,8 @@ class BestView:
     source: str
     path_error: dict | None = None
     self_touching: np.ndarray | None = None
+    verified_path: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+    verification: dict | None = None
 
 
 def best_view(state, chain_id, context=None):
@@ -923,8 +984,17 @@ def best_view(state, chain_id, context=None):
         input_direction=np.asarray(scene.input_direction, dtype=float),
         load=float(best["load"]), fixed=_supported(nodes, scene), source=source,
         path_error=best_path_error(rec, context) if context.evaluator != "synthetic" else None,
-        self_touching=self_touching,
+        self_touching=self_touching, **_verified_view(rec, context),
     )
+
+
+def _verified_view(rec, context):
+    """``verified_path`` and ``verification`` of :class:`BestView` (a current, converged verification only)."""
+    summary = verification_summary(rec, context)
+    if summary is None or not summary["current"] or summary["path_error"] is None:
+        return {"verification": summary}
+    return {"verification": summary,
+            "verified_path": np.asarray(rec.verified["path"], dtype=float).reshape(-1, 2)}
 
 
 def _node_at(nodes, point, tol=1e-9):

@@ -246,6 +246,22 @@ def corresponding_distance(traced, target, samples=64):
 
 
 # -- geometry ---------------------------------------------------------------
+def curve_gap(a, b, samples=SAMPLES):
+    """Hausdorff distance (mm) between two polylines, each sampled at ``samples`` points
+    equally spaced in arc length (and its vertices) against the other's segments.
+
+    Parameters
+    ----------
+    a, b : ndarray, shape (n, 2), (m, 2)
+        Traced paths (mm), e.g. the same design's port at two fidelities.
+    """
+    a, b = drop_repeated_points(np.asarray(a, dtype=float)), drop_repeated_points(np.asarray(b, dtype=float))
+    if len(a) < 2 or len(b) < 2:
+        return float(np.hypot(*(a[-1] - b[-1]))) if len(a) and len(b) else math.nan
+    pa, pb = np.vstack([a, resample(a, samples)]), np.vstack([b, resample(b, samples)])
+    return float(max(point_polyline_distance(pa, b).max(), point_polyline_distance(pb, a).max()))
+
+
 def resample(points, count):
     """``count`` points equally spaced in arc length along a polyline (first and last kept).
 

@@ -348,6 +348,8 @@ def _evaluation(r):
         "deadline_s": _optional_number(r, "deadline_s", low=0.0, high=86_400.0, low_open=True),
         "rest_overlap": r.choice("rest_overlap", REST_OVERLAP, "scene"),
         "kill_after_s": r.number("kill_after_s", 900.0, low=0.0, high=86_400.0, low_open=True),
+        "verify_subcell": r.integer("verify_subcell", 2, low=0, high=3),
+        "verify_deadline_s": r.number("verify_deadline_s", 600.0, low=0.0, high=86_400.0, low_open=True),
     }
 
 

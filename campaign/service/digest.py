@@ -2,8 +2,8 @@
 
 Two stores with the same digest hold bit-identical trajectories: the same
 physics config, per-chain histories, accepted and best designs with their
-paths, mesh and contact of the best designs, final chain states, and the
-outcome (status, objective) of every evaluation a chain consumed.
+paths, mesh and contact of the best designs and their verification analyses,
+final chain states, and the outcome (status, objective) of every evaluation a chain consumed.
 
 Left out, because they depend on timing or on the number of workers: wall
 times, worker ids, evaluation ids, failure message texts, checkpoint
@@ -22,6 +22,8 @@ DIGEST_VERSION = 1
 
 #: History columns that are not deterministic.
 NONDETERMINISTIC_HISTORY = ("wall_time",)
+#: Keys of a best design's verification that are not deterministic (a failure's text, CPU time).
+NONDETERMINISTIC_VERIFIED = ("message", "cpu_s")
 
 
 def digest(state):
@@ -36,7 +38,7 @@ def digest(state):
 
 def _chain_content(rec):
     history = {k: v for k, v in rec.history.items() if k not in NONDETERMINISTIC_HISTORY}
-    return {
+    content = {
         "id": (rec.chain_id, rec.scene, rec.target, rec.replica, rec.budget),
         "done": (rec.done, rec.stop_reason),
         "history": history,
@@ -45,6 +47,9 @@ def _chain_content(rec):
         "detail": rec.detail,
         "state": rec.state,
     }
+    if rec.verified is not None:  # absent: the digest of a store without verification is unchanged
+        content["verified"] = {k: v for k, v in rec.verified.items() if k not in NONDETERMINISTIC_VERIFIED}
+    return content
 
 
 def _consumed_evaluations(cols):

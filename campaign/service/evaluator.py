@@ -43,6 +43,8 @@ CRASHED, HUNG, LOST = "crashed", "hung", "lost"
 
 #: Longest failure message kept per evaluation (characters).
 MESSAGE_CHARS = 200
+#: Cooperative wall-clock budget (s) of a best design's verification analysis, at least.
+VERIFY_DEADLINE_S = 600.0
 
 #: Deadline of a synthetic evaluation when the config sets none (s).
 SYNTHETIC_DEADLINE_S = 60.0
@@ -70,6 +72,9 @@ class Task:
     parent : int or None
         ``Candidate.parent``, echoed in the Evaluation so that the chain can
         recognise outcomes of superseded proposals.
+    verify_subcell : int
+        0: analyse at the scene's fidelity. k >= 1 (with ``detail``): the verification of a
+        best design, analysed with ``fidelity.subcell`` k and returned as ``extra["verified"]``.
     """
 
     eval_id: int
@@ -81,6 +86,7 @@ class Task:
     target: int
     detail: bool = False
     parent: int | None = None
+    verify_subcell: int = 0
 
 
 def evaluate(evaluator, task, deadline_s):
@@ -129,14 +135,19 @@ class SolverEvaluator:
     weights : ObjectiveWeights
     """
 
-    def __init__(self, scenes, targets, weights):
+    def __init__(self, scenes, targets, weights, verify_deadline_s=VERIFY_DEADLINE_S):
         self.scenes, self.targets, self.weights = scenes, targets, weights
+        self.verify_deadline_s = verify_deadline_s
 
     def __call__(self, task, deadline_s):
         import solver
         from campaign.search.objective import score_result
 
         scene = self.scenes[task.scene]
+        if task.verify_subcell:
+            scene = scene.with_changes(fidelity={"subcell": int(task.verify_subcell)})
+            deadline_s = max(deadline_s or scene.limits.deadline, self.verify_deadline_s)
+        cpu = time.process_time()
         result = solver.analyze(scene, solver.Design(task.masks, task.load), deadline=deadline_s)
         status, objective, terms = score_result(result, self.targets[task.target], self.weights)
         if _crossing_status(scene, result, status) != status:
@@ -147,9 +158,11 @@ class SolverEvaluator:
             "message": result.reason,
             "timings": dict(result.timings),
         }
-        if task.detail:
-            extra["detail"] = solver_detail(result)
         terms = terms.as_dict() if terms else None
+        if task.verify_subcell:
+            extra["verified"] = verified_record(task, result, status, objective, terms, time.process_time() - cpu)
+        elif task.detail:
+            extra["detail"] = solver_detail(result)
         return Evaluation(task.chain_id, task.step, status, objective, terms, extra, task.parent)
 
     def warm_up(self):
@@ -170,6 +183,22 @@ class SolverEvaluator:
         disc = np.array([[0.5 * (x0 + x1), 0.5 * (y0 + y1), r, 1.0, 0.5]])
         for masks in (np.zeros((0, 5)), disc):
             solver.analyze(scene, solver.Design(masks, 1.0), deadline=scene.limits.deadline)
+
+
+def verified_record(task, result, status, objective, terms, cpu_s):
+    """What the store keeps of a verification analysis (``ChainRecord.verified``)."""
+    return {
+        "step": int(task.step), "subcell": int(task.verify_subcell), "status": status,
+        "message": str(result.reason)[:MESSAGE_CHARS],
+        "objective": math.nan if objective is None else float(objective),
+        "terms": {k: float(v) for k, v in (terms or {}).items()},
+        "path": np.asarray(result.path, dtype=float).reshape(-1, 2),
+        "load_factors": np.asarray(result.load_factors, dtype=float),
+        "onset": result.contact_onset,
+        "volume_fraction": float(result.volume_fraction),
+        "newton_iterations": int(result.newton_iterations),
+        "cpu_s": float(cpu_s),
+    }
 
 
 def solver_detail(result):
@@ -289,7 +318,9 @@ class SyntheticEvaluator:
         terms = synthetic_terms(task.masks, task.load, task.target)
         objective = float("nan") if faulty and self.fault == "nan" else terms["total"]
         extra = {"path": synthetic_path(task.masks, task.load), "volume_fraction": synthetic_volume(task.masks)}
-        if task.detail:
+        if task.verify_subcell:
+            extra["verified"] = synthetic_verified(task, objective, terms, extra["path"])
+        elif task.detail:
             extra["detail"] = synthetic_detail(task.masks, task.load)
         return Evaluation(task.chain_id, task.step, OK, objective, terms, extra, task.parent)
 
@@ -319,6 +350,15 @@ def synthetic_path(masks, load, points=11):
 def synthetic_volume(masks):
     masks = np.asarray(masks, dtype=float).reshape(-1, 5)
     return float(1.0 / (1.0 + np.sum(masks[:, 2] ** 2) / 100.0)) if len(masks) else 1.0
+
+
+def synthetic_verified(task, objective, terms, path):
+    """A made-up verification: the same path 10 % longer, as a softer model would give it."""
+    factors = np.linspace(0.0, 1.0, len(path))
+    return {"step": int(task.step), "subcell": int(task.verify_subcell), "status": OK, "message": "",
+            "objective": float(objective), "terms": dict(terms), "path": 1.1 * path, "load_factors": factors,
+            "onset": math.nan, "volume_fraction": synthetic_volume(task.masks), "newton_iterations": 0,
+            "cpu_s": 0.0}
 
 
 def synthetic_detail(masks, load):
@@ -393,4 +433,4 @@ def build_evaluator(config):
               for p in chains["scenes"]]
     targets = [load_target(config, p) for p in chains["targets"]]
     weights = ObjectiveWeights.from_mapping(config.data["objective"], source=config.source)
-    return SolverEvaluator(scenes, targets, weights)
+    return SolverEvaluator(scenes, targets, weights, config.data["evaluation"]["verify_deadline_s"])

@@ -156,6 +156,8 @@ class ChainDriver:
         self.changes = 0  # accepted mutations in this run, for the display
         self.steps_at_start = chain.step
         self.detail_pending = False
+        self.verify_pending = False
+        self.verify_subcell = 0  # evaluation.verify_subcell: the best design's verification (0: none)
         self._best_step = chain.best_step
         self.portfolio = None  # PortfolioGroups shared by the chains, if the campaign has one
         self.history_keep = 0  # recent steps the chain must keep in memory (the circuit breaker's window)
@@ -238,6 +240,20 @@ class ChainDriver:
             and (self.record.detail is None or self.record.detail.get("step") != best["step"])
         )
 
+    def needs_verification(self):
+        """The chain is done and its best design lacks a verification at ``verify_subcell``."""
+        best, verified = self.record.best, self.record.verified
+        return (
+            self.verify_subcell > 0 and self.chain.done and best is not None and not self.verify_pending
+            and (verified is None or verified.get("step") != best["step"]
+                 or verified.get("subcell") != self.verify_subcell)
+        )
+
+    def settled(self):
+        """Nothing of this chain is left to do: done, re-analysed and verified."""
+        return (self.chain.done and not self.needs_detail() and not self.detail_pending
+                and not self.needs_verification() and not self.verify_pending)
+
 
 def useful_share(depth, accept):
     """Expected consumed share of ``depth`` candidates in flight from one parent.
@@ -260,7 +276,8 @@ def useful_depth(accept, min_share, cap=64):
 
 def strike_key(task):
     """Identity of a candidate across runs: kind, chain, step and the proposal's parent."""
-    return f"{'detail' if task.detail else 'step'}:{task.chain_id}:{task.step}:{task.parent}"
+    kind = "verify" if task.verify_subcell else "detail" if task.detail else "step"
+    return f"{kind}:{task.chain_id}:{task.step}:{task.parent}"
 
 
 def _design_entry(cand, ev, terms=None):
@@ -437,8 +454,7 @@ class Scheduler:
         return list(getattr(self.transport, "lost", ()))
 
     def _finished(self):
-        return not self.inflight_live() and all(d.chain.done and not d.needs_detail() and not d.detail_pending
-                                                for d in self.drivers.values())
+        return not self.inflight_live() and all(d.settled() for d in self.drivers.values())
 
     def inflight_live(self):
         """Tasks in flight whose result is still wanted."""
@@ -463,6 +479,11 @@ class Scheduler:
                 d.detail_pending = True
                 best = d.record.best
                 return d, self._task(d, best["step"], best["masks"], best["load"], None, detail=True)
+            if d.needs_verification():
+                d.verify_pending = True
+                best = d.record.best
+                return d, self._task(d, best["step"], best["masks"], best["load"], None, detail=True,
+                                     verify_subcell=d.verify_subcell)
         active = [d for d in self.drivers.values() if not d.chain.done]
         limit = self._speculation_limit(len(active))
         for d in sorted(active, key=lambda d: (d.in_flight, d.chain.step, d.chain_id)):
@@ -483,10 +504,10 @@ class Scheduler:
         slots = len(self.transport.workers) * self.transport.capacity
         return max(1, math.ceil(slots / max(1, n_active)))
 
-    def _task(self, d, step, masks, load, parent, cand=None, detail=False):
+    def _task(self, d, step, masks, load, parent, cand=None, detail=False, verify_subcell=0):
         rec = d.record
         task = Task(self.next_eval_id, d.chain_id, int(step), np.asarray(masks), float(load),
-                    rec.scene, rec.target, detail=detail, parent=parent)
+                    rec.scene, rec.target, detail=detail, parent=parent, verify_subcell=verify_subcell)
         if cand is not None:
             d.live[task.eval_id] = cand
         self.next_eval_id += 1
@@ -514,6 +535,12 @@ class Scheduler:
         self.finished_this_run += 1
         row = self._log(ev, task, worker, t_submit)
         if self._again(d, task, ev):
+            return
+        if task.verify_subcell:
+            d.verify_pending = False
+            d.record.verified = ev.extra.get("verified") or {
+                "step": task.step, "subcell": task.verify_subcell, "status": ev.status,
+                "message": str(ev.extra.get("message", ""))}
             return
         if task.detail:
             d.detail_pending = False
@@ -598,8 +625,8 @@ class Scheduler:
         cols = self.state.evaluations.columns
         if any(u and s in WALL_CLOCK for u, s in zip(cols["used"], cols["status"])):
             return True
-        return any(d.record.detail is not None and d.record.detail.get("status") in WALL_CLOCK
-                   for d in self.drivers.values())
+        return any(rec is not None and rec.get("status") in WALL_CLOCK
+                   for d in self.drivers.values() for rec in (d.record.detail, d.record.verified))
 
     def _strike_settled(self, key):
         kind, chain_id, step, _ = key.split(":")
@@ -608,6 +635,8 @@ class Scheduler:
             return True
         if kind == "detail":
             return not d.detail_pending and d.record.detail is not None and d.record.detail.get("step") == int(step)
+        if kind == "verify":
+            return not d.verify_pending and d.record.verified is not None and d.record.verified.get("step") == int(step)
         return int(step) < d.chain.step
 
     def view(self):
@@ -668,6 +697,7 @@ def build_drivers(config, state, settings=None):
         rec.budget = int(s.stopping.step_limit)
         driver = ChainDriver(chain, rec)
         driver.history_keep = cb["window"] if cb["enabled"] else 0
+        driver.verify_subcell = int(config.data["evaluation"].get("verify_subcell", 0))
         drivers.append(driver)
     if getattr(s, "portfolio", None) is not None:
         from campaign.search.portfolio import PortfolioGroups

@@ -176,6 +176,10 @@ class ChainRecord:
         ``step``, ``objective``, ``terms``, ``masks``, ``load``, ``path``.
     detail : dict or None
         Mesh, displacements and contact history of the best design (arrays).
+    verified : dict or None
+        The best design analysed at the verification fidelity (``evaluation.verify_subcell``):
+        ``step``, ``subcell``, ``status``, ``message``, ``objective``, ``terms``, ``path``,
+        ``load_factors``, ``onset``, ``volume_fraction``, ``newton_iterations``.
     state : dict or None
         ``chain.state_dict()`` at the checkpoint, for resume. After a full
         read its ``history`` holds every step; the head keeps only the
@@ -202,6 +206,7 @@ class ChainRecord:
     accepted: list = field(default_factory=list)
     best: dict | None = None
     detail: dict | None = None
+    verified: dict | None = None
     state: dict | None = None
     done: bool = False
     stop_reason: str = ""
@@ -368,7 +373,7 @@ class MemoryStore:
             after = _after(rec, batch)
             head.chains.append(copy.deepcopy(ChainRecord(
                 rec.chain_id, rec.scene, rec.target, rec.replica, rec.budget, best=rec.best, detail=rec.detail,
-                state=rec.state, done=rec.done, stop_reason=rec.stop_reason,
+                verified=rec.verified, state=rec.state, done=rec.done, stop_reason=rec.stop_reason,
                 history_offset=after["history_stored"], accepted_offset=after["accepted_stored"], **after)))
         if len(batch):
             self._batches.append(copy.deepcopy(batch))
@@ -637,7 +642,7 @@ def _write_head(f, state, batch, journal):
         for key in ("history_stored", "accepted_stored", "accepted_last_step"):
             g.attrs[key] = after[key]
         g.attrs["history_last_json"] = json.dumps(after["history_last"])
-        for name in ("best", "detail", "state"):
+        for name in ("best", "detail", "verified", "state"):
             if getattr(rec, name) is not None:
                 _write_tree(g.create_group(name), getattr(rec, name))
 
@@ -656,6 +661,7 @@ def _read_head(f):
             replica=int(a["replica"]), budget=int(a["budget"]),
             best=_read_tree(g["best"]) if "best" in g else None,
             detail=_read_tree(g["detail"]) if "detail" in g else None,
+            verified=_read_tree(g["verified"]) if "verified" in g else None,
             state=_read_tree(g["state"]) if "state" in g else None,
             done=bool(a["done"]), stop_reason=_text(a["stop_reason"]),
             history_offset=history, history_stored=history, history_last=json.loads(a["history_last_json"]),

@@ -390,7 +390,7 @@ class ExecutorTransport:
         lost = [ev.extra["eval_id"] for _, ev in out if ev.status == LOST]
         in_flight = [t for t in self._sent.values() if t.eval_id in lost]
         for task in in_flight:
-            key = (task.chain_id, task.step, task.parent, task.detail)
+            key = (task.chain_id, task.step, task.parent, task.detail, task.verify_subcell)
             self.breaks[key] = self.breaks.get(key, 0) + 1
         self.futures = {}
         self.executor.shutdown(wait=False, cancel_futures=True)

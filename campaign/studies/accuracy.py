@@ -277,8 +277,10 @@ def run_setting(scene, setting, designs, deadline=STUDY_DEADLINE):
             "cpu_s": float(cpu),
             "newton_iterations": int(result.newton_iterations),
             "touched": any(bool(np.any(lvl.active)) for lvl in result.contact),
+            "onset": result.contact_onset,
         })
     return Run(setting, outcomes)
+
 
 
 # -- metrics -------------------------------------------------------------------------

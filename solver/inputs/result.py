@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from enum import Enum
 
@@ -146,3 +147,14 @@ class Result:
             if level.pairs:
                 return float(factor)
         return None
+
+    @property
+    def contact_onset(self):
+        """Load fraction of the first converged level where a disc or a member is touched
+        (NaN if never)."""
+        for k, factor in enumerate(self.load_factors):
+            disc = k < len(self.contact) and bool(np.any(self.contact[k].active))
+            own = k < len(self.self_contact) and bool(np.any(self.self_contact[k].touching))
+            if disc or own:
+                return float(factor)
+        return math.nan
