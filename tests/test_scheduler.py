@@ -518,3 +518,30 @@ def test_an_executor_evaluation_past_kill_after_s_stops_the_run_as_hung(tmp_path
     state = store.read()
     assert outcome == WORKER_LOST and "kill_after_s" in sched.message
     assert "hung" in state.evaluations.columns["status"] and len(state.meta["strikes"]) == 1
+
+
+def test_screening_by_fidelity_is_deterministic_and_never_accepts_a_screened_design(tmp_path):
+    """With ``evaluation.screen_margin`` a candidate whose cheap objective is too high is rejected on it:
+    the trajectory is the same for any worker count and arrival order, screened candidates exist and
+    none is accepted, and every accepted objective is the full one."""
+    from campaign.service.evaluator import synthetic_terms
+
+    config = campaign(tmp_path, stopping={"steps": 40}, evaluation={"screen_margin": 0.05})
+    screening = SyntheticEvaluator()
+    screening.screen_margin = 0.05
+    serial = run_campaign(config, SerialTransport(screening, None))[1]
+    reference = digest(serial.read())
+    for n, seed in ((2, 1), (5, 2)):
+        store = run_campaign(config, ShuffledTransport(screening, n, seed=seed))[1]
+        assert digest(store.read()) == reference, f"{n} workers"
+    state = serial.read()
+    rows = state.evaluations.columns
+    screened = [i for i, m in enumerate(rows["message"]) if str(m).startswith("screened out")]
+    assert screened and all(rows["used"][i] for i in screened[:1])
+    for rec in state.chains:
+        for entry in rec.accepted:
+            full = synthetic_terms(entry["masks"], entry["load"], rec.target)["total"]
+            assert entry["objective"] == pytest.approx(full, rel=1e-12)
+    # Without screening the same campaign is another trajectory (the cheap objective is recorded).
+    plain = run_campaign(campaign(tmp_path, stopping={"steps": 40}), SerialTransport(SyntheticEvaluator(), None))[1]
+    assert digest(plain.read()) != reference

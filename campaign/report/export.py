@@ -324,7 +324,7 @@ def export_chain(state, chain_id, directory, kinds=KINDS, prefix=None, store_pat
                   f"objective {rec.best['objective']!r}.\n"
                   f"{_dropped_note(design, dropped, _unsimulated(rec, context))}"
                   f"Re-check: ccm-campaign evaluate {os.path.basename(paths['scene'])} "
-                  f"--design {os.path.basename(paths['design'])}"
+                  f"--design {os.path.basename(paths['design'])}{_search_fidelity(context)}"
                   f"{_verified_note(rec, context, paths)}")
         _write_text(paths["design"], design_yaml(design.masks, design.load, header))
         written["design"] = paths["design"]
@@ -365,6 +365,12 @@ def paths_csv(rec, context):
     writer.writerow(("path", "load_factor", "x_mm", "y_mm"))
     writer.writerows((name, repr(float(f)), repr(float(x)), repr(float(y))) for name, f, x, y in rows)
     return out.getvalue()
+
+
+def _search_fidelity(context):
+    """The re-check's ``--fidelity`` option when the campaign searched at another ``fidelity.subcell``."""
+    subcell = (context.config().get("evaluation") or {}).get("subcell")
+    return "" if subcell is None else f" --fidelity subcell={int(subcell)}"
 
 
 def _verified_note(rec, context, paths):
@@ -414,13 +420,18 @@ def _dropped_note(design, dropped, tiny=()):
 
 def _scene_header(context, index):
     """Comment lines saying how the campaign changed the scene for its analyses ("" if it did not)."""
-    mode = (context.config().get("evaluation") or {}).get("rest_overlap", "scene")
-    if mode in (None, "scene"):
-        return ""
-    return (f"# The campaign analysed this scene with contact.rest_overlap: {mode} "
-            "(its evaluation.rest_overlap).\n"
-            "# The exported design holds only the discs that were analysed, so it re-checks with this file "
-            "as it is.\n")
+    evaluation = context.config().get("evaluation") or {}
+    mode, subcell = evaluation.get("rest_overlap", "scene"), evaluation.get("subcell")
+    lines = ""
+    if mode not in (None, "scene"):
+        lines += (f"# The campaign analysed this scene with contact.rest_overlap: {mode} "
+                  "(its evaluation.rest_overlap).\n"
+                  "# The exported design holds only the discs that were analysed, so it re-checks with this file "
+                  "as it is.\n")
+    if subcell is not None:
+        lines += (f"# The campaign analysed it with fidelity.subcell: {subcell} (its evaluation.subcell); the "
+                  "design's re-check command passes it.\n")
+    return lines
 
 
 def _write_text(path, text):

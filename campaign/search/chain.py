@@ -54,6 +54,10 @@ class Candidate:
         again after a discard has a different parent.
     kind : str
         ``"initial"``, ``"restart"`` (unmutated anchors) or ``"mutation"``.
+    threshold : float
+        The objective it must beat to be accepted: the current design's when it was
+        proposed (+inf for anchors). Pending proposals are discarded whenever the current
+        design changes, so it is also the one the outcome is compared with.
     """
 
     chain_id: int
@@ -61,6 +65,7 @@ class Candidate:
     design: Design
     parent: int | None = None
     kind: str = "mutation"
+    threshold: float = math.inf
 
     def evaluation(self, status, objective=None, terms=None, extra=None):
         """The :class:`Evaluation` of this candidate (copies chain id, step, parent)."""
@@ -195,6 +200,9 @@ class HillClimberChain:
         self.portfolio_checkpoint = 0  # last portfolio checkpoint decided (campaign.search.portfolio)
         self.migrations = []  # (checkpoint, donor chain) of every migration
         self.hold = None  # propose no step >= hold (a portfolio checkpoint not yet decided)
+        #: Propose no mutation while the epoch's anchor is unconsumed, so that every mutation's
+        #: threshold is the anchor's known objective whatever the timing (screening needs it).
+        self.await_anchor = False
         self._history = {c: [] for c in HISTORY_COLUMNS}
         self._history_start = 0  # step of the first row in _history (earlier ones were forgotten)
         # Not part of the state: in-flight bookkeeping, rebuilt by proposing again.
@@ -298,6 +306,8 @@ class HillClimberChain:
         limit = None if self.stopping is None else self.stopping.step_limit
         if self.hold is not None:
             limit = self.hold if limit is None else min(limit, self.hold)
+        if self.await_anchor and self.step <= self.epoch_start:
+            limit = self.epoch_start + 1 if limit is None else min(limit, self.epoch_start + 1)
         out = []
         while len(out) < k and (limit is None or self._proposed < limit):
             cand = self._candidate(self._proposed)
@@ -312,7 +322,7 @@ class HillClimberChain:
             kind = "initial" if self.restarts == 0 else "restart"
             return Candidate(self.chain_id, s, self.current_design, self.current_origin, kind)
         design = mutate(self.current_design, self.space, self.rng(s), self.mutation)
-        return Candidate(self.chain_id, s, design, self.current_origin, "mutation")
+        return Candidate(self.chain_id, s, design, self.current_origin, "mutation", self.current_objective)
 
     # -- tell ------------------------------------------------------------------------
 

@@ -35,7 +35,8 @@ SECTIONS = {
         "circuit_breaker", "store", "progress",
     },
     "chains": {"scenes", "targets", "replicas"},
-    "evaluation": {"deadline_s", "rest_overlap", "kill_after_s"},
+    "evaluation": {"deadline_s", "rest_overlap", "kill_after_s", "verify_subcell", "verify_deadline_s", "subcell",
+                   "screen_margin"},
     "synthetic": {"cost_s", "jitter", "work", "fault", "fault_fraction", "fault_sleep_s"},
     "parallel": {"speculation", "master_evaluates", "prefetch", "heartbeat_timeout_s", "min_useful_share"},
     "circuit_breaker": {"enabled", "window", "max_failure_fraction"},
@@ -54,6 +55,9 @@ PHYSICS_FIELDS = (
     "initial", "mutation", "objective", "restart", "synthetic.fault", "synthetic.fault_fraction",
     "evaluation.rest_overlap", "portfolio",
 )
+#: Physics fields that enter the campaign identity only when set (not null), so that the
+#: identity of a campaign that does not use them is what it was before they existed.
+OPTIONAL_PHYSICS_FIELDS = ("evaluation.subcell", "evaluation.screen_margin")
 
 #: ``evaluation.rest_overlap``: ``scene`` keeps each scene file's own ``contact.rest_overlap``.
 REST_OVERLAP = ("scene", "void", "drop")
@@ -168,6 +172,9 @@ class CampaignConfig:
             elif dotted == "initial" and "file" in value:
                 value["file"] = _sha256(self.files[value["file"]])
             _set(out, dotted, value)
+        for dotted in OPTIONAL_PHYSICS_FIELDS:
+            if _get(self.data, dotted) is not None:
+                _set(out, dotted, copy.deepcopy(_get(self.data, dotted)))
         return out
 
     def physics_sha256(self):
@@ -349,12 +356,15 @@ def _evaluation(r):
         "rest_overlap": r.choice("rest_overlap", REST_OVERLAP, "scene"),
         "kill_after_s": r.number("kill_after_s", 900.0, low=0.0, high=86_400.0, low_open=True),
         "verify_subcell": r.integer("verify_subcell", 2, low=0, high=3),
+        "subcell": None if r.raw("subcell") is None else r.integer("subcell", low=0, high=3),
+        "screen_margin": _optional_number(r, "screen_margin", low=0.0, high=100.0),
         "verify_deadline_s": r.number("verify_deadline_s", 600.0, low=0.0, high=86_400.0, low_open=True),
     }
 
 
 def campaign_scene(config_data, scene):
-    """``scene`` with the campaign's analysis overrides applied (``evaluation.rest_overlap``).
+    """``scene`` with the campaign's analysis overrides applied (``evaluation.rest_overlap`` and
+    ``evaluation.subcell``): the scene every candidate is analysed in at the search fidelity.
 
     Parameters
     ----------
@@ -362,10 +372,13 @@ def campaign_scene(config_data, scene):
         The resolved campaign config (``CampaignConfig.data`` or the stored config JSON).
     scene : solver.Scene
     """
-    mode = (config_data.get("evaluation") or {}).get("rest_overlap", "scene")
-    if mode in (None, "scene") or mode == scene.contact.rest_overlap:
-        return scene
-    return scene.with_changes(contact={"rest_overlap": mode})
+    evaluation = config_data.get("evaluation") or {}
+    mode = evaluation.get("rest_overlap", "scene")
+    if mode not in (None, "scene") and mode != scene.contact.rest_overlap:
+        scene = scene.with_changes(contact={"rest_overlap": mode})
+    if evaluation.get("subcell") is not None and evaluation["subcell"] != scene.fidelity.subcell:
+        scene = scene.with_changes(fidelity={"subcell": int(evaluation["subcell"])})
+    return scene
 
 
 def _synthetic(r):

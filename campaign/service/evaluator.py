@@ -73,8 +73,12 @@ class Task:
         ``Candidate.parent``, echoed in the Evaluation so that the chain can
         recognise outcomes of superseded proposals.
     verify_subcell : int
-        0: analyse at the scene's fidelity. k >= 1 (with ``detail``): the verification of a
+        0: analyse at the search fidelity. k >= 1 (with ``detail``): the verification of a
         best design, analysed with ``fidelity.subcell`` k and returned as ``extra["verified"]``.
+    threshold : float
+        The objective the candidate must beat (``Candidate.threshold``); with screening
+        (``evaluation.screen_margin``) a candidate whose screening objective exceeds it by
+        more than the margin is rejected on that analysis alone.
     """
 
     eval_id: int
@@ -87,6 +91,7 @@ class Task:
     detail: bool = False
     parent: int | None = None
     verify_subcell: int = 0
+    threshold: float = math.inf
 
 
 def evaluate(evaluator, task, deadline_s):
@@ -135,23 +140,23 @@ class SolverEvaluator:
     weights : ObjectiveWeights
     """
 
-    def __init__(self, scenes, targets, weights, verify_deadline_s=VERIFY_DEADLINE_S):
+    def __init__(self, scenes, targets, weights, verify_deadline_s=VERIFY_DEADLINE_S, screen_margin=None):
         self.scenes, self.targets, self.weights = scenes, targets, weights
-        self.verify_deadline_s = verify_deadline_s
+        self.verify_deadline_s, self.screen_margin = verify_deadline_s, screen_margin
 
     def __call__(self, task, deadline_s):
         import solver
-        from campaign.search.objective import score_result
 
         scene = self.scenes[task.scene]
+        screened = self._screened(scene, task, deadline_s)
+        if screened is not None:
+            return screened
         if task.verify_subcell:
             scene = scene.with_changes(fidelity={"subcell": int(task.verify_subcell)})
             deadline_s = max(deadline_s or scene.limits.deadline, self.verify_deadline_s)
         cpu = time.process_time()
         result = solver.analyze(scene, solver.Design(task.masks, task.load), deadline=deadline_s)
-        status, objective, terms = score_result(result, self.targets[task.target], self.weights)
-        if _crossing_status(scene, result, status) != status:
-            status, objective, terms = SELF_CROSSING, None, None
+        status, objective, terms = self._scored(scene, result, task)
         extra = {
             "path": np.asarray(result.path, dtype=float),
             "volume_fraction": float(result.volume_fraction),
@@ -164,6 +169,40 @@ class SolverEvaluator:
         elif task.detail:
             extra["detail"] = solver_detail(result)
         return Evaluation(task.chain_id, task.step, status, objective, terms, extra, task.parent)
+
+    def _scored(self, scene, result, task):
+        from campaign.search.objective import score_result
+
+        status, objective, terms = score_result(result, self.targets[task.target], self.weights)
+        if _crossing_status(scene, result, status) != status:
+            return SELF_CROSSING, None, None
+        return status, objective, terms
+
+    def _screened(self, scene, task, deadline_s):
+        """The screening analysis (the search fidelity with one element per cell, ``fidelity.subcell`` 0),
+        as the outcome when it rejects the candidate (None: not screened, or it passes to the search
+        fidelity's analysis).
+
+        A candidate is screened out when its screening analysis fails or its objective there
+        exceeds ``threshold * (1 + screen_margin)`` (objectives are non-negative sums of terms).
+        """
+        import solver
+
+        if self.screen_margin is None or task.detail or not math.isfinite(task.threshold):
+            return None
+        scene = scene.with_changes(fidelity={"subcell": 0})
+        result = solver.analyze(scene, solver.Design(task.masks, task.load), deadline=deadline_s)
+        status, objective, terms = self._scored(scene, result, task)
+        limit = task.threshold * (1.0 + self.screen_margin)
+        if status == OK and objective <= limit:
+            return None
+        message = (f"screened out at subcell {scene.fidelity.subcell}: " +
+                   (f"objective {objective:.6g} > {limit:.6g}" if status == OK else f"{status}: {result.reason}"))
+        extra = {"path": np.asarray(result.path, dtype=float), "volume_fraction": float(result.volume_fraction),
+                 "message": message, "timings": dict(result.timings), "screened": True}
+        # Converged with an objective above the threshold: the chain rejects it as it would any worse design.
+        return Evaluation(task.chain_id, task.step, status, objective if status == OK else None,
+                          terms.as_dict() if terms else None, extra, task.parent)
 
     def warm_up(self):
         """Compile (or load from the numba cache) every solver kernel once.
@@ -290,6 +329,9 @@ class SyntheticEvaluator:
     fault_sleep_s : float
     """
 
+    #: ``evaluation.screen_margin`` (None: no screening); set by :func:`build_evaluator`.
+    screen_margin = None
+
     def __init__(self, cost_s=0.0, jitter=0.5, work="spin", fault="none", fault_fraction=0.0, fault_sleep_s=3600.0):
         self.cost_s, self.jitter, self.work = cost_s, jitter, work
         self.fault, self.fault_fraction, self.fault_sleep_s = fault, fault_fraction, fault_sleep_s
@@ -318,6 +360,11 @@ class SyntheticEvaluator:
         terms = synthetic_terms(task.masks, task.load, task.target)
         objective = float("nan") if faulty and self.fault == "nan" else terms["total"]
         extra = {"path": synthetic_path(task.masks, task.load), "volume_fraction": synthetic_volume(task.masks)}
+        # Screening: a cheaper objective off by up to 30 %, deterministic per candidate.
+        screen = terms["total"] * (1.0 + 0.3 * (2.0 * u_cost - 1.0))
+        if self.screen_margin is not None and not task.detail and screen > task.threshold * (1.0 + self.screen_margin):
+            extra.update(message=f"screened out: objective {screen:.6g}", screened=True)
+            return Evaluation(task.chain_id, task.step, OK, screen, dict(terms, total=screen), extra, task.parent)
         if task.verify_subcell:
             extra["verified"] = synthetic_verified(task, objective, terms, extra["path"])
         elif task.detail:
@@ -422,7 +469,9 @@ def build_evaluator(config):
     workers never touch the file system for them.
     """
     if config.evaluator == "synthetic":
-        return SyntheticEvaluator.from_config(config.data["synthetic"])
+        synthetic = SyntheticEvaluator.from_config(config.data["synthetic"])
+        synthetic.screen_margin = config.data["evaluation"]["screen_margin"]
+        return synthetic
     import solver
     from campaign.search.objective import ObjectiveWeights
 
@@ -433,4 +482,5 @@ def build_evaluator(config):
               for p in chains["scenes"]]
     targets = [load_target(config, p) for p in chains["targets"]]
     weights = ObjectiveWeights.from_mapping(config.data["objective"], source=config.source)
-    return SolverEvaluator(scenes, targets, weights, config.data["evaluation"]["verify_deadline_s"])
+    evaluation = config.data["evaluation"]
+    return SolverEvaluator(scenes, targets, weights, evaluation["verify_deadline_s"], evaluation["screen_margin"])

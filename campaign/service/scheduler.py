@@ -507,7 +507,8 @@ class Scheduler:
     def _task(self, d, step, masks, load, parent, cand=None, detail=False, verify_subcell=0):
         rec = d.record
         task = Task(self.next_eval_id, d.chain_id, int(step), np.asarray(masks), float(load),
-                    rec.scene, rec.target, detail=detail, parent=parent, verify_subcell=verify_subcell)
+                    rec.scene, rec.target, detail=detail, parent=parent, verify_subcell=verify_subcell,
+                    threshold=math.inf if cand is None else float(cand.threshold))
         if cand is not None:
             d.live[task.eval_id] = cand
         self.next_eval_id += 1
@@ -698,6 +699,7 @@ def build_drivers(config, state, settings=None):
         driver = ChainDriver(chain, rec)
         driver.history_keep = cb["window"] if cb["enabled"] else 0
         driver.verify_subcell = int(config.data["evaluation"].get("verify_subcell", 0))
+        chain.await_anchor = config.data["evaluation"].get("screen_margin") is not None
         drivers.append(driver)
     if getattr(s, "portfolio", None) is not None:
         from campaign.search.portfolio import PortfolioGroups
