@@ -138,6 +138,10 @@ class SolverEvaluator:
     scenes : list of solver.Scene
     targets : list of TargetPath
     weights : ObjectiveWeights
+    verify_deadline_s : float
+        Cooperative deadline (s) of a best design's verification, at least (``evaluation.verify_deadline_s``).
+    screen_margin : float or None
+        ``evaluation.screen_margin``: screen candidates at one element per cell first (None: never).
     """
 
     def __init__(self, scenes, targets, weights, verify_deadline_s=VERIFY_DEADLINE_S, screen_margin=None):

@@ -591,7 +591,7 @@ def _is_preset(row, name, base):
     """Whether ``row`` stands for preset ``name``'s current fidelity (``base``: the
     study's scene fidelity, which the row's changes are applied to)."""
     current = PRESETS.get(name)
-    values = {**(base or {}), **row["changes"].get("fidelity", {})}
+    values = {**FIDELITY_KEYS_SINCE, **(base or {}), **row["changes"].get("fidelity", {})}
     return current is not None and all(values.get(k) == v for k, v in current.items())
 
 
@@ -668,9 +668,14 @@ def _first_failure(scene, samples):
 
 def preset_fidelity(report, row):
     """The full fidelity section a chosen row stands for (the scene's + its changes)."""
-    values = dict(report["base_fidelity"])
+    values = {**FIDELITY_KEYS_SINCE, **report["base_fidelity"]}
     values.update(row["changes"].get("fidelity", {}))
     return values
+
+
+#: Fidelity keys added after a report may have been saved, with the value that every analysis
+#: of that time had (``subcell`` 0: one element per cell).
+FIDELITY_KEYS_SINCE = {"subcell": 0}
 
 
 # -- the whole study -----------------------------------------------------------------

@@ -15,9 +15,9 @@ steps) failed a stress design
 
 PRESETS = {
     "draft": {"quadrature": 12, "gradient_correction": True, "load_steps": 5, "residual_tol": 1e-6,
-              "max_newton_iterations": 25, "turn_tol": 0.0},
+              "max_newton_iterations": 25, "turn_tol": 0.0, "subcell": 0},
     "standard": {"quadrature": 12, "gradient_correction": True, "load_steps": 5, "residual_tol": 1e-6,
-                 "max_newton_iterations": 25, "turn_tol": 5.0},
+                 "max_newton_iterations": 25, "turn_tol": 5.0, "subcell": 0},
     "paper": {"quadrature": 25, "gradient_correction": False, "load_steps": 10, "residual_tol": 1e-6,
-              "max_newton_iterations": 25, "turn_tol": 5.0},
+              "max_newton_iterations": 25, "turn_tol": 5.0, "subcell": 0},
 }
