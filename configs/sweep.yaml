@@ -11,14 +11,14 @@
 # the target's length), a mutation that moves about 12 of the 401 variables a step
 # (probability 0.03 instead of the paper's 0.08), a disc that meets the material at rest dropped from that
 # analysis instead of voiding the design, and a portfolio that moves the worst chain
-# of each target to that target's best design every 100 steps. Candidates are analysed with
-# 6 quadratic triangles a cell (evaluation.subcell 1: one element per cell is 15-45 % too stiff
-# in thin members, docs/accuracy.md "Against the continuum"), after a screening analysis with
-# one element per cell that rejects those more than 30 % worse than the design they must beat
-# (evaluation.screen_margin 0.3, docs/synthesis.md section 10.5); every best design is then
-# verified with 24 triangles a cell (evaluation.verify_subcell 2, within 2 % of the continuum).
-# The paper's own settings are configs/paper2016-example*.yaml. About 40 minutes with `-n 2` on a
-# 2-core machine (docs/synthesis.md section 10.5); the run ends by printing how to inspect the store:
+# of each target to that target's best design every 100 steps. Candidates are analysed with one
+# element per cell (the paper's); every chain's best design is then verified with 24 quadratic
+# triangles a cell (evaluation.verify_subcell 2: within 2 % of the continuum, where one element
+# per cell is 12-15 % too stiff; docs/accuracy.md "Against the continuum"). Searching with 6
+# triangles a cell instead (evaluation.subcell 1, screen_margin 0.3) was measured: 3.8x the time
+# and worse verified paths (docs/synthesis.md section 10.5). The paper's own settings are
+# configs/paper2016-example*.yaml. Nearly every step is a full analysis: 15-40 minutes with `-n 2`
+# on a 2-core machine (docs/synthesis.md section 10); the run ends by printing how to inspect the store:
 #
 #   ccm-campaign report results/sweep.h5
 #
@@ -36,6 +36,6 @@ stopping: {steps: 600}
 mutation: {mode: scaled, probability: 0.03}   # docs/synthesis.md section 3
 objective: {preset: designer}   # paper weights + lambda_position 30, lambda_orientation 1.0, shape_coverage 0.5
 portfolio: {every: 100, replace: 1}
-evaluation: {deadline_s: 300.0, rest_overlap: drop, subcell: 1, screen_margin: 0.3}
+evaluation: {deadline_s: 120.0, rest_overlap: drop}
 store: {checkpoint_interval_s: 20.0}
 progress: {mode: auto, log_interval_s: 15.0}

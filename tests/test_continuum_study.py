@@ -58,3 +58,4 @@ def test_reference_run_reports_which_rung_failed():
              for k, s in enumerate(["converged", "not_converged", "converged"])]
     ref = continuum.reference_run(rungs)
     assert ref.outcomes[0]["status"] == "not_converged"
+    assert ref.outcomes[0]["failed_rungs"] == [{"subcell": 2, "status": "not_converged", "load": 1.0}]

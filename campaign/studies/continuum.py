@@ -96,6 +96,12 @@ def richardson(outcomes):
     return Extrapolated(start + ext, grid, order, float(np.linalg.norm(ext[-1] - d3)) / scale, float(onset))
 
 
+def _reached(outcome):
+    """Load fraction of an outcome's last converged level."""
+    factors = np.asarray(outcome["load_factors"], dtype=float)
+    return float(factors[-1]) if len(factors) else 0.0
+
+
 def _at(u, factors, grid):
     """A path (n, 2) given at increasing load ``factors`` interpolated at ``grid``."""
     return np.column_stack([np.interp(grid, factors, u[:, k]) for k in range(2)])
@@ -108,8 +114,10 @@ def reference_run(ladder_runs):
         ext = richardson(per_design)
         finest = per_design[-1]
         if ext is None:
-            failed = next(o for o in per_design if o["status"] != "converged")
-            outcomes.append({**finest, "status": failed["status"], "order": math.nan, "uncertainty": math.nan})
+            failed = [(k, o) for k, o in zip(LADDER, per_design) if o["status"] != "converged"]
+            outcomes.append({**finest, "status": failed[0][1]["status"], "order": math.nan, "uncertainty": math.nan,
+                             "failed_rungs": [{"subcell": k, "status": o["status"], "load": _reached(o)}
+                                              for k, o in failed]})
             continue
         outcomes.append({**finest, "path": ext.path, "load_factors": ext.load_factors, "onset": ext.onset,
                          "order": ext.order, "uncertainty": ext.uncertainty})
@@ -188,6 +196,7 @@ def run_continuum_study(scene, designs, labels, targets, deadline=3600.0, progre
             "rows": rows,
             "reference": [{"design": label, "status": o["status"], "order": o.get("order"),
                            "uncertainty": o.get("uncertainty"), "onset": o.get("onset"),
+                           "failed_rungs": o.get("failed_rungs", []),
                            "port": (o["path"][-1] - o["path"][0]).tolist() if o["status"] == "converged" else None}
                           for label, o in zip(labels, reference.outcomes)],
         })
@@ -206,7 +215,9 @@ def markdown_continuum(report, command=""):
         lines += ["| design | status | p | uncertainty | onset | port displacement (mm) |", "|---|---|---:|---:|---:|---|"]
         for ref in case["reference"]:
             port = "" if ref["port"] is None else f"({ref['port'][0]:.4f}, {ref['port'][1]:.4f})"
-            lines.append(f"| {ref['design']} | {ref['status']} | {_f(ref['order'], 2)} | {_f(ref['uncertainty'], 4)} "
+            status = ref["status"] if not ref.get("failed_rungs") else "; ".join(
+                f"subcell {r['subcell']}: {r['status']} at load {r['load']:.2f}" for r in ref["failed_rungs"])
+            lines.append(f"| {ref['design']} | {status} | {_f(ref['order'], 2)} | {_f(ref['uncertainty'], 4)} "
                          f"| {_f(ref['onset'], 3)} | {port} |")
         lines += ["", "| setting | failed | CPU s median | port err median | port err max | path err median "
                   "| path err max | onset err max | designer err max | shape err p90 | obj err median |",

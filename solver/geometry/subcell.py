@@ -41,9 +41,9 @@ from .elements import (
 from .quadrature import triangle_rule
 
 #: Quadrature of a quadratic triangle: the 6-point degree-4 rule. The P2 gradients are
-#: linear, so the linear stiffness (degree 2) is exact and the neo-Hookean integrand is
-#: integrated as far as its polynomial part goes; 7 or 12 points change the port
-#: displacement of a real design by less than 1e-4 (tests/test_subcell.py).
+#: linear, so the linear stiffness (degree 2) is integrated exactly, and the neo-Hookean
+#: integrand (rational in the gradient) to fourth order (Abaqus's
+#: 6-node plane-strain triangle, with which the paper checked its designs, uses 3 points).
 P2_POINTS = 6
 
 #: Highest refinement level accepted (``fidelity.subcell``); level 3 has 96 triangles
@@ -229,9 +229,3 @@ def _p2_shape_derivatives(bary):
         d[:, node, j] = 4.0 * bary[:, i]
     return d
 
-
-def p2_shape_values(bary):
-    """The six P2 shape functions at barycentric points (k, 3): (k, 6), node order as above."""
-    l0, l1, l2 = bary.T
-    return np.stack([l0 * (2 * l0 - 1), 4 * l0 * l1, l1 * (2 * l1 - 1), 4 * l1 * l2, l2 * (2 * l2 - 1),
-                     4 * l2 * l0], axis=1)
