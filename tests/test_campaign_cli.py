@@ -384,6 +384,30 @@ def test_a_lock_of_another_host_is_taken_over_only_with_force_unlock(tmp_path, c
     assert not os.path.exists(out + ".lock")
 
 
+
+def test_a_run_whose_lock_is_taken_over_mid_run_stops_with_code_6(tmp_path):
+    """A second run took the lock over (--force-unlock) while the first still runs: the first
+    stops at its next checkpoint without writing (exit code 6, the holder named) and leaves
+    the other run's lock in place."""
+    import json as _json
+    import subprocess
+    import time as _time
+
+    from helpers import CAMPAIGN
+
+    cfg, out = write_config(tmp_path, steps=400, cost=0.02, replicas=1, store={"checkpoint_interval_s": 0.2})
+    run = subprocess.Popen([*CAMPAIGN, cfg, "--serial"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = _time.monotonic() + 60
+    while not os.path.exists(out) and _time.monotonic() < deadline:
+        _time.sleep(0.05)
+    other = {"host": "node-b", "pid": 4242, "started": 0.0, "token": "e" * 32}
+    with open(out + ".lock", "w") as fh:
+        _json.dump(other, fh)
+    _, err = run.communicate(timeout=120)
+    assert run.returncode == 6, err
+    assert "no longer holds the run lock" in err and "pid 4242 on host node-b" in err
+    assert _json.load(open(out + ".lock")) == other
+
 def test_a_timeout_is_tried_again_and_digest_warns_once_it_decided_a_step(tmp_path, capsys):
     cfg, out = one_chain(tmp_path, "sleep", evaluation={"deadline_s": 0.05})
     assert cli_run.main([cfg]) == 0

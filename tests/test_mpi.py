@@ -204,8 +204,10 @@ def test_master_failure_aborts_instead_of_hanging(tmp_path):
     shutil.rmtree(outdir)
     outdir.write_text("not a directory")
     _, err = proc.communicate(timeout=TIMEOUT)  # a hang raises TimeoutExpired
+    # The lock file went with the directory: the fence stops the master before it writes
+    # (exit 6, said in one line); without the fence the write itself fails (a traceback).
     assert proc.returncode not in (0, 3)
-    assert "Traceback" in err
+    assert "no longer holds the run lock" in err or "Traceback" in err
 
 
 def test_bad_config_under_mpi_exits_2_on_every_rank(tmp_path):

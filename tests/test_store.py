@@ -312,6 +312,30 @@ def test_run_lock_refuses_a_live_writer_and_takes_over_a_dead_one(tmp_path):
     assert not os.path.exists(again.path)
 
 
+
+def test_a_run_whose_lock_was_taken_over_writes_nothing_and_leaves_the_lock(tmp_path):
+    """The fence: another run (another token) took the lock over; the store refuses this run's
+    next write before touching head or journal, and this run's release leaves the other's lock."""
+    from campaign.service.store import LockLost
+
+    s = HDF5Store(tmp_path / "c.h5")
+    lock = RunLock(s.path)
+    lock.acquire()
+    s.fence = lock.check
+    state = sample_state(3)
+    s.write(state)
+    lock.check()  # still ours
+    other = {"host": "node-b", "pid": 4242, "started": 0.0, "token": "f" * 32}
+    with open(lock.path, "w") as fh:
+        json.dump(other, fh)
+    before = {p: open(p, "rb").read() for p in (s.path, s.journal_path)}
+    more_rows(state)
+    with pytest.raises(LockLost, match="pid 4242 on host node-b"):
+        s.write(state)
+    assert {p: open(p, "rb").read() for p in before} == before
+    lock.release()
+    assert json.load(open(lock.path)) == other
+
 def test_eval_log_arrays_have_the_documented_dtypes():
     arrays = sample_state().evaluations.arrays()
     assert set(arrays) == set(store_mod.EVAL_COLUMNS)

@@ -34,6 +34,8 @@ import traceback  # noqa: E402
 from dataclasses import dataclass  # noqa: E402
 
 EXIT_OK, EXIT_ERROR, EXIT_USAGE, EXIT_INTERRUPTED, EXIT_BROKEN, EXIT_WORKER_LOST = 0, 1, 2, 3, 4, 5
+#: Another run took the store's run lock over (--force-unlock): this run stopped without writing.
+EXIT_LOCK_LOST = 6
 
 #: Seconds the master waits for workers to stop after the run (a second
 #: interrupt: none, the workers are killed or the MPI job aborted).
@@ -129,6 +131,7 @@ def prepare(args):
     store = HDF5Store(config.output)
     lock = RunLock(store.path, force=args.force_unlock)
     lock.acquire()
+    store.fence = lock.check  # a run whose lock another run took over never writes again
     if lock.taken_from:
         owner = lock.taken_from
         print(f"ccm-campaign: --force-unlock: took over the run lock of pid {owner.get('pid')} on "
@@ -403,6 +406,7 @@ def run_master(prep, transport, args):
     """Run the scheduler on ``transport``; checkpoint whatever happens."""
     from campaign.service.progress import make_progress
     from campaign.service.scheduler import Scheduler
+    from campaign.service.store import LockLost
     from campaign.service.transport import mpi_abort
 
     config, state = prep.config, prep.state
@@ -416,9 +420,11 @@ def run_master(prep, transport, args):
                           min_useful_share=config.data["parallel"]["min_useful_share"])
     stop = StopFlag()
     stop.install(scheduler)
-    clean = False
+    clean, lost = False, None
     try:
         outcome = scheduler.run(stop)
+    except LockLost as err:  # another run writes the store now: stop without a checkpoint
+        lost = err
     except BaseException as err:
         _checkpoint_after_failure(scheduler, err)
         raise
@@ -431,7 +437,11 @@ def run_master(prep, transport, args):
         finally:
             prep.lock.release()
             stop.restore()
-    code = _report_outcome(outcome, scheduler, prep, _resume_command(prep, transport, args))
+    if lost is not None:
+        print(f"ccm-campaign: {lost}", file=sys.stderr)
+        code = EXIT_LOCK_LOST
+    else:
+        code = _report_outcome(outcome, scheduler, prep, _resume_command(prep, transport, args))
     if not clean and transport.kind == "mpi":
         # A worker is stuck in an evaluation past the grace period, or gone: the
         # checkpoint is written, so end the job now rather than wait in Finalize.

@@ -389,6 +389,8 @@ class HDF5Store:
         self.path = os.fspath(path)
         self.journal_path = self.path + ".journal"
         self.last_write_s = 0.0
+        #: Called before every write; raises to stop a writer that lost the run lock (RunLock.check).
+        self.fence = None
         self._journal = None  # (id, committed bytes, batches) of the head last read or written
 
     def exists(self):
@@ -430,6 +432,8 @@ class HDF5Store:
         """Append the rows ``state`` holds that are not yet stored, publish the head, drop those rows."""
         import h5py
 
+        if self.fence is not None:
+            self.fence()
         t0 = time.perf_counter()
         directory = os.path.dirname(os.path.abspath(self.path))
         os.makedirs(directory, exist_ok=True)
@@ -536,14 +540,23 @@ def _read_journal(path, journal):
 
 
 # -- run lock ---------------------------------------------------------------
+class LockLost(StoreError):
+    """The run lock this run took is no longer its own (another run took it over)."""
+
+
 class RunLock:
-    """``STORE.lock`` naming the writer (host, pid); stale locks are taken over.
+    """``STORE.lock`` naming the writer (host, pid, a random token); stale locks are taken over.
 
     Stale rule: a lock whose process is dead on this host is replaced
     silently. A lock of a live process, or of another host (whose processes
     cannot be checked from here, e.g. a node that failed under a batch
     scheduler), is refused with a message, unless ``force`` (``--force-unlock``):
     then it is taken over, after saying whose it was. Never waits.
+
+    Fence: the store checks :meth:`check` before every write, so a run whose lock was taken
+    over (a requeued job and a late original on another node, both with ``--force-unlock``)
+    stops before it writes (:class:`LockLost`) instead of cutting the journal back under the
+    other run; :meth:`release` removes the lock only while it is this run's own.
     """
 
     def __init__(self, store_path, force=False):
@@ -551,9 +564,10 @@ class RunLock:
         self.force = force
         self.held = False
         self.taken_from = None  # the owner of a lock taken over with force
+        self.token = uuid.uuid4().hex
 
     def acquire(self):
-        info = {"host": socket.gethostname(), "pid": os.getpid(), "started": time.time()}
+        info = {"host": socket.gethostname(), "pid": os.getpid(), "started": time.time(), "token": self.token}
         os.makedirs(os.path.dirname(os.path.abspath(self.path)), exist_ok=True)
         for _ in range(2):
             try:
@@ -587,13 +601,33 @@ class RunLock:
             "if that run is dead (e.g. its node failed), run again with --force-unlock"
         )
 
+    def owner(self):
+        """The lock file's content ({} when missing or unreadable)."""
+        try:
+            with open(self.path) as fh:
+                owner = json.load(fh)
+        except (OSError, ValueError):
+            return {}
+        return owner if isinstance(owner, dict) else {}
+
+    def check(self):
+        """Raise :class:`LockLost` unless the lock file is still this run's (by its token)."""
+        if not self.held:
+            return
+        owner = self.owner()
+        if owner.get("token") != self.token:
+            self.held = False  # never remove what is not ours
+            who = f"pid {owner.get('pid')} on host {owner.get('host')}" if owner else "nobody (the file is gone)"
+            raise LockLost(f"{self.path}: this run no longer holds the run lock (it is held by {who}); "
+                           "it stops without writing, so the store keeps the other run's checkpoints")
+
     def release(self):
-        if self.held:
+        if self.held and self.owner().get("token") == self.token:
             try:
                 os.remove(self.path)
             except FileNotFoundError:
                 pass
-            self.held = False
+        self.held = False
 
 
 def _alive(pid):
