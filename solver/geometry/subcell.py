@@ -29,7 +29,6 @@ from dataclasses import replace
 
 import numpy as np
 
-from .continuum import Continuum
 from .elements import (
     FAN_GOOD_FRACTION,
     ElementGeometry,
