@@ -30,7 +30,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from campaign.studies.accuracy import Run, Setting, preset, run_setting, summarise
+from campaign.studies.accuracy import Run, Setting, _stat, preset, run_setting, summarise
 
 #: Load stepping of the ladder: fine enough that the rungs differ by their elements only.
 LADDER_STEPPING = {"load_steps": 10, "turn_tol": 2.5}
@@ -150,18 +150,13 @@ def continuum_row(run, reference, targets, contact_designs):
     port, onset = port_errors(run, reference), onset_errors(run, reference)
     row.update({
         "port_error": port.tolist(),
-        "port_error_median": _nan(np.nanmedian, port),
-        "port_error_max": _nan(np.nanmax, port),
+        "port_error_median": _stat(np.nanmedian, port),
+        "port_error_max": _stat(np.nanmax, port),
         "onset_error": onset.tolist(),
-        "onset_error_max": _nan(np.nanmax, onset),
+        "onset_error_max": _stat(np.nanmax, onset),
         "cpu_total_s": float(sum(o["cpu_s"] for o in run.outcomes)),
     })
     return row
-
-
-def _nan(fn, values):
-    values = np.asarray(values, dtype=float)
-    return float(fn(values)) if np.any(np.isfinite(values)) else None
 
 
 def run_continuum_study(scene, designs, labels, targets, deadline=3600.0, progress=None):
