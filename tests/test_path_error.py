@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from campaign.search.path_error import BAR, path_error, point_polyline_distance
+from campaign.search.path_error import BAR, path_error, point_polyline_distance, target_kinks
 
 
 def rot(points, deg):
@@ -22,7 +22,7 @@ def test_identical_paths_have_no_error_wherever_the_port_is():
     (k,) = e.kinks
     assert k.target_turn == pytest.approx(90) and k.traced_turn == pytest.approx(90)
     assert k.target_fraction == pytest.approx(2 / 3.5) and k.contact_onset is None
-    assert e.meets()["all"]
+    assert e.meets()["kink_turn"] and e.meets()["legs"] and not e.meets()["all"]  # onsets unknown
 
 
 def test_half_length_straight_path():
@@ -108,11 +108,101 @@ def test_contact_onset_coincides_only_near_the_kink():
     traced = np.array([[0, 0], [0.5, 0], [1, 0], [1.5, 0], [2, 0], [2, 0.5], [2, 1], [2, 1.5], [2, 2]])
     (k,) = path_error(traced, target, onset_levels=[4]).kinks  # level 4 is the corner
     assert k.contact_onset is True and k.onset_offset == pytest.approx(0, abs=1e-12)
-    (k,) = path_error(traced, target, onset_levels=[1]).kinks  # a quarter of the length early
+    assert k.onset_turn == pytest.approx(90)
+    (k,) = path_error(traced, target, onset_levels=[1]).kinks  # 3/8 of the length early
     assert k.contact_onset is False and k.onset_offset == pytest.approx(-0.375)
     (k,) = path_error(traced, target, onset_levels=[]).kinks
     assert k.contact_onset is False
     assert path_error(traced, target, onset_levels=[4]).meets()["kink_at_contact"]
+    # Without onset information the contact criterion, and so the whole bar, is not met.
+    m = path_error(traced, target).meets()
+    assert m["kink_turn"] and not m["kink_at_contact"] and not m["all"]
+
+
+def _polyline(start, headings_deg, lengths):
+    """Vertices of a polyline from ``start`` along segments of the given headings and lengths."""
+    pts = [np.asarray(start, dtype=float)]
+    for h, l in zip(headings_deg, lengths):
+        pts.append(pts[-1] + l * np.array([math.cos(math.radians(h)), math.sin(math.radians(h))]))
+    return np.array(pts)
+
+
+def test_contact_that_starts_after_the_turn_does_not_cause_it():
+    # Sharp 60 deg corner at half the length (4 mm path). An onset at the corner causes it;
+    # one 0.2 mm (5 %) after it, within the onset tolerance of the stretch, starts once the
+    # direction has already changed: the chords either side of it are parallel.
+    traced = np.vstack([_polyline([0, 0], [0] * 20, [0.1] * 20), _polyline([2, 0], [60] * 20, [0.1] * 20)[1:]])
+    target = [[0, 0], [2, 0], (2 + 2 * math.cos(math.radians(60)), 2 * math.sin(math.radians(60)))]
+    at = path_error(traced, target, onset_levels=[20]).kinks[0]
+    after = path_error(traced, target, onset_levels=[22]).kinks[0]
+    assert at.contact_onset is True and at.onset_turn == pytest.approx(60)
+    assert after.contact_onset is False and after.onset_turn == pytest.approx(0, abs=1e-9)
+    assert after.onset_offset == pytest.approx(0.05)
+    # A contact whose chords turn the other way (a kink of the opposite sign) is no cause either.
+    mirrored = traced * [1, -1]
+    k = path_error(mirrored, target, onset_levels=[20]).kinks[0]
+    assert k.onset_turn == pytest.approx(-60) and k.contact_onset is False
+
+
+def test_arc_drawn_with_many_vertices_is_a_curved_leg_not_kinks():
+    # A 60 deg arc of radius 3 mm drawn with 12 segments turns 5 deg at each vertex: no kink.
+    # Its chord is within the Hausdorff bar (sagitta 3 (1 - cos 30 deg) = 0.40 mm of 3.14 mm)
+    # and the initial direction (27 deg) within 30 deg, but it does not turn: the leg criterion
+    # (net turn 60 - 2 * 2.5 * ... measured by the same chords on both) fails it.
+    th = np.radians(np.linspace(-90, -30, 13))
+    arc = np.column_stack([3 * np.cos(th), 3 * np.sin(th) + 3])
+    chord = path_error(arc[[0, -1]], arc, onset_levels=[])
+    assert chord.kinks == () and chord.hausdorff_rel < 0.30 and abs(chord.direction_error) < 30
+    (leg,) = chord.legs
+    assert leg.traced_turn == pytest.approx(0, abs=1e-9) and leg.target_turn > 45
+    assert not chord.meets()["legs"] and not chord.meets()["all"]
+    # The arc itself passes; so does a finer drawing of the same arc.
+    assert path_error(arc, arc, onset_levels=[]).meets()["all"]
+    th = np.radians(np.linspace(-90, -30, 121))
+    fine = np.column_stack([3 * np.cos(th), 3 * np.sin(th) + 3])
+    e = path_error(fine, arc, onset_levels=[])
+    # The coarse drawing's turning function is a staircase of 5 deg steps about the fine one's
+    # ramp: RMS 5 / sqrt(12) = 1.44 deg.
+    assert e.kinks == () and e.meets()["all"] and e.turning_rms == pytest.approx(5 / math.sqrt(12), rel=0.1)
+
+
+def test_corner_drawn_with_three_vertices_is_one_kink():
+    # 45 deg turned in three 15 deg steps 0.05 mm apart on a 4.1 mm path (the turning vertices
+    # span 0.1 mm): one kink of 45 deg,
+    # which a path with the sharp corner at the same place traces (near-perfectly).
+    drawn = _polyline([0, 0], [0, 15, 30, 45], [2.0, 0.05, 0.05, 2.0])
+    (kink,) = target_kinks(drawn)
+    assert kink.turn == pytest.approx(45) and kink.end - kink.start == pytest.approx(0.1 / 4.1, rel=1e-6)
+    sharp = _polyline([0, 0], [0, 45], [2.05, 2.05])
+    e = path_error(sharp, drawn, onset_levels=[1])
+    (k,) = e.kinks
+    assert abs(k.turn_error) < 1.0 and k.contact_onset is True and e.meets()["all"]
+
+
+def test_corner_between_curved_legs_is_measured_alike_on_both_paths():
+    # Legs that are arcs (each turning 20 deg over 2 mm) meet at a sharp 50 deg corner: one
+    # kink; the traced copy passes every criterion, a copy without the corner fails the kink.
+    first = _polyline([0, 0], np.linspace(0, 20, 20), [0.1] * 20)
+    second = _polyline(first[-1], 70 + np.linspace(0, 20, 20), [0.1] * 20)
+    target = np.vstack([first, second[1:]])
+    (kink,) = target_kinks(target)
+    # The corner and the arc steps within half a stretch (0.0975 mm) of it: 50 deg plus at most
+    # one 20/19 deg step on each side (the neighbours are 0.1 mm away, the rule's round-off edge).
+    assert 50 - 1e-9 <= kink.turn <= 50 + 2 * 20 / 19 + 1e-9
+    e = path_error(target, target, onset_levels=[20])
+    assert e.meets()["all"] and all(leg.turn_error == pytest.approx(0, abs=1e-9) for leg in e.legs)
+    smooth = np.vstack([first, _polyline(first[-1], 20 + np.linspace(0, 20, 20), [0.1] * 20)[1:]])
+    m = path_error(smooth, target, onset_levels=[20]).meets()
+    assert not m["kink_turn"] and not m["all"]
+
+
+def test_turning_distance_against_hand_values():
+    # A straight path against an L of equal legs: the turning functions differ by 0 on the
+    # first half and by 90 deg on the second, RMS 90 / sqrt(2) (up to the resampled corner).
+    e = path_error([[0, 0], [4, 0]], [[0, 0], [2, 0], [2, 2]])
+    assert e.turning_rms == pytest.approx(90 / math.sqrt(2), rel=0.01)
+    # A rotated copy differs by its rotation everywhere.
+    assert path_error(rot([[0, 0], [2, 0], [2, 2]], 25), [[0, 0], [2, 0], [2, 2]]).turning_rms == pytest.approx(25)
 
 
 def test_two_kink_target_turns_each_kink():

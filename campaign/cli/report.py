@@ -417,12 +417,12 @@ def kink_text(e):
 
 
 def bar_text(meets):
-    """Which criteria of the synthesis bar a best design meets: H θ L turn contact, or ✓ for all."""
+    """Which criteria of the synthesis bar a best design meets: H dir L turn legs contact, or ✓ for all."""
     names = (("hausdorff", "H"), ("direction", "dir"), ("length", "L"), ("kink_turn", "turn"),
-             ("kink_at_contact", "contact"))
-    if all(meets[k] for k, _ in names):
+             ("legs", "legs"), ("kink_at_contact", "contact"))
+    if all(meets.get(k, True) for k, _ in names):
         return "✓"
-    return "✗ " + " ".join(label for k, label in names if not meets[k])
+    return "✗ " + " ".join(label for k, label in names if not meets.get(k, True))
 
 
 def _signed(x):
@@ -432,9 +432,9 @@ def _signed(x):
 PATH_KEY = ("[dim]family: the chain whose own start (or restart) the best design descends from, through the "
             "portfolio's migrations; Hausdorff: largest distance between traced and target path; mean: mean distance; "
             "/L: over the target length; length ×: traced / target length; direction: initial direction "
-            "error; kink turn: the target's and the traced path's turn there, and whether a contact starts there; "
-            "bar: H/L <= 0.30, |direction| <= 30°, length within ±25 %, turn within 15°, at a contact onset "
-            "(docs/synthesis.md)[/dim]")
+            "error; kink turn: the target's and the traced path's turn across the kink's stretch, and whether a contact "
+            "that starts there turns the path; bar: H/L <= 0.30, |direction| <= 30°, length within ±25 %, every kink's "
+            "turn within 15° and caused by a contact, every leg's net turn within 15° (docs/synthesis.md §0)[/dim]")
 
 
 def rejection_table(s):

@@ -33,6 +33,7 @@ from campaign.report import drawing as fx
 from campaign.report.drawing import ROLE_COLOURS, plt
 from campaign.report.summary import (TERMS, ChainContext, best_view, consumed_status_counts, dominant_term, history_series,
                      stage_levels)
+from campaign.search.path_error import target_kinks
 
 #: Resolution of the PNG files (dots per inch).
 DPI = 130
@@ -88,16 +89,6 @@ def _square(limits):
     half = 0.5 * max(x1 - x0, y1 - y0)
     cx, cy = 0.5 * (x0 + x1), 0.5 * (y0 + y1)
     return (cx - half, cx + half), (cy - half, cy + half)
-
-
-def turning_degrees(points, vertices):
-    """Signed turning angle (degrees, counter-clockwise positive) of a polyline at ``vertices``."""
-    p = np.asarray(points, dtype=float)
-    out = []
-    for i in vertices:
-        a, b = p[i] - p[i - 1], p[i + 1] - p[i]
-        out.append(math.degrees(math.atan2(a[0] * b[1] - a[1] * b[0], a @ b)))
-    return out
 
 
 def _apply_limits(ax, limits, title=None):
@@ -215,8 +206,9 @@ def path_figure(view, title=""):
         k = view.target[view.target_kinks]
         ax.plot(k[:, 0], k[:, 1], "X", color=ROLE_COLOURS["target"], markersize=9, linestyle="none",
                 label="target kink")
-        for i, angle in zip(view.target_kinks, turning_degrees(view.target, view.target_kinks)):
-            ax.annotate(f"{angle:+.0f}°", view.target[i], xytext=(8, 4), textcoords="offset points", fontsize=8)
+        for kink in target_kinks(view.target):  # a kink drawn with several vertices is labelled once
+            ax.annotate(f"{kink.turn:+.0f}°", view.target[kink.vertex], xytext=(8, 4), textcoords="offset points",
+                        fontsize=8)
     if len(p):
         ax.plot(p[:, 0], p[:, 1], "-o", color=ROLE_COLOURS["path"], lw=1.8, markersize=2.5,
                 label=f"traced path ({lp:.3g} mm)")

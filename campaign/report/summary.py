@@ -895,7 +895,8 @@ class BestView:
     target : ndarray, shape (q, 2)
         The target path placed at the undeformed output port.
     target_kinks : ndarray of int
-        Indices of the target's kink vertices.
+        Index of the vertex that turns most in each of the target's kinks
+        (:func:`~campaign.search.path_error.kink_vertices`).
     contact_events : list of dict
         See :func:`contact_events`.
     input_node, output_node : int
