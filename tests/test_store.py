@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 
 from campaign.service import scheduler
+from campaign.service import journal, store_codec, store_head
 from campaign.service import store as store_mod
 from campaign.service.digest import digest
 from campaign.service.store import CampaignState, ChainRecord, EvalLog, HDF5Store, MemoryStore, RunLock, StoreError
@@ -262,18 +263,18 @@ def test_a_store_of_schema_version_1_is_read_and_resumed(tmp_path):
     expected = copy.deepcopy(old)
     path = tmp_path / "v1.h5"
     with h5py.File(path, "w") as f:
-        store_mod._write_identity(f, old.meta, old.inputs)
+        store_head.write_identity(f, old.meta, old.inputs)
         f.attrs["schema_version"] = 1
-        store_mod._write_columns(f.create_group("evaluations"), old.evaluations.arrays())
+        store_codec.write_columns(f.create_group("evaluations"), old.evaluations.arrays())
         rec = old.chains[0]
         g = f.create_group("chains/00000")
         for key in ("chain_id", "scene", "target", "replica", "budget", "done", "stop_reason"):
             g.attrs[key] = getattr(rec, key)
-        store_mod._write_columns(g.create_group("history"),
-                                 {k: store_mod._column_array(v, store_mod._kind(v)) for k, v in rec.history.items()})
-        store_mod._write_columns(g.create_group("accepted"), store_mod._ragged_columns(rec.accepted))
+        store_codec.write_columns(g.create_group("history"),
+                                 {k: store_codec.column_array(v, store_codec.column_kind(v)) for k, v in rec.history.items()})
+        store_codec.write_columns(g.create_group("accepted"), store_codec.ragged_columns(rec.accepted))
         for name in ("best", "detail", "state"):
-            store_mod._write_tree(g.create_group(name), getattr(rec, name))
+            store_codec.write_tree(g.create_group(name), getattr(rec, name))
     s = HDF5Store(path)
     assert digest(s.read()) == digest(expected)
     state = s.read(resume=True)
@@ -353,15 +354,15 @@ def test_a_damaged_journal_batch_is_refused_without_reading_past_the_committed_e
     more_rows(state)
     s.write(state)
     with open(s.journal_path, "r+b") as fh:
-        fh.seek(store_mod._JOURNAL_HEADER)
-        magic, n, crc = store_mod._FRAME.unpack(fh.read(store_mod._FRAME.size))
-        fh.seek(store_mod._JOURNAL_HEADER)
+        fh.seek(journal.JOURNAL_HEADER)
+        magic, n, crc = journal.FRAME.unpack(fh.read(journal.FRAME.size))
+        fh.seek(journal.JOURNAL_HEADER)
         if damage == "length":
-            fh.write(store_mod._FRAME.pack(magic, 1 << 60, crc))
+            fh.write(journal.FRAME.pack(magic, 1 << 60, crc))
         elif damage == "magic":
             fh.write(b"XXXXXXXX")
         else:
-            fh.seek(store_mod._JOURNAL_HEADER + store_mod._FRAME.size + n // 2)
+            fh.seek(journal.JOURNAL_HEADER + journal.FRAME.size + n // 2)
             fh.write(b"\xff\x00\xff")
     with pytest.raises(StoreError, match="batch 0 at byte"):
         HDF5Store(s.path).read()
