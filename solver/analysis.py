@@ -19,7 +19,7 @@ from .stepping.resolution import TurnControl
 PHASES = ("mesh", "shape_functions", "assembly", "linear_solve", "contact", "total")
 
 
-def analyze(scene, design, deadline=None):
+def analyze(scene, design, deadline=None, clock=None):
     """Analyse one design in one scene.
 
     Parameters
@@ -27,7 +27,11 @@ def analyze(scene, design, deadline=None):
     scene : Scene
     design : Design
     deadline : float, optional
-        Wall-clock budget in seconds (default ``scene.limits.deadline``).
+        Budget in seconds (default ``scene.limits.deadline``), on ``clock``.
+    clock : callable, optional
+        Returns the time (s) the deadline is measured on: ``time.thread_time`` gives a
+        CPU-time budget, which the load of the machine does not shorten. Default
+        (None): the wall clock, ``time.monotonic``.
 
     Returns
     -------
@@ -40,7 +44,8 @@ def analyze(scene, design, deadline=None):
     budget = scene.limits.deadline if deadline is None else float(deadline)
     timings = dict.fromkeys(PHASES, 0.0)
     try:
-        result = _analyze(scene, design, time.monotonic() + budget, timings)
+        now = time.monotonic() if clock is None else clock()
+        result = _analyze(scene, design, now + budget, timings, clock)
     except Exception as err:  # a bug must not stop a campaign; the reason says what broke
         result = Result(Status.INTERNAL_ERROR, f"{type(err).__name__}: {err} ({_where(err)})")
     timings["total"] = time.perf_counter() - start
@@ -57,7 +62,7 @@ def _where(err):
     return f"at {os.path.basename(frame.filename)}:{frame.lineno} in {frame.name}"
 
 
-def _analyze(scene, design, deadline, timings):
+def _analyze(scene, design, deadline, timings, clock=None):
     if not (np.all(np.isfinite(design.masks)) and math.isfinite(design.load)):
         return Result(Status.INFEASIBLE, "the design holds a non-finite number")
     t0 = time.perf_counter()
@@ -89,7 +94,7 @@ def _analyze(scene, design, deadline, timings):
     )
     system = System(
         layout, geometry.dNdX, geometry.weights * scene.thickness, mu, lam,
-        scene.effects.geometric_nonlinearity, f_ext, continuum.nodes, None, timings,
+        scene.effects.geometric_nonlinearity, f_ext, continuum.nodes, None, timings, clock=clock,
     )
     effects = {"geometric_nonlinearity": system.nonlinear, "contact": False, "friction": False,
                "self_contact": False}

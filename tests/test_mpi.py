@@ -159,15 +159,21 @@ def rank_pid(rank, marker):
     return None
 
 
-@pytest.mark.parametrize("executor", ["builtin", "futures"])
-def test_a_silent_worker_rank_ends_the_run_with_a_checkpoint_and_exit_5(tmp_path, capsys, executor):
+@pytest.mark.parametrize("executor, level", [("builtin", None), ("futures", None),
+                                             pytest.param("builtin", "serialized", marks=pytest.mark.slow)])
+def test_a_silent_worker_rank_ends_the_run_with_a_checkpoint_and_exit_5(tmp_path, capsys, executor, level):
     """A frozen rank (SIGSTOP: no results, no heartbeats), as a dead rank looks under a launcher
-    that does not tear the job down: the master checkpoints and ends the job instead of waiting."""
+    that does not tear the job down: the master checkpoints and ends the job instead of waiting.
+    Also at ``MPI_THREAD_SERIALIZED``, where the builtin workers beat through a lock. The
+    candidate the rank held has a strike that a clock decided, remembered as such; its
+    attempt on resume converges, so the store stays reproducible."""
     # 2 chains x 300 steps: the live worker alone needs far longer than the heartbeat
     # timeout, so the run cannot end before the master notices the frozen rank.
     cfg, out = write_config(tmp_path, steps=300, cost=0.02, replicas=1, parallel={"heartbeat_timeout_s": 3.0})
     reference = reference_store(cfg)
-    proc = popen(3, cfg, "--executor", executor)
+    env = {**os.environ, **({"MPI4PY_RC_THREAD_LEVEL": level} if level else {})}
+    proc = subprocess.Popen([MPIRUN, "-n", "3", *CAMPAIGN, cfg, "--executor", executor], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, env=env)
     try:
         assert wait_for(lambda: steps_in(out) >= 5)
         os.kill(rank_pid(2, cfg), signal.SIGSTOP)
@@ -179,9 +185,15 @@ def test_a_silent_worker_rank_ends_the_run_with_a_checkpoint_and_exit_5(tmp_path
     assert "worker rank 2 is dead: nothing heard for parallel.heartbeat_timeout_s = 3 s" in err
     state = HDF5Store(out).read()
     assert state.status == "worker_lost" and 5 <= steps_in(out) < 600
+    # The task the rank was evaluating (none if it stopped between two) has a strike that the
+    # heartbeat's clock decided; the futures engine does not know which task a rank ran.
+    crashed = list(state.evaluations.columns["status"]).count("crashed")
+    assert crashed <= (executor == "builtin")
+    assert list(state.meta["clock_strikes"].values()) == ["crashed (parallel.heartbeat_timeout_s)"] * crashed
     run = mpirun(2, cfg, "--resume")
     assert run.returncode == 0, run.stderr
     assert digest_of(out, capsys) == digest_of(reference, capsys)
+    assert HDF5Store(out).read().meta["reproducible"] is True
 
 
 def test_sigterm_to_mpirun_exits_resumable(tmp_path):
@@ -244,13 +256,16 @@ def test_real_solver_gives_the_same_digest_serial_n2_and_n3(tmp_path, capsys):
     assert len(set(digests.values())) == 1, digests
 
 
-def test_without_thread_multiple_a_busy_rank_is_not_declared_dead(tmp_path, capsys):
-    """Where the MPI library grants less than MPI_THREAD_MULTIPLE, workers send no heartbeats:
-    a rank evaluating for longer than parallel.heartbeat_timeout_s is busy, not dead. The run
-    finishes (exit 0) with the serial digest; hung ranks are still caught by kill_after_s."""
+@pytest.mark.parametrize("level", ["serialized", "funneled"])
+def test_without_thread_multiple_a_busy_rank_is_not_declared_dead(tmp_path, capsys, level):
+    """Below MPI_THREAD_MULTIPLE: at ``serialized`` the builtin workers beat through a lock,
+    at ``funneled`` they cannot beat at all. Either way a rank evaluating for longer than
+    parallel.heartbeat_timeout_s is busy, not dead: the run finishes (exit 0) with the serial
+    digest, reproducible; hung ranks are still caught by kill_after_s."""
     cfg, out = write_config(tmp_path, steps=2, cost=2.5, replicas=1, parallel={"heartbeat_timeout_s": 1.0})
     reference = reference_store(cfg)
-    run = mpirun(2, cfg, env={**os.environ, "MPI4PY_RC_THREAD_LEVEL": "serialized"})
+    run = mpirun(2, cfg, env={**os.environ, "MPI4PY_RC_THREAD_LEVEL": level})
     assert run.returncode == 0, run.stderr
     assert "is dead" not in run.stderr
     assert digest_of(out, capsys) == digest_of(reference, capsys)
+    assert HDF5Store(out).read().meta["reproducible"] is True

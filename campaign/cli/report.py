@@ -108,8 +108,8 @@ def show(state, args):
 
         print(digest(state))
         if not state.meta.get("reproducible", True):
-            print("ccm-campaign report: warning: this store is not reproducible: the wall clock decided at least "
-                  "one outcome (a timeout or a hung evaluation), so another run may give another digest",
+            print("ccm-campaign report: warning: this store is not reproducible: a clock decided at least "
+                  f"one outcome ({clock_verdicts_text(state.meta)}), so another run may give another digest",
                   file=sys.stderr)
         return 0
     try:
@@ -249,6 +249,16 @@ def print_summary(s, stream=None):
     _console(stream).print(summary_renderable(s))
 
 
+def clock_verdicts_text(found):
+    """The clock verdicts a store consumed, in words, from its meta or its summary: the first
+    three named, the rest counted (older stores name none: a timeout or a hung evaluation)."""
+    named = list(found.get("wall_clock_verdicts", []))
+    if not named:
+        return "a timeout or a hung evaluation"
+    total = max(int(found.get("wall_clock_verdict_count", 0)), len(named))
+    return "; ".join(named[:3]) + (f"; and {total - 3} more" if total > 3 else "")
+
+
 def state_line(s, store_path=None):
     """One line: name, state (interrupted stands out), and what to do about it."""
     colour = {"complete": "green", "running": "cyan", "interrupted": "bold red"}.get(s["state"], "bold yellow")
@@ -279,8 +289,8 @@ def summary_renderable(s, store_path=None):
         f"physics {s['physics_sha256'][:12]}",
         f"  {s['runs']} run(s); last: {run.get('transport', '?')}, {s['ranks']} rank(s), "
         f"{run.get('workers', '?')} worker(s) on {run.get('host', '?')}"
-        + ("" if s["reproducible"] else " · [yellow]not reproducible (the wall clock decided an outcome: "
-                                         "a timeout or a hung evaluation)[/]"),
+        + ("" if s["reproducible"] else f" · [yellow]not reproducible (a clock decided: "
+                                         f"{_escape(clock_verdicts_text(s))})[/]"),
         f"  {s['evaluations']} evaluations ({s['evaluations_consumed']} consumed, {s['evaluations_discarded']} "
         f"discarded speculative or retried, {s['evaluations_detail']} detail) in {_duration(s['wall_time_s'])} = "
         f"{s['evaluations_per_s']:.2f} evaluations/s, of them useful (consumed) "
@@ -462,7 +472,7 @@ TABLE_KEY = ("[dim]best: objective of the best design; its terms: a, b shape des
 
 def _short_terms():
     return {"shape_a": "a", "shape_b": "b", "length": "L", "orientation": "θ", "volume": "vol",
-            "position": "pos"}.values()
+            "position": "pos", "turning": "turn"}.values()
 
 
 def _where(c):

@@ -25,6 +25,7 @@ from campaign.service.transport import pin_threads
 pin_threads()
 
 import argparse  # noqa: E402
+import contextlib  # noqa: E402
 import math  # noqa: E402
 import os  # noqa: E402
 import signal  # noqa: E402
@@ -160,6 +161,7 @@ def _prepare_locked(config, store, lock, args):
         state = store.read(resume=True)  # the head only: rows stay in the journal
         check_resumable(state, config)
         warn_on_version_change(state)
+        warn_on_deadline_change(state, config)
         update_for_resume(state, config)
     else:
         state = new_state(config)
@@ -176,6 +178,29 @@ def warn_on_version_change(state):
     if changed:
         print("ccm-campaign: warning: resuming with other versions than the store's last run ("
               + ", ".join(changed) + "); results may differ from an uninterrupted run", file=sys.stderr)
+
+
+#: The operational keys that decide when an evaluation is cut off (the deadline and its clock);
+#: a store made before ``deadline_clock`` existed measured on the wall clock.
+DEADLINE_KEYS = {"deadline_s": None, "deadline_clock": "wall", "verify_deadline_s": 600.0, "kill_after_s": 900.0}
+
+
+def warn_on_deadline_change(state, config):
+    """Say so, in one line, when a resume cuts evaluations off otherwise than the store's last run.
+
+    The deadline is an operational key, so a resume may change it; but an outcome it
+    decides (a ``timeout`` or ``hung``) may then differ from what the uninterrupted run
+    would have consumed.
+    """
+    import json
+
+    before = json.loads(state.meta.get("config_json") or "{}").get("evaluation") or {}
+    now = config.data["evaluation"]
+    changed = [f"evaluation.{k}: {before.get(k, default)} -> {now[k]}" for k, default in DEADLINE_KEYS.items()
+               if before.get(k, default) != now[k]]
+    if changed:
+        print("ccm-campaign: warning: resuming with another deadline than the store's last run ("
+              + ", ".join(changed) + "); an outcome it decides may differ from an uninterrupted run", file=sys.stderr)
 
 
 def check_resumable(state, config):
@@ -281,11 +306,16 @@ def _main_mpi(args):
     return _mpi_worker(comm, value)
 
 
-def _warm_up_in_turn(comm, evaluator):
-    """Rank 0 compiles (and writes the numba cache) first; the others then load it."""
+def _warm_up_in_turn(comm, evaluator, beat=None):
+    """Rank 0 compiles (and writes the numba cache) first; the others then load it.
+
+    ``beat``: this rank's heartbeat, whose lock the barrier holds (its MPI calls take
+    turns with the beats under ``MPI_THREAD_SERIALIZED``).
+    """
     if comm.Get_rank() == 0:
         evaluator.warm_up()
-    comm.Barrier()
+    with beat.lock if beat else contextlib.nullcontext():
+        comm.Barrier()
     if comm.Get_rank() != 0:
         evaluator.warm_up()
 
@@ -298,7 +328,7 @@ def _mpi_worker(comm, config):
     beat = start_heartbeat(comm, config.data["parallel"]["heartbeat_timeout_s"])  # the warm-up may take long
     try:
         evaluator = build_evaluator(config)
-        _warm_up_in_turn(comm, evaluator)
+        _warm_up_in_turn(comm, evaluator, beat)
     except BaseException:
         traceback.print_exc()
         comm.Abort(EXIT_ERROR)
@@ -342,7 +372,7 @@ def _mpi_futures(comm, prep, config, args):
     try:
         if prep is None:
             ignore_stop_signals()
-            beat = start_heartbeat(comm, heartbeat_s)  # on COMM_WORLD, beside the executor's communicator
+            beat = start_heartbeat(comm, heartbeat_s, executor=True)  # on COMM_WORLD, beside the executor's
         else:
             build_evaluator(config).warm_up()  # the numba cache is written once, before the workers load it
         comm.Barrier()

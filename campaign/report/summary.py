@@ -31,7 +31,7 @@ from campaign.service.evaluator import INFEASIBLE, OK
 FINAL_STATUSES = ("complete", "interrupted", "circuit_breaker", "aborted", "worker_lost")
 
 #: The objective's terms, in the order of :class:`campaign.search.objective.ObjectiveTerms`.
-TERMS = ("shape_a", "shape_b", "length", "orientation", "volume", "position")
+TERMS = ("shape_a", "shape_b", "length", "orientation", "volume", "position", "turning")
 
 
 # -- campaign ---------------------------------------------------------------
@@ -153,6 +153,9 @@ def campaign_summary(state, store_path=None, min_feature=None):
         "created": meta.get("created"),
         "updated": meta.get("updated"),
         "reproducible": bool(meta.get("reproducible", True)),
+        # which verdicts a clock decided (named by the scheduler; stores before it name none)
+        "wall_clock_verdicts": [str(v) for v in meta.get("wall_clock_verdicts", [])],
+        "wall_clock_verdict_count": int(meta.get("wall_clock_verdict_count", 0)),
         "runs": len(runs),
         "last_run": last,
         "ranks": _ranks(last),

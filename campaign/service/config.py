@@ -35,8 +35,8 @@ SECTIONS = {
         "circuit_breaker", "store", "progress",
     },
     "chains": {"scenes", "targets", "replicas"},
-    "evaluation": {"deadline_s", "rest_overlap", "kill_after_s", "verify_subcell", "verify_deadline_s", "subcell",
-                   "screen_margin"},
+    "evaluation": {"deadline_s", "deadline_clock", "rest_overlap", "kill_after_s", "verify_subcell",
+                   "verify_deadline_s", "subcell", "screen_margin"},
     "synthetic": {"cost_s", "jitter", "work", "fault", "fault_fraction", "fault_sleep_s"},
     "parallel": {"speculation", "master_evaluates", "prefetch", "heartbeat_timeout_s", "min_useful_share"},
     "circuit_breaker": {"enabled", "window", "max_failure_fraction"},
@@ -63,6 +63,9 @@ OPTIONAL_PHYSICS_FIELDS = ("evaluation.subcell", "evaluation.screen_margin")
 REST_OVERLAP = ("scene", "void", "drop")
 
 EVALUATORS = ("solver", "synthetic")
+#: ``evaluation.deadline_clock``: the evaluating thread's CPU time, or the wall clock
+#: (see :func:`campaign.service.evaluator.deadline_clock`).
+DEADLINE_CLOCKS = ("cpu", "wall")
 SYNTHETIC_WORK = ("spin", "sleep")
 SYNTHETIC_FAULTS = ("none", "raise", "nan", "sleep", "exit", "hang", "infeasible")
 PROGRESS_MODES = ("auto", "live", "log", "quiet")
@@ -353,6 +356,7 @@ def _target_sha256(files, path):
 def _evaluation(r):
     return {
         "deadline_s": _optional_number(r, "deadline_s", low=0.0, high=86_400.0, low_open=True),
+        "deadline_clock": r.choice("deadline_clock", DEADLINE_CLOCKS, "cpu"),
         "rest_overlap": r.choice("rest_overlap", REST_OVERLAP, "scene"),
         "kill_after_s": r.number("kill_after_s", 900.0, low=0.0, high=86_400.0, low_open=True),
         "verify_subcell": r.integer("verify_subcell", 2, low=0, high=3),

@@ -14,8 +14,13 @@ never dies from a Python exception.
 
 Everything an evaluator returns is a pure function of the task (the design and
 which scene/target it is for), never of the worker, so results and digests do
-not depend on how many ranks ran them. The only exception is a wall-clock
-timeout, which the store flags.
+not depend on how many ranks ran them. The only exception is a timeout (the
+deadline is measured, not counted), which the store flags.
+
+The deadline is measured on the evaluating thread's CPU time by default
+(``evaluation.deadline_clock: cpu``): other processes and threads on the machine
+do not shorten it, so an outcome does not depend on the load of the moment.
+``wall`` measures it on the wall clock, as a budget of elapsed time.
 """
 
 from __future__ import annotations
@@ -29,6 +34,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from campaign.search.chain import Evaluation
+from campaign.service.config import DEADLINE_CLOCKS
 
 #: Status of an evaluation that produced a usable objective.
 OK = "converged"
@@ -43,13 +49,26 @@ CRASHED, HUNG, LOST = "crashed", "hung", "lost"
 
 #: Longest failure message kept per evaluation (characters).
 MESSAGE_CHARS = 200
-#: Cooperative wall-clock budget (s) of a best design's verification analysis, at least.
+#: Cooperative budget (s) of a best design's verification analysis, at least.
 VERIFY_DEADLINE_S = 600.0
 
 #: Deadline of a synthetic evaluation when the config sets none (s).
 SYNTHETIC_DEADLINE_S = 60.0
 #: Exit code of a process ended by the synthetic ``exit`` fault.
 SYNTHETIC_EXIT_CODE = 77
+
+
+
+def deadline_clock(name):
+    """The clock (a callable returning s) a deadline named ``name`` is measured on.
+
+    ``cpu``: :func:`time.thread_time`, the CPU time of the calling thread only, so the
+    master's own evaluating thread is not charged for the master loop (and an MPI
+    worker not for its heartbeat thread). ``wall``: :func:`time.monotonic`.
+    """
+    if name not in DEADLINE_CLOCKS:
+        raise ValueError(f"deadline clock must be one of {DEADLINE_CLOCKS}, got {name!r}")
+    return time.thread_time if name == "cpu" else time.monotonic
 
 
 @dataclass
@@ -116,11 +135,19 @@ def evaluate(evaluator, task, deadline_s):
     return ev
 
 
-def failed_evaluation(task, status, message, worker):
-    """The outcome a transport reports for a task its worker could not finish (e.g. ``crashed``)."""
+def failed_evaluation(task, status, message, worker, wall_clock=""):
+    """The outcome a transport reports for a task its worker could not finish (e.g. ``crashed``).
+
+    ``wall_clock``: the config key whose wall-clock limit decided this outcome (e.g.
+    ``parallel.heartbeat_timeout_s`` for a rank declared dead by silence), empty when the
+    outcome is a fact (a process that exited). Kept in ``extra["wall_clock"]``, so that the
+    scheduler can mark a store that consumes it not reproducible and say why.
+    """
     now = time.time()
-    return _failed(task, status, message, {"worker": worker, "eval_id": task.eval_id, "t_start": math.nan,
-                                           "t_end": now})
+    extra = {"worker": worker, "eval_id": task.eval_id, "t_start": math.nan, "t_end": now}
+    if wall_clock:
+        extra["wall_clock"] = wall_clock
+    return _failed(task, status, message, extra)
 
 
 def _failed(task, status, message, extra=None):
@@ -142,11 +169,15 @@ class SolverEvaluator:
         Cooperative deadline (s) of a best design's verification, at least (``evaluation.verify_deadline_s``).
     screen_margin : float or None
         ``evaluation.screen_margin``: screen candidates at one element per cell first (None: never).
+    clock : {"cpu", "wall"}
+        ``evaluation.deadline_clock``: what the deadlines are measured on (see :func:`deadline_clock`).
     """
 
-    def __init__(self, scenes, targets, weights, verify_deadline_s=VERIFY_DEADLINE_S, screen_margin=None):
+    def __init__(self, scenes, targets, weights, verify_deadline_s=VERIFY_DEADLINE_S, screen_margin=None,
+                 clock="cpu"):
         self.scenes, self.targets, self.weights = scenes, targets, weights
         self.verify_deadline_s, self.screen_margin = verify_deadline_s, screen_margin
+        self.clock = deadline_clock(clock)
 
     def __call__(self, task, deadline_s):
         import solver
@@ -159,7 +190,7 @@ class SolverEvaluator:
             scene = scene.with_changes(fidelity={"subcell": int(task.verify_subcell)})
             deadline_s = max(deadline_s or scene.limits.deadline, self.verify_deadline_s)
         cpu = time.process_time()
-        result = solver.analyze(scene, solver.Design(task.masks, task.load), deadline=deadline_s)
+        result = solver.analyze(scene, solver.Design(task.masks, task.load), deadline=deadline_s, clock=self.clock)
         status, objective, terms = self._scored(scene, result, task)
         extra = {
             "path": np.asarray(result.path, dtype=float),
@@ -195,7 +226,7 @@ class SolverEvaluator:
         if self.screen_margin is None or task.detail or not math.isfinite(task.threshold):
             return None
         scene = scene.with_changes(fidelity={"subcell": 0})
-        result = solver.analyze(scene, solver.Design(task.masks, task.load), deadline=deadline_s)
+        result = solver.analyze(scene, solver.Design(task.masks, task.load), deadline=deadline_s, clock=self.clock)
         status, objective, terms = self._scored(scene, result, task)
         limit = task.threshold * (1.0 + self.screen_margin)
         if status == OK and objective <= limit:
@@ -331,10 +362,18 @@ class SyntheticEvaluator:
     fault_fraction : float
         Fraction of candidates that are faulty (chosen by design hash).
     fault_sleep_s : float
+
+    With ``clock`` ``cpu`` (``evaluation.deadline_clock``, set by :func:`build_evaluator`) a
+    ``spin`` costs CPU seconds of this thread and a ``sleep`` the seconds it asked to sleep
+    (it stands for work done elsewhere), and the deadline is measured on the same count: a
+    synthetic evaluation then times out, or not, whatever the load. ``wall``: both are wall
+    seconds.
     """
 
     #: ``evaluation.screen_margin`` (None: no screening); set by :func:`build_evaluator`.
     screen_margin = None
+    #: ``evaluation.deadline_clock``; set by :func:`build_evaluator`.
+    clock = "cpu"
 
     def __init__(self, cost_s=0.0, jitter=0.5, work="spin", fault="none", fault_fraction=0.0, fault_sleep_s=3600.0):
         self.cost_s, self.jitter, self.work = cost_s, jitter, work
@@ -345,7 +384,7 @@ class SyntheticEvaluator:
         return cls(**section)
 
     def __call__(self, task, deadline_s):
-        deadline = time.monotonic() + (SYNTHETIC_DEADLINE_S if deadline_s is None else deadline_s)
+        meter = WorkMeter(self.clock, SYNTHETIC_DEADLINE_S if deadline_s is None else deadline_s)
         u_cost, u_fault = _uniforms(task)
         faulty = u_fault < self.fault_fraction
         if faulty and self.fault == "raise":
@@ -357,9 +396,9 @@ class SyntheticEvaluator:
         if faulty and self.fault == "hang":
             time.sleep(self.fault_sleep_s)
         if faulty and self.fault == "sleep":
-            if _wait(self.fault_sleep_s, deadline, "sleep"):
+            if meter.spend(self.fault_sleep_s, "sleep"):
                 return _failed(task, TIMEOUT, f"deadline of {deadline_s} s passed (synthetic sleep)")
-        if _wait(self.cost_s * (1.0 + self.jitter * (2.0 * u_cost - 1.0)), deadline, self.work):
+        if meter.spend(self.cost_s * (1.0 + self.jitter * (2.0 * u_cost - 1.0)), self.work):
             return _failed(task, TIMEOUT, f"deadline of {deadline_s} s passed")
         terms = synthetic_terms(task.masks, task.load, task.target)
         objective = float("nan") if faulty and self.fault == "nan" else terms["total"]
@@ -443,26 +482,52 @@ def _uniforms(task):
     return int.from_bytes(raw[:8], "little") / 2**64, int.from_bytes(raw[8:16], "little") / 2**64
 
 
-def _wait(seconds, deadline, work):
-    """Spend ``seconds`` spinning or sleeping; True if the deadline cut it short."""
-    end = time.monotonic() + max(0.0, seconds)
-    while True:
-        now = time.monotonic()
-        if now >= deadline and now < end:
-            return True
-        if now >= end:
-            return False
-        if work == "spin":
-            _spin_until(min(end, deadline, now + 0.01))
-        else:
-            time.sleep(min(end, deadline, now + 0.05) - now)
+class WorkMeter:
+    """The synthetic evaluation's work and its deadline, counted on one clock.
 
+    Parameters
+    ----------
+    clock : {"cpu", "wall"}
+        ``cpu``: this thread's CPU time plus the seconds asked to sleep; ``wall``: the wall clock.
+    budget_s : float
+        The deadline, in seconds of work after the meter was made.
+    """
 
-def _spin_until(t):
-    x = 0
-    while time.monotonic() < t:
-        x += 1  # pure-Python work: holds the GIL like interpreted solver code
-    return x
+    #: Longest spin (s of work) and sleep (s) between two looks at the deadline.
+    SPIN_CHUNK_S, SLEEP_CHUNK_S = 0.01, 0.05
+
+    def __init__(self, clock, budget_s):
+        self._clock = deadline_clock(clock)
+        self._counts_sleep = clock == "cpu"  # the CPU clock does not see a sleep: count it by hand
+        self.slept = 0.0
+        self.deadline = self.now() + budget_s
+
+    def now(self):
+        """Seconds of work on the meter's clock."""
+        return self._clock() + self.slept
+
+    def spend(self, seconds, work):
+        """Spend ``seconds`` of work spinning or sleeping; True if the deadline cut it short."""
+        end = self.now() + max(0.0, seconds)
+        while True:
+            now = self.now()
+            if now >= self.deadline and now < end:
+                return True
+            if now >= end:
+                return False
+            if work == "spin":
+                self._spin_until(min(end, self.deadline, now + self.SPIN_CHUNK_S))
+            else:
+                nap = min(end, self.deadline, now + self.SLEEP_CHUNK_S) - now
+                time.sleep(nap)
+                if self._counts_sleep:
+                    self.slept += nap
+
+    def _spin_until(self, t):
+        x = 0
+        while self.now() < t:
+            x += 1  # pure-Python work: holds the GIL like interpreted solver code
+        return x
 
 
 # -- construction from the broadcast config ---------------------------------
@@ -475,6 +540,7 @@ def build_evaluator(config):
     if config.evaluator == "synthetic":
         synthetic = SyntheticEvaluator.from_config(config.data["synthetic"])
         synthetic.screen_margin = config.data["evaluation"]["screen_margin"]
+        synthetic.clock = config.data["evaluation"]["deadline_clock"]
         return synthetic
     import solver
     from campaign.search.objective import ObjectiveWeights
@@ -487,4 +553,5 @@ def build_evaluator(config):
     targets = [load_target(config, p) for p in chains["targets"]]
     weights = ObjectiveWeights.from_mapping(config.data["objective"], source=config.source)
     evaluation = config.data["evaluation"]
-    return SolverEvaluator(scenes, targets, weights, evaluation["verify_deadline_s"], evaluation["screen_margin"])
+    return SolverEvaluator(scenes, targets, weights, evaluation["verify_deadline_s"], evaluation["screen_margin"],
+                           evaluation["deadline_clock"])

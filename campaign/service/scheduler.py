@@ -37,9 +37,14 @@ COMPLETE, INTERRUPTED, BROKEN, WORKER_LOST = "complete", "interrupted", "circuit
 #: Outcomes decided by the wall clock or by a dying worker rather than by the
 #: candidate's counted work: evaluated once more before the outcome is consumed.
 RETRIED = (TIMEOUT, CRASHED, HUNG)
-#: Of those, the ones decided by the wall clock: a store that consumed one is
-#: not reproducible.
+#: Of those, the ones decided by a clock by definition: a store that consumed one is
+#: not reproducible. A ``crashed`` outcome is one too when a wall-clock limit declared
+#: its worker dead (``Evaluation.extra["wall_clock"]``, e.g. heartbeat silence).
 WALL_CLOCK = (TIMEOUT, HUNG)
+#: The config key of the limit behind each status of :data:`WALL_CLOCK`.
+CLOCK_KEYS = {TIMEOUT: "evaluation.deadline_s", HUNG: "evaluation.kill_after_s"}
+#: Most clock verdicts the store names (``meta["wall_clock_verdicts"]``; all are counted).
+VERDICTS_KEPT = 20
 #: Attempts of a candidate before a RETRIED outcome is consumed as a rejection.
 ATTEMPTS = 2
 
@@ -274,6 +279,15 @@ def useful_depth(accept, min_share, cap=64):
     return depth
 
 
+def _what(task):
+    """What a task evaluates, in words: ``chain 3 step 17``, or a best design's record."""
+    if task.verify_subcell:
+        return f"chain {task.chain_id} best design's verification at subcell {task.verify_subcell} (step {task.step})"
+    if task.detail:
+        return f"chain {task.chain_id} best design's re-analysis (step {task.step})"
+    return f"chain {task.chain_id} step {task.step}"
+
+
 def strike_key(task):
     """Identity of a candidate across runs: kind, chain, step and the proposal's parent."""
     kind = "verify" if task.verify_subcell else "detail" if task.detail else "step"
@@ -387,10 +401,13 @@ class Scheduler:
         self.finished_this_run = 0
         self.steps_at_start = sum(d.chain.step for d in drivers)
         self.message = ""
-        self.retry = deque()  # (driver, task) to evaluate once more, first in line
+        self.retry = deque()  # (driver, task, worker that failed it or None) to evaluate once more
         self.waiting = False  # in transport.poll (where a second interrupt may raise UrgentStop)
         self.consistent = True  # False while a result is half told (never checkpointed then)
+        self.clock_rows = {}  # eval_id -> verdict text, of logged step rows a clock decided (until written)
+        self.record_verdicts = []  # verdicts behind best-design records since the last checkpoint
         state.meta.setdefault("strikes", {})
+        state.meta.setdefault("clock_strikes", {})  # strike key -> the clock limit behind an earlier strike
 
     # -- the loop ---------------------------------------------------------
     def run(self, stop_requested=lambda: None):
@@ -464,16 +481,36 @@ class Scheduler:
     def _fill(self):
         for worker in self.transport.workers:
             while self.load[worker] < self.transport.capacity:
-                picked = self._next_task()
+                picked = self._next_task(worker)
                 if picked is None:
-                    return
+                    break
                 self._send(worker, *picked)
 
-    def _next_task(self):
-        while self.retry:
-            d, task = self.retry.popleft()
-            if task.detail or task.eval_id in d.live:  # still wanted
+    def _next_task(self, worker):
+        """What ``worker`` evaluates next: a retry it may take, else new work, else (with no
+        other worker to take it) a retry it failed itself (None: nothing for it now)."""
+        return self._retry(worker, own=False) or self._new_task() or self._retry(worker, own=True)
+
+    def _retry(self, worker, own):
+        """The first wanted retry ``worker`` may take (None if none), dropping unwanted ones.
+
+        A task its worker lost is anyone's. A retry after a timeout, crash or hang goes to
+        another worker than the one that failed it, so that the second attempt does not meet
+        the same machine and load (``own`` False); the failing worker takes it (``own``)
+        only when no other worker is left, and then after the new work queued before it.
+        """
+        alone = len(self.transport.workers) <= 1
+        for entry in list(self.retry):
+            d, task, failed_on = entry
+            if not (task.detail or task.eval_id in d.live):  # no longer wanted
+                self.retry.remove(entry)
+            elif failed_on is None or failed_on != worker or (own and alone):
+                self.retry.remove(entry)
                 return d, self._renumber(d, task)
+        return None
+
+    def _new_task(self):
+        """A best design's re-analysis or verification, else the next candidate of a chain."""
         for d in self.drivers.values():
             if d.needs_detail():
                 d.detail_pending = True
@@ -535,8 +572,13 @@ class Scheduler:
         self.load[worker] -= 1
         self.finished_this_run += 1
         row = self._log(ev, task, worker, t_submit)
-        if self._again(d, task, ev):
+        reason = self._clock_reason(task, ev)
+        if self._again(d, task, ev, worker, reason):
             return
+        if reason and task.detail:
+            self.record_verdicts.append(f"{_what(task)}: {reason}")  # a best design's record: consumed now
+        elif reason:
+            self.clock_rows[eval_id] = f"{_what(task)}: {reason}"
         if task.verify_subcell:
             d.verify_pending = False
             d.record.verified = ev.extra.get("verified") or {
@@ -556,7 +598,7 @@ class Scheduler:
         if d.chain.done:
             d.queue.clear()
 
-    def _again(self, d, task, ev):
+    def _again(self, d, task, ev, worker, clock_reason=""):
         """Queue ``task`` for another attempt if its outcome is not final; True if queued.
 
         A task a dead worker only held (``lost``) is sent again at no cost. A
@@ -565,10 +607,12 @@ class Scheduler:
         remembers it) and is consumed only at the second strike: a passing
         overload or a worker killed for another reason does not decide a step,
         and a candidate that deterministically kills its worker is consumed as
-        a rejection, so a resume moves past it.
+        a rejection, so a resume moves past it. The second attempt goes to
+        another worker than ``worker`` (see :meth:`_retry`), so that two attempts
+        do not meet the same load.
         """
         if ev.status == LOST:
-            self.retry.append((d, task))
+            self.retry.append((d, task, None))
             return True
         if ev.status not in RETRIED:
             return False
@@ -577,8 +621,24 @@ class Scheduler:
         strikes[key] = strikes.get(key, 0) + 1
         if strikes[key] >= ATTEMPTS:
             return False
-        self.retry.append((d, task))
+        if clock_reason:
+            self.state.meta["clock_strikes"][key] = clock_reason
+        self.retry.append((d, task, worker))
         return True
+
+    def _clock_reason(self, task, ev):
+        """Why a clock decided this outcome, e.g. ``timeout (evaluation.deadline_s)`` ("" if none did).
+
+        Timeouts and hung evaluations by definition; a ``crashed`` one whose worker a
+        wall-clock limit declared dead (``extra["wall_clock"]``); and a retried outcome
+        consumed after an earlier attempt that a clock decided (without that strike the
+        candidate would have had another attempt).
+        """
+        key = ev.extra.get("wall_clock") or CLOCK_KEYS.get(ev.status)
+        if key:
+            return f"{ev.status} ({key})"
+        earlier = self.state.meta["clock_strikes"].get(strike_key(task)) if ev.status in RETRIED else None
+        return f"{ev.status} after an earlier attempt's {earlier}" if earlier else ""
 
     def _log(self, ev, task, worker, t_submit):
         log = self.state.evaluations
@@ -605,8 +665,9 @@ class Scheduler:
         meta["updated"] = time.time()
         meta["next_eval_id"] = self.next_eval_id
         meta["message"] = self.message
-        meta["reproducible"] = meta.get("reproducible", True) and not self._wall_clock_used()
+        self._note_clock_verdicts(meta)
         meta["strikes"] = {k: n for k, n in meta["strikes"].items() if not self._strike_settled(k)}
+        meta["clock_strikes"] = {k: v for k, v in meta["clock_strikes"].items() if k in meta["strikes"]}
         if meta.get("runs"):  # this run's cost on the master (for docs/scaling.md)
             meta["runs"][-1].update(
                 wall_s=time.monotonic() - self.t0, master_cpu_s=time.process_time() - self.cpu0,
@@ -617,17 +678,28 @@ class Scheduler:
         self.state.evaluations.held = ({row for d in self.drivers.values() for row in d.arrived.values()}
                                        if status == "running" else set())
         self.store.write(self.state)  # appends the new rows and drops them from memory
+        kept = set(self.state.evaluations.columns["eval_id"])
+        self.clock_rows = {e: v for e, v in self.clock_rows.items() if e in kept}  # the rest were not consumed
         for d in self.drivers.values():
             d.stored()
 
-    def _wall_clock_used(self):
-        """Did the wall clock decide a consumed outcome (among the rows in memory, i.e. those
-        since the last checkpoint: the flag is sticky) or a best design's re-analysis?"""
+    def _note_clock_verdicts(self, meta):
+        """Name in ``meta`` every clock verdict the campaign consumed since the last checkpoint
+        (a step's outcome, a best design's re-analysis or verification); any makes the store
+        not reproducible, for good (``reproducible`` is sticky). The first
+        :data:`VERDICTS_KEPT` are named (``wall_clock_verdicts``), all are counted.
+
+        A step's row is final once consumed (``used``); the others were not consumed yet,
+        or never will be (speculative ones discarded), and wait in :attr:`clock_rows`.
+        """
         cols = self.state.evaluations.columns
-        if any(u and s in WALL_CLOCK for u, s in zip(cols["used"], cols["status"])):
-            return True
-        return any(rec is not None and rec.get("status") in WALL_CLOCK
-                   for d in self.drivers.values() for rec in (d.record.detail, d.record.verified))
+        used = dict(zip(cols["eval_id"], cols["used"]))
+        verdicts = self.record_verdicts + [self.clock_rows.pop(e) for e in list(self.clock_rows) if used.get(e)]
+        self.record_verdicts = []
+        names = meta.setdefault("wall_clock_verdicts", [])
+        names += [v for v in verdicts if v not in names][: max(0, VERDICTS_KEPT - len(names))]
+        meta["wall_clock_verdict_count"] = meta.get("wall_clock_verdict_count", 0) + len(verdicts)
+        meta["reproducible"] = meta.get("reproducible", True) and not verdicts
 
     def _strike_settled(self, key):
         kind, chain_id, step, _ = key.split(":")

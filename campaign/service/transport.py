@@ -234,10 +234,11 @@ class PoolTransport:
                 proc.kill()
                 proc.join(5.0)
                 self._replace(w, HUNG, f"worker process {w} killed: evaluation ran past "
-                                       f"evaluation.kill_after_s = {self.kill_after_s:g} s", out)
+                                       f"evaluation.kill_after_s = {self.kill_after_s:g} s", out,
+                              wall_clock="evaluation.kill_after_s")
 
-    def _replace(self, w, status, message, out):
-        _fail_held(self.held[w], self.running[w], w, status, message, out)
+    def _replace(self, w, status, message, out, wall_clock=""):
+        _fail_held(self.held[w], self.running[w], w, status, message, out, wall_clock)
         self.conns[w].close()
         if self.fruitless >= self.max_fruitless:
             self.workers.remove(w)
@@ -353,7 +354,7 @@ class ExecutorTransport:
         from campaign.service.evaluator import HUNG, LOST, failed_evaluation
 
         if self.watch is not None and not self.lost:
-            self.lost += self.watch.silent()
+            self.lost += self.watch.silent()  # its tasks stay in flight: no outcome, no strike
         if not self.futures:
             time.sleep(min(timeout, 0.001))
             return []
@@ -377,7 +378,7 @@ class ExecutorTransport:
             if now - t0 > self.kill_after_s and not self.lost:
                 self.lost.append(f"{self.name}: an evaluation ran past evaluation.kill_after_s = "
                                  f"{self.kill_after_s:g} s (a running call cannot be stopped)")
-                out.append((worker, failed_evaluation(task, HUNG, self.lost[-1], worker)))
+                out.append((worker, failed_evaluation(task, HUNG, self.lost[-1], worker, "evaluation.kill_after_s")))
                 del self.futures[fut]
         return out
 
@@ -447,8 +448,9 @@ class HeartbeatWatch:
 
 
 def heartbeat_watch(comm, timeout_s):
-    """A :class:`HeartbeatWatch`, or None where :func:`start_heartbeat` sends none (no ``MPI_THREAD_MULTIPLE``)."""
-    return HeartbeatWatch(comm, timeout_s) if _heartbeats_granted() else None
+    """A :class:`HeartbeatWatch` of an executor's ranks, or None where they send no heartbeats
+    (below ``MPI_THREAD_MULTIPLE``: the executor's own MPI calls cannot be serialised with them)."""
+    return HeartbeatWatch(comm, timeout_s) if _heartbeats_granted(executor=True) else None
 
 
 #: The evaluator of an executor's worker process (built by :func:`executor_initializer`).
@@ -507,8 +509,10 @@ class MPITransport:
     receive and never spins a core.
 
     Liveness: a worker rank announces each task it starts and sends a
-    heartbeat every ``heartbeat_timeout_s / 6`` from a thread. A rank silent
-    for ``heartbeat_timeout_s`` is taken for dead, one evaluating a task for
+    heartbeat every ``heartbeat_timeout_s / 6`` from a thread, where the MPI
+    library grants ``MPI_THREAD_SERIALIZED`` or more (see :func:`start_heartbeat`).
+    A rank silent for ``heartbeat_timeout_s`` is taken for dead (only where ranks
+    beat: elsewhere silence proves nothing), one evaluating a task for
     longer than ``kill_after_s`` (or the master's own evaluating thread) for
     hung, and one that reports an internal error for failed. MPI cannot
     replace a rank, so the worker goes to :attr:`lost`, its running task comes
@@ -530,8 +534,8 @@ class MPITransport:
         self.lost, self.gone = [], set()
         now = time.monotonic()
         self.last_seen = dict.fromkeys(self.remote, now)
-        # Workers beat only where the library grants MPI_THREAD_MULTIPLE (start_heartbeat);
-        # without beats a busy or idle rank is silent, so silence proves nothing there.
+        # Workers beat only where the library grants MPI_THREAD_SERIALIZED or more
+        # (start_heartbeat); without beats a busy or idle rank is silent, so silence proves nothing.
         self.silence_is_death = _heartbeats_granted()
         self.held = {w: {} for w in self.workers}
         self.running = dict.fromkeys(self.workers)
@@ -595,13 +599,14 @@ class MPITransport:
             if running is not None and now - running[1] > self.kill_after_s:
                 who = "the master's evaluating thread" if w == 0 else f"worker rank {w}"
                 self._lose(w, HUNG_STATUS, f"{who} hung: evaluation ran past evaluation.kill_after_s = "
-                                           f"{self.kill_after_s:g} s", out)
+                                           f"{self.kill_after_s:g} s", out, "evaluation.kill_after_s")
             elif w != 0 and self.silence_is_death and now - self.last_seen[w] > self.heartbeat_timeout_s:
                 self._lose(w, CRASHED_STATUS, f"worker rank {w} is dead: nothing heard for "
-                                              f"parallel.heartbeat_timeout_s = {self.heartbeat_timeout_s:g} s", out)
+                                              f"parallel.heartbeat_timeout_s = {self.heartbeat_timeout_s:g} s", out,
+                           "parallel.heartbeat_timeout_s")
 
-    def _lose(self, w, status, message, out):
-        _fail_held(self.held[w], self.running[w], w, status, message, out)
+    def _lose(self, w, status, message, out, wall_clock=""):
+        _fail_held(self.held[w], self.running[w], w, status, message, out, wall_clock)
         self.held[w] = {}
         self.workers.remove(w)
         self.gone.add(w)
@@ -667,17 +672,27 @@ def launcher_name():
 CRASHED_STATUS, HUNG_STATUS = "crashed", "hung"
 
 
-def _heartbeats_granted():
-    """True where workers send heartbeats: the MPI library granted ``MPI_THREAD_MULTIPLE``."""
+def _heartbeats_granted(executor=False):
+    """True where worker ranks send heartbeats from a second thread.
+
+    A rank of :func:`mpi_worker` needs ``MPI_THREAD_SERIALIZED``: its loop and its
+    heartbeat take turns through one lock (:attr:`Heartbeat.lock`). An executor's
+    rank (``executor``) needs ``MPI_THREAD_MULTIPLE``: the executor makes MPI calls
+    of its own, which that lock cannot cover. Below that a rank is silent while it
+    evaluates, and a master-driven ping would not help: the only thread allowed to
+    answer it is the one busy in the evaluation. There the master has no silence
+    verdict and relies on ``evaluation.kill_after_s`` (and the launcher, which ends
+    the job when a rank dies).
+    """
     from mpi4py import MPI
 
-    return MPI.Query_thread() == MPI.THREAD_MULTIPLE
+    return MPI.Query_thread() >= (MPI.THREAD_MULTIPLE if executor else MPI.THREAD_SERIALIZED)
 
 
-def start_heartbeat(comm, heartbeat_timeout_s):
-    """A :class:`Heartbeat` every ``heartbeat_timeout_s / 6`` s, or None without
-    ``MPI_THREAD_MULTIPLE`` (then the master relies on ``evaluation.kill_after_s``)."""
-    return Heartbeat(comm, heartbeat_timeout_s / 6.0) if _heartbeats_granted() else None
+def start_heartbeat(comm, heartbeat_timeout_s, executor=False):
+    """A :class:`Heartbeat` every ``heartbeat_timeout_s / 6`` s, or None where the thread level
+    allows none (see :func:`_heartbeats_granted`; the master then relies on ``evaluation.kill_after_s``)."""
+    return Heartbeat(comm, heartbeat_timeout_s / 6.0) if _heartbeats_granted(executor) else None
 
 
 def mpi_worker(comm, evaluator, deadline_s, beat=None):
@@ -692,14 +707,17 @@ def mpi_worker(comm, evaluator, deadline_s, beat=None):
     from mpi4py import MPI
 
     rank, status, backoff = comm.Get_rank(), MPI.Status(), Backoff()
+    mpi = beat.lock if beat else threading.Lock()  # every MPI call here takes turns with the heartbeat's
     failed = False
     try:
         while True:
-            if not comm.Iprobe(source=0, tag=MPI.ANY_TAG, status=status):
+            with mpi:
+                arrived = comm.Iprobe(source=0, tag=MPI.ANY_TAG, status=status)
+                message = comm.recv(source=0, tag=status.Get_tag()) if arrived else None
+            if not arrived:
                 backoff.sleep()
                 continue
             backoff.reset()
-            message = comm.recv(source=0, tag=status.Get_tag())
             if status.Get_tag() == TAG_STOP:
                 if beat:
                     beat.stop()
@@ -708,41 +726,55 @@ def mpi_worker(comm, evaluator, deadline_s, beat=None):
             if failed:
                 continue
             try:
-                comm.send(message.eval_id, dest=0, tag=TAG_START)
-                comm.send(run_task(evaluator, message, deadline_s, rank), dest=0, tag=TAG_RESULT)
+                with mpi:
+                    comm.send(message.eval_id, dest=0, tag=TAG_START)
+                ev = run_task(evaluator, message, deadline_s, rank)
+                with mpi:
+                    comm.send(ev, dest=0, tag=TAG_RESULT)
             except Exception:  # noqa: BLE001 - tell the master, which checkpoints, instead of hanging
                 traceback.print_exc()
                 sys.stderr.flush()
                 failed = True
-                comm.send(traceback.format_exc(limit=1).strip().splitlines()[-1], dest=0, tag=TAG_FATAL)
+                with mpi:
+                    comm.send(traceback.format_exc(limit=1).strip().splitlines()[-1], dest=0, tag=TAG_FATAL)
     finally:
         if beat:
             beat.stop()
 
 
 class Heartbeat:
-    """A daemon thread sending an empty TAG_HEARTBEAT message to rank 0 every ``interval_s``."""
+    """A daemon thread sending an empty TAG_HEARTBEAT message to rank 0 every ``interval_s``.
+
+    Each beat is sent holding :attr:`lock`; the rank's other MPI calls take it too, so that
+    under ``MPI_THREAD_SERIALIZED`` no two threads are ever in MPI at once.
+    """
 
     def __init__(self, comm, interval_s):
         self.comm, self.interval_s = comm, interval_s
+        self.lock = threading.Lock()
         self.stopped = threading.Event()
         self.thread = threading.Thread(target=self._loop, name="heartbeat", daemon=True)
         self.thread.start()
 
     def _loop(self):
         while not self.stopped.wait(self.interval_s):
-            self.comm.send(None, dest=0, tag=TAG_HEARTBEAT)
+            with self.lock:
+                self.comm.send(None, dest=0, tag=TAG_HEARTBEAT)
 
     def stop(self):
         self.stopped.set()
         self.thread.join(self.interval_s + 1.0)
 
 
-def _fail_held(held, running, w, status, message, out):
+def _fail_held(held, running, w, status, message, out, wall_clock=""):
     """Append to ``out`` a failed outcome for every task ``held`` by worker ``w``: the one
-    it was ``running`` ((eval_id, start) or None) gets ``status``, the others ``LOST``."""
+    it was ``running`` ((eval_id, start) or None) gets ``status`` (and ``wall_clock``, the
+    key of the limit that decided it, if any), the others ``LOST``."""
     from campaign.service.evaluator import LOST, failed_evaluation
 
     current = running[0] if running is not None else None
     for eval_id, task in held.items():
-        out.append((w, failed_evaluation(task, status if eval_id == current else LOST, message, w)))
+        if eval_id == current:
+            out.append((w, failed_evaluation(task, status, message, w, wall_clock)))
+        else:
+            out.append((w, failed_evaluation(task, LOST, message, w)))

@@ -82,7 +82,12 @@ class System:
     reversed_directions: int = 0  #: Newton directions reversed because the potential rose along them
     self_contact: object = None  #: a self-contact term (see :mod:`solver.contact.self_contact`) or None
     self_state: object = None  #: its current state (pairs, multipliers), owned by the stepping
+    clock: object = None  #: the deadline's clock (a callable returning s); None: time.monotonic
     _constant_parts: tuple = None
+
+    def now(self):
+        """The time on the deadline's clock (s): ``clock()``, or ``time.monotonic()`` by default."""
+        return time.monotonic() if self.clock is None else self.clock()
 
     def constant_parts(self):
         """The deformation-independent parts of the cells' force and tangent, made once.
@@ -195,7 +200,7 @@ def newton(system, u, load_factor, contact_state, tol, max_iterations, deadline,
         if _converged(current, tol):
             _keep_factor_if_cheap(system, iteration)
             return u, current
-        if time.monotonic() > deadline:
+        if system.now() > deadline:
             raise IncrementFailed(Status.TIMEOUT, "the analysis deadline passed")
         counter[0] += 1
         if system.contact is not None:

@@ -259,7 +259,7 @@ def _solve_increment(run, term, u, level, guess, target, state):
         if report.converged:
             return u_new
         start = u_new
-        if time.monotonic() > run.deadline:
+        if run.system.now() > run.deadline:
             raise IncrementFailed(Status.TIMEOUT, "the analysis deadline passed")
     detail = "" if report is None else (
         f" (penetration {report.penetration:.3g} mm, multiplier change {report.change:.3g})"
