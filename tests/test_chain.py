@@ -368,3 +368,18 @@ def test_restart_policy_from_mapping():
     for bad in ({}, {"after": 0}, {"after": 5, "min_improvement": 1.0}, {"after": 5, "x": 1}):
         with pytest.raises(InputError):
             RestartPolicy.from_mapping(bad)
+
+
+def test_an_outcome_scored_at_a_prefix_keeps_the_design_at_that_load():
+    # objective.best_prefix: the evaluator scores a design at a fraction of its load; the
+    # chain keeps (current and best) the design at that load, masks unchanged.
+    chain = make_chain(steps=3)
+    (first,) = chain.propose(1)
+    chain.tell([Evaluation(chain.chain_id, first.step, "converged", 5.0, None, {}, first.parent, 0.5)])
+    assert chain.current_design.load == pytest.approx(0.5 * first.design.load)
+    assert chain.best_design.load == pytest.approx(0.5 * first.design.load)
+    assert np.array_equal(chain.current_design.masks, first.design.masks)
+    (second,) = chain.propose(1)
+    assert second.design.load != first.design.load or not np.array_equal(second.design.masks, first.design.masks)
+    chain.tell([Evaluation(chain.chain_id, second.step, "converged", 1.0, None, {}, second.parent, 0.25)])
+    assert chain.best_design.load == pytest.approx(0.25 * second.design.load)

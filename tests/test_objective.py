@@ -280,3 +280,89 @@ def test_target_point_cap(tmp_path):
     f.write_text("points: [[0, 0], [1, 2]]\nnote: fine\n")
     t = TargetPath.from_yaml(f)
     assert t.name == "t" and t.points.shape == (2, 2) and not t.points.flags.writeable
+
+
+def _scaled_pair(scale):
+    """A kinked target and a traced path that misses it (shorter, bent elsewhere), both scaled."""
+    target = np.array([[0.0, 0.0], [1.0, 0.0], [1.0 + 0.6, 0.8]]) * scale
+    traced = np.array([[0.0, 0.0], [0.7, 0.1], [1.1, 0.3], [1.4, 0.45]]) * scale
+    return target, traced
+
+
+def test_relative_objective_costs_the_same_relative_error_the_same_at_any_size():
+    # Every term relative to the target length: a 2 mm and an 8 mm copy of the same pair of
+    # paths score alike. With the paper's length term (mm^2) they do not (16x the length term).
+    rel = ObjectiveWeights(lambda_position=30.0, lambda_turning=5.0, relative_length=True)
+    small, large = (objective_terms(p, t, 0.3, rel) for t, p in (_scaled_pair(1.0), _scaled_pair(4.0)))
+    for key, value in small.as_dict().items():
+        assert large.as_dict()[key] == pytest.approx(value, rel=1e-9, abs=1e-12), key
+    paper_small, paper_large = (objective_terms(p, t, 0.3) for t, p in (_scaled_pair(1.0), _scaled_pair(4.0)))
+    assert paper_large.length == pytest.approx(16 * paper_small.length)
+    # The relative length term is the squared relative length error.
+    t, p = _scaled_pair(1.0)
+    lengths = [float(np.sum(np.hypot(*np.diff(x, axis=0).T))) for x in (t, p)]
+    assert small.length == pytest.approx(((lengths[0] - lengths[1]) / lengths[0]) ** 2)
+
+
+def test_turning_term_sees_a_missed_kink_in_proportion_to_its_angle():
+    # A straight path along the first leg of an L-like target of equal legs turning by phi:
+    # the turning functions differ by 0 then phi, RMS phi / sqrt(2) (up to the resampled
+    # corner), so a missed 30 deg kink costs a third of a missed 90 deg one.
+    w = ObjectiveWeights(lambda_turning=1.0)
+    costs = {}
+    for phi in (30.0, 90.0):
+        a = math.radians(phi)
+        target = [[0, 0], [2, 0], [2 + 2 * math.cos(a), 2 * math.sin(a)]]
+        terms = objective_terms([[0, 0], [4, 0]], target, 0.3, w)
+        costs[phi] = terms.turning
+        assert terms.turning == pytest.approx(a / math.sqrt(2), rel=0.03)
+        assert "turning" in terms.as_dict() and terms.total == pytest.approx(
+            sum(v for k, v in terms.as_dict().items() if k != "total"))
+    assert costs[90.0] / costs[30.0] == pytest.approx(3.0, rel=0.03)
+    # Unweighted (the paper's objective), the term is absent.
+    assert "turning" not in objective_terms([[0, 0], [4, 0]], target, 0.3).as_dict()
+
+
+def test_turning_and_relative_length_keys_are_validated():
+    w = ObjectiveWeights.from_mapping({"preset": "designer", "lambda_turning": 2.5, "relative_length": True})
+    assert w.lambda_turning == 2.5 and w.relative_length
+    with pytest.raises(InputError, match="objective.relative_length"):
+        ObjectiveWeights.from_mapping({"relative_length": "yes"})
+    with pytest.raises(InputError, match="objective.lambda_turning"):
+        ObjectiveWeights.from_mapping({"lambda_turning": -1})
+
+
+def _overshooting_path():
+    """Levels 0..10 of a port that traces an L target (2 mm along x, then 2 mm up) exactly
+    up to level 8 (load fraction 0.8) and then runs on for 1 mm more in the wrong direction."""
+    along = [[0.5 * i, 0.0] for i in range(5)]  # levels 0-4: (0,0) .. (2,0)
+    up = [[2.0, 0.5 * i] for i in range(1, 5)]  # levels 5-8: .. (2,2)
+    off = [[2.0 + 0.5 * i, 2.0] for i in range(1, 3)]  # levels 9-10: wrong way
+    return np.array(along + up + off, dtype=float), np.linspace(0.0, 1.0, 11)
+
+
+def test_best_prefix_scores_the_prefix_that_traces_the_target_and_says_where_it_ends():
+    target = [[0, 0], [2, 0], [2, 2]]
+    path, factors = _overshooting_path()
+    w = ObjectiveWeights(lambda_position=30.0, best_prefix=True)
+    status, objective, terms = score_result(fake_result(path=path, factors=factors), target, w)
+    # Level 8 is the target itself: objective 0 there, the lowest possible.
+    assert status == "converged" and objective == pytest.approx(0.0, abs=1e-9)
+    assert terms.load_fraction == pytest.approx(0.8) and terms.levels == 9
+    # Without it, the whole path is scored (the overshoot costs), and at full load.
+    _, whole, plain = score_result(fake_result(path=path, factors=factors), target,
+                                   ObjectiveWeights(lambda_position=30.0))
+    assert whole > 1.0 and plain.load_fraction == 1.0 and plain.levels is None
+
+
+def test_best_prefix_scores_what_a_failed_analysis_traced():
+    target = [[0, 0], [2, 0], [2, 2]]
+    path, factors = _overshooting_path()
+    w = ObjectiveWeights(best_prefix=True)
+    # Gave up after level 6 (load fraction 0.6): scored on levels 0-6; the best is all of them.
+    status, objective, terms = score_result(fake_result("not_converged", path[:7], factors[:7]), target, w)
+    assert status == "converged" and terms.load_fraction == pytest.approx(0.6) and terms.levels == 7
+    assert objective == pytest.approx(objective_terms(path[:7], target, 0.2, w).total)
+    # Below prefix_min_load, or a status outside the list (a wall-clock timeout): still a rejection.
+    assert score_result(fake_result("not_converged", path[:2], factors[:2]), target, w)[0] == "not_converged"
+    assert score_result(fake_result("timeout", path[:7], factors[:7]), target, w)[0] == "timeout"

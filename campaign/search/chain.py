@@ -93,6 +93,10 @@ class Evaluation:
     parent : int or None
         ``Candidate.parent``; when given, outcomes of superseded proposals are
         recognised and ignored. When None the driver must drop them itself.
+    load_scale : float
+        The objective scores the design at this fraction of its load (the best
+        prefix of its traced path, ``objective.best_prefix``): a design the chain
+        keeps is kept with its load scaled by it.
     """
 
     chain_id: int
@@ -102,6 +106,13 @@ class Evaluation:
     terms: dict | None = None
     extra: dict = field(default_factory=dict)
     parent: int | None = None
+    load_scale: float = 1.0
+
+    def scored_design(self, design):
+        """``design`` at the load this outcome scored it at."""
+        if self.load_scale == 1.0:
+            return design
+        return Design(design.masks, float(design.load) * float(self.load_scale))
 
 
 @dataclass(frozen=True)
@@ -371,20 +382,23 @@ class HillClimberChain:
         self.counts[status] = self.counts.get(status, 0) + 1
         accepted = changed = False
         if objective is not None:
+            design = ev.scored_design(cand.design)
             if s == self.epoch_start:
-                # The anchor is current already; it only learns its objective.
+                # The anchor is current already; it only learns its objective (and, scored at a
+                # prefix of its path, the load that goes with it).
                 accepted = True
                 self.epoch_anchor_objective = objective
+                self.current_design = design
             elif objective < self.current_objective:
                 accepted = changed = True
-                self.current_design = cand.design
+                self.current_design = design
                 self.current_origin = s
             if accepted:
                 self.current_objective = objective
                 self.current_terms = None if ev.terms is None else dict(ev.terms)
                 self.last_accept_step = s
             if objective < self.best_objective:
-                self.best_design, self.best_objective, self.best_step = cand.design, objective, s
+                self.best_design, self.best_objective, self.best_step = design, objective, s
                 self.best_terms = None if ev.terms is None else dict(ev.terms)
         row = (s, status, math.nan if objective is None else objective, self.current_objective,
                self.best_objective, accepted, self.restarts)

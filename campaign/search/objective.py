@@ -5,12 +5,18 @@ prescribed target path (Kumar, Sauer, Saxena 2016, Eqs. 9-12):
 
     f = la*sum_n (a_dn - a_an)^2 + lb*sum_n (b_dn - b_an)^2
         + lL*(L_d - L_a)^2 + lt*wrap(theta_d - theta_a)^2 + lv*max(0, V - V*)
-        + lp*mean_i |alpha(s_i) - delta(s_i)| / L_d
+        + lp*mean_i |alpha(s_i) - delta(s_i)| / L_d + lk*rms_s |theta_a(s) - theta_d(s)|
 
-The last, position term is not the paper's (its weight is 0 in the paper's
-objective): the mean distance between corresponding points of the two paths,
-both resampled by arc length, the target anchored at the undeformed port. The
-FSD terms are blind to position and rotation; this term is not.
+The last two terms are not the paper's (their weights are 0 in the paper's
+objective). The position term is the mean distance between corresponding points
+of the two paths, both resampled by arc length, the target anchored at the
+undeformed port: the FSD terms are blind to position and rotation; this term is
+not. The turning term is the root-mean-square difference of the turning functions
+(tangent direction against normalised arc length, rad): a kink is a step there, so
+a missed kink costs in proportion to its angle, a shallow one too. With
+``relative_length`` the length term is lL*((L_d - L_a)/L_d)^2, so that every term is
+relative to the target's size: the same relative error costs the same on a 2 mm and
+an 8 mm target.
 
 Both paths are open polylines. Their descriptors are the exact Fourier integrals
 of the normalised cumulative angular function, which for an open path include a
@@ -37,6 +43,11 @@ INCOMPLETE_PATH = "incomplete_path"
 
 #: A path counts as having reached full load when its last load factor is >= 1 - this.
 FULL_LOAD_TOLERANCE = 1e-9
+#: Analysis statuses whose converged levels are a valid path up to where the stepping gave up:
+#: with ``best_prefix`` their best prefix is scored (a timeout is left out: the wall clock
+#: would decide the prefix).
+PREFIX_STATUSES = ("not_converged", "inverted_element", "singular_system", "contact_not_converged",
+                   "contact_chattering")
 
 
 @dataclass(frozen=True)
@@ -71,6 +82,19 @@ class ObjectiveWeights:
         points of the resampled paths over the target length. Paper: 0 (absent).
     position_samples : int
         Points both paths are resampled to for the position term.
+    lambda_turning : float
+        Weight of the turning term (1/rad): RMS difference of the turning functions
+        (:func:`campaign.search.path_error.turning_distance`). Paper: 0 (absent).
+    relative_length : bool
+        Length term on the relative length error ((L_d - L_a)/L_d)^2 instead of the
+        paper's (L_d - L_a)^2 in mm^2; ``lambda_length`` is then dimensionless.
+    best_prefix : bool
+        Score the prefix of the traced path (up to a converged level) that scores
+        best, and of an analysis that gave up part-way (:data:`PREFIX_STATUSES`) the
+        best prefix of what it traced; the design's load becomes the load where that
+        prefix ends (:func:`score_result`). Paper: off.
+    prefix_min_load : float
+        Shortest prefix scored, as a fraction of the design's load (-).
     shape_coverage : float
         Fraction kappa of the target length (-) below which the shape terms count
         only in part: with coverage c = min(1, L_a / (kappa L_d)) each shape term s
@@ -94,6 +118,10 @@ class ObjectiveWeights:
     lambda_position: float = 0.0
     position_samples: int = 64
     shape_coverage: float = 0.0
+    lambda_turning: float = 0.0
+    relative_length: bool = False
+    best_prefix: bool = False
+    prefix_min_load: float = 0.25
 
     @classmethod
     def designer(cls):
@@ -131,7 +159,7 @@ class ObjectiveWeights:
                              source)
         values = dict(OBJECTIVE_PRESETS[preset])
         for key in ("lambda_a", "lambda_b", "lambda_length", "lambda_orientation", "lambda_volume",
-                    "lambda_position"):
+                    "lambda_position", "lambda_turning"):
             if key in data:
                 values[key] = _number(data[key], f"{field}.{key}", source, minimum=0.0)
         if "volume_target" in data:
@@ -150,10 +178,14 @@ class ObjectiveWeights:
                 values["resample"] = None
             else:
                 values["resample"] = _integer(data["resample"], f"{field}.resample", source, 3, 100_000)
-        if "net_turning" in data:
-            if not isinstance(data["net_turning"], bool):
-                raise InputError(f"{field}.net_turning", f"must be true or false, got {data['net_turning']!r}", source)
-            values["net_turning"] = data["net_turning"]
+        if "prefix_min_load" in data:
+            values["prefix_min_load"] = _number(data["prefix_min_load"], f"{field}.prefix_min_load", source,
+                                                1e-3, 1.0)
+        for key in ("net_turning", "relative_length", "best_prefix"):
+            if key in data:
+                if not isinstance(data[key], bool):
+                    raise InputError(f"{field}.{key}", f"must be true or false, got {data[key]!r}", source)
+                values[key] = data[key]
         return cls(**values)
 
 
@@ -206,6 +238,15 @@ class ObjectiveTerms:
         lambda_p * (mean distance of corresponding points) / L_d; 0 when not weighted.
     position_weighted : bool
         lambda_p > 0 (then ``position`` is one of the terms in :meth:`as_dict`).
+    turning : float
+        lambda_k * RMS turning-function difference (rad); 0 when not weighted.
+    turning_weighted : bool
+        lambda_k > 0 (then ``turning`` is one of the terms in :meth:`as_dict`).
+    load_fraction : float
+        Fraction of the design's load where the scored path ends (1: the whole path;
+        below 1 only with ``best_prefix``). Not a term.
+    levels : int or None
+        Levels of the traced path that were scored (None: all).
     """
 
     shape_a: float
@@ -217,6 +258,10 @@ class ObjectiveTerms:
     degenerate: bool = False
     position: float = 0.0
     position_weighted: bool = False
+    turning: float = 0.0
+    turning_weighted: bool = False
+    load_fraction: float = 1.0
+    levels: int | None = None
 
     def as_dict(self):
         """The float terms as a plain dict (``degenerate`` is left out; ``position`` only
@@ -230,6 +275,8 @@ class ObjectiveTerms:
         }
         if self.position_weighted:
             out["position"] = self.position
+        if self.turning_weighted:
+            out["turning"] = self.turning
         out["total"] = self.total
         return out
 
@@ -390,7 +437,7 @@ def objective_terms(path, target, volume_fraction, weights=None):
     shape_b = w.lambda_b * float(np.sum((dd.b - da.b) ** 2))
     if w.shape_coverage > 0:
         shape_a, shape_b = _covered_shape_terms(shape_a, shape_b, dd, da.length, w, kw)
-    length = w.lambda_length * (dd.length - da.length) ** 2
+    length = w.lambda_length * ((dd.length - da.length) / (dd.length if w.relative_length else 1.0)) ** 2
     dtheta = math.pi if da.degenerate else float(wrap_angle(dd.orientation - da.orientation))
     orientation = w.lambda_orientation * dtheta**2
     volume = w.lambda_volume * max(0.0, float(volume_fraction) - w.volume_target)
@@ -401,8 +448,22 @@ def objective_terms(path, target, volume_fraction, weights=None):
 
         position = w.lambda_position * corresponding_distance(actual, wanted, w.position_samples) / dd.length
         total += position
+    turning = 0.0
+    if w.lambda_turning > 0:
+        turning = w.lambda_turning * _turning_gap(actual, wanted, da.degenerate, w.position_samples)
+        total += turning
     return ObjectiveTerms(shape_a, shape_b, length, orientation, volume, total, da.degenerate, position,
-                          w.lambda_position > 0)
+                          w.lambda_position > 0, turning, w.lambda_turning > 0)
+
+
+def _turning_gap(actual, wanted, degenerate, samples):
+    """RMS difference of the turning functions (rad); pi for a degenerate path (no direction
+    anywhere: the largest error, as the orientation term's rule)."""
+    if degenerate:
+        return math.pi
+    from campaign.search.path_error import turning_distance
+
+    return math.radians(turning_distance(clean_path(actual), clean_path(wanted), samples))
 
 
 def _covered_shape_terms(shape_a, shape_b, wanted, traced_length, w, kw):
@@ -435,25 +496,54 @@ def score_result(result, target, weights=None):
     status : str
         ``"converged"`` when scored; otherwise the rejection status: the
         analysis status itself, ``"incomplete_path"`` (claims convergence but the
-        last load factor is below 1) or ``"non_finite"``.
+        last load factor is below 1) or ``"non_finite"``. With ``best_prefix`` an
+        analysis of :data:`PREFIX_STATUSES` that converged at least to
+        ``prefix_min_load`` is scored on what it traced.
     objective : float or None
         Total objective when scored, else None.
     terms : ObjectiveTerms or None
+        With ``best_prefix``, ``terms.load_fraction`` and ``terms.levels`` say where
+        the scored prefix ends: the lowest objective over the prefixes that end at a
+        converged level at or above ``prefix_min_load`` (ties: the longest).
     """
+    w = ObjectiveWeights() if weights is None else weights
     status = str(getattr(result.status, "value", result.status))
-    if status != CONVERGED:
-        return status, None, None
     factors = np.asarray(result.load_factors, dtype=float).ravel()
-    if len(factors) == 0 or not np.all(np.isfinite(factors)) or factors[-1] < 1.0 - FULL_LOAD_TOLERANCE:
+    prefix = w.best_prefix and status in PREFIX_STATUSES
+    if status != CONVERGED and not prefix:
+        return status, None, None
+    if len(factors) == 0 or not np.all(np.isfinite(factors)):
+        return (INCOMPLETE_PATH if status == CONVERGED else status), None, None
+    if status == CONVERGED and factors[-1] < 1.0 - FULL_LOAD_TOLERANCE:
         return INCOMPLETE_PATH, None, None
-    path = np.asarray(result.path, dtype=float)
+    path = np.asarray(result.path, dtype=float).reshape(-1, 2)
     vf = float(result.volume_fraction)
     if not (np.all(np.isfinite(path)) and math.isfinite(vf)):
         return NON_FINITE, None, None
-    terms = objective_terms(path, target, vf, weights)
-    if not math.isfinite(terms.total):  # cannot happen for finite input; kept as a guard
-        return NON_FINITE, None, None
+    if not w.best_prefix:
+        terms = objective_terms(path, target, vf, w)
+        return CONVERGED, terms.total, terms
+    terms = _best_prefix_terms(path[:len(factors)], factors, target, vf, w)
+    if terms is None:
+        return status, None, None
     return CONVERGED, terms.total, terms
+
+
+def _best_prefix_terms(path, factors, target, volume_fraction, w):
+    """Terms of the best-scoring prefix ending at a level at or above ``prefix_min_load``
+    (None when no level reaches it)."""
+    from dataclasses import replace
+
+    levels = [k for k in range(1, len(factors)) if factors[k] >= w.prefix_min_load - FULL_LOAD_TOLERANCE]
+    best = None
+    for k in levels:
+        terms = objective_terms(path[:k + 1], target, volume_fraction, w)
+        if best is None or terms.total <= best[1].total:
+            best = (k, terms)
+    if best is None:
+        return None
+    k, terms = best
+    return replace(terms, load_fraction=float(factors[k]), levels=k + 1)
 
 
 def _number(value, field, source, minimum=None, maximum=None):

@@ -192,23 +192,32 @@ class SolverEvaluator:
         cpu = time.process_time()
         result = solver.analyze(scene, solver.Design(task.masks, task.load), deadline=deadline_s, clock=self.clock)
         status, objective, terms = self._scored(scene, result, task)
+        # A design scored at a prefix of its path (objective.best_prefix) is that prefix at
+        # that fraction of its load: the path stored with it is the prefix.
+        levels = terms.levels if terms is not None else None
         extra = {
-            "path": np.asarray(result.path, dtype=float),
+            "path": np.asarray(result.path, dtype=float)[:levels],
             "volume_fraction": float(result.volume_fraction),
             "message": result.reason,
             "timings": dict(result.timings),
         }
+        scale = terms.load_fraction if terms is not None else 1.0
         terms = terms.as_dict() if terms else None
         if task.verify_subcell:
             extra["verified"] = verified_record(task, result, status, objective, terms, time.process_time() - cpu)
         elif task.detail:
             extra["detail"] = solver_detail(result)
-        return Evaluation(task.chain_id, task.step, status, objective, terms, extra, task.parent)
+        return Evaluation(task.chain_id, task.step, status, objective, terms, extra, task.parent, scale)
 
     def _scored(self, scene, result, task):
+        from dataclasses import replace
+
         from campaign.search.objective import score_result
 
-        status, objective, terms = score_result(result, self.targets[task.target], self.weights)
+        # A best design's re-analysis and verification score the design as it is, at its
+        # own load (already the end of its best prefix): no prefix of their own.
+        weights = replace(self.weights, best_prefix=False) if task.detail or task.verify_subcell else self.weights
+        status, objective, terms = score_result(result, self.targets[task.target], weights)
         if _crossing_status(scene, result, status) != status:
             return SELF_CROSSING, None, None
         return status, objective, terms

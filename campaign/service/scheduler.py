@@ -295,11 +295,12 @@ def strike_key(task):
 
 
 def _design_entry(cand, ev, terms=None):
+    design = ev.scored_design(cand.design)  # at the load of the scored prefix (objective.best_prefix)
     entry = {
         "step": int(cand.step),
         "objective": float(ev.objective),
-        "masks": np.array(cand.design.masks),
-        "load": float(cand.design.load),
+        "masks": np.array(design.masks),
+        "load": float(design.load),
         "path": np.asarray(ev.extra.get("path", np.zeros((0, 2))), dtype=float).reshape(-1, 2),
     }
     if terms is not None:
