@@ -257,24 +257,30 @@ def test_kill_9_of_the_writer_at_random_moments_leaves_a_store_that_resumes(tmp_
     assert steps_seen == sorted(steps_seen) and steps_seen[-1] > steps_seen[0]  # each run appended more
 
 
+def write_v1(path, old):
+    """``old`` (a :class:`CampaignState` with its rows in memory) as a store of schema version 1."""
+    with h5py.File(path, "w") as f:
+        store_head.write_identity(f, old.meta, old.inputs)
+        f.attrs["schema_version"] = 1
+        store_codec.write_columns(f.create_group("evaluations"), old.evaluations.arrays())
+        for rec in old.chains:
+            g = f.create_group(f"chains/{rec.chain_id:05d}")
+            for key in ("chain_id", "scene", "target", "replica", "budget", "done", "stop_reason"):
+                g.attrs[key] = getattr(rec, key)
+            store_codec.write_columns(g.create_group("history"), {k: store_codec.column_array(v, store_codec.column_kind(v))
+                                                                  for k, v in rec.history.items()})
+            store_codec.write_columns(g.create_group("accepted"), store_codec.ragged_columns(rec.accepted))
+            for name in ("best", "detail", "state"):
+                if getattr(rec, name) is not None:
+                    store_codec.write_tree(g.create_group(name), getattr(rec, name))
+
+
 def test_a_store_of_schema_version_1_is_read_and_resumed(tmp_path):
     """The single-snapshot layout of version 1: read whole; a resumed writer journals all of it."""
     old = sample_state()
     expected = copy.deepcopy(old)
     path = tmp_path / "v1.h5"
-    with h5py.File(path, "w") as f:
-        store_head.write_identity(f, old.meta, old.inputs)
-        f.attrs["schema_version"] = 1
-        store_codec.write_columns(f.create_group("evaluations"), old.evaluations.arrays())
-        rec = old.chains[0]
-        g = f.create_group("chains/00000")
-        for key in ("chain_id", "scene", "target", "replica", "budget", "done", "stop_reason"):
-            g.attrs[key] = getattr(rec, key)
-        store_codec.write_columns(g.create_group("history"),
-                                 {k: store_codec.column_array(v, store_codec.column_kind(v)) for k, v in rec.history.items()})
-        store_codec.write_columns(g.create_group("accepted"), store_codec.ragged_columns(rec.accepted))
-        for name in ("best", "detail", "state"):
-            store_codec.write_tree(g.create_group(name), getattr(rec, name))
+    write_v1(path, old)
     s = HDF5Store(path)
     assert digest(s.read()) == digest(expected)
     state = s.read(resume=True)

@@ -16,6 +16,7 @@ SUBCOMMANDS = {
     "evaluate": "evaluate",
     "bench": "bench",
     "report": "report",
+    "repair": "repair",
     "accuracy": "accuracy",
     "stress": "stress",
     "export": "export",

@@ -59,11 +59,12 @@ import time
 import uuid
 import zlib
 
-from campaign.service.journal import (BATCH_MAGIC, FRAME, JOURNAL_HEADER, JOURNAL_MAGIC, JournalReplaced,
-                                      check_journal, fsync_dir, read_journal)
+from campaign.service import journal
+from campaign.service.journal import JOURNAL_HEADER, JournalReplaced
 from campaign.service.run_lock import LockLost, RunLock
-from campaign.service.store_codec import encode_batch, plain_scalar
-from campaign.service.store_head import FORMAT, LEGACY_SCHEMA_VERSIONS, SCHEMA_VERSION, read_head, schema_version, write_head
+from campaign.service.store_codec import decode_batch, encode_batch, plain_scalar
+from campaign.service.store_head import (FORMAT, LEGACY_SCHEMA_VERSIONS, SCHEMA_VERSION, encode_head, publish_head,
+                                         read_head, schema_version)
 from campaign.service.store_model import (EVAL_COLUMNS, Batch, CampaignState, ChainRecord, EvalLog,
                                           StoreError, after_batch, assemble, collect_batch, commit_batch,
                                           fill_value, head_meta)
@@ -113,7 +114,14 @@ class MemoryStore:
 
 
 class HDF5Store:
-    """``STORE`` (head, replaced atomically) and ``STORE.journal`` (appended); see the module docstring."""
+    """``STORE`` (head, replaced atomically) and ``STORE.journal`` (appended); see the module docstring.
+
+    A new campaign (a first run, ``--overwrite``, or a schema-1 store resumed) writes its
+    journal to ``STORE.journal.new`` and its head to a temporary file; only when both are
+    durable does the old journal move to ``STORE.journal.old`` (where readers of the old
+    head find it), the new journal into place and the new head over the old one. So at
+    every moment one complete store is readable, the old one or the new one.
+    """
 
     def __init__(self, path):
         self.path = os.fspath(path)
@@ -122,95 +130,127 @@ class HDF5Store:
         #: Called before every write; raises to stop a writer that lost the run lock (RunLock.check).
         self.fence = None
         self._journal = None  # (id, committed bytes, batches) of the head last read or written
+        self._copy_bytes = None  # size of the last head copy this writer put in the journal
+        self._since_copy = 0  # bytes of rows appended since
 
     def exists(self):
         return os.path.exists(self.path)
 
     def read(self, resume=False):
-        """The whole campaign; with ``resume``, only the head (rows stay in the journal)."""
+        """The whole campaign; with ``resume``, only the head (rows stay in the journal, whose
+        batches are checked)."""
         for _ in range(5):
-            head, journal = self._read_head_file()
-            if journal is None:  # an older single-snapshot layout
+            head, jinfo = self.read_head_file()
+            if jinfo is None:  # the single-snapshot layout of schema 1
                 return head
             try:
-                if resume:
-                    check_journal(self.journal_path, journal)
-                    self._journal = journal
-                    return head
-                batches = list(read_journal(self.journal_path, journal))
+                _, payloads = journal.committed(self._journal_file(jinfo[0]), jinfo, keep=not resume)
             except JournalReplaced:
                 time.sleep(0.05)  # a new campaign replaces the store (--overwrite): read the new head
                 continue
-            self._journal = journal
-            return assemble(head, batches)
-        raise StoreError(f"{self.journal_path}: does not belong to {self.path} (an interrupted --overwrite?); "
-                         "start over with --overwrite")
+            self._journal = jinfo
+            return head if resume else assemble(head, [decode_batch(p) for p in payloads])
+        raise StoreError(f"{self.journal_path}: does not belong to {self.path}; `ccm-campaign repair {self.path}` "
+                         "rebuilds the head from the journal, or start over with --overwrite")
 
-    def _read_head_file(self):
+    def _journal_file(self, jid):
+        """Where the journal with id ``jid`` is: ``STORE.journal``, or ``STORE.journal.old`` while a
+        new campaign's first checkpoint replaces the store."""
+        for path in (self.journal_path, self.journal_path + ".old"):
+            if journal.journal_id(path) == jid:
+                return path
+        if os.path.exists(self.journal_path):
+            raise JournalReplaced
+        return self.journal_path
+
+    def read_head_file(self):
+        """``(head, (journal id, committed bytes, batches))`` of ``STORE`` as it is (the journal info is
+        None for schema 1, whose head holds everything); StoreError if it does not open."""
         import h5py
 
         try:
             with h5py.File(self.path, "r", locking=False) as f:
-                version = schema_version(f)
-                if version in LEGACY_SCHEMA_VERSIONS:
+                if schema_version(f) == 1:
                     return read_state_v1(f), None
                 return read_head(f)
-        except (OSError, KeyError) as err:
-            raise StoreError(f"{self.path}: not a readable campaign store ({err})") from None
+        except (OSError, KeyError, ValueError) as err:
+            raise StoreError(f"{self.path}: not a readable campaign store ({err}); if it is a damaged head, "
+                             f"`ccm-campaign repair {self.path}` rebuilds it from the journal") from None
 
     def write(self, state):
         """Append the rows ``state`` holds that are not yet stored, publish the head, drop those rows."""
-        import h5py
-
         if self.fence is not None:
             self.fence()
         t0 = time.perf_counter()
-        directory = os.path.dirname(os.path.abspath(self.path))
-        os.makedirs(directory, exist_ok=True)
+        os.makedirs(os.path.dirname(os.path.abspath(self.path)), exist_ok=True)
         batch = collect_batch(state)
-        journal = self._append(batch, directory)
-        tmp = f"{self.path}.tmp-{os.getpid()}"
-        with h5py.File(tmp, "w", locking=False) as f:
-            write_head(f, state, batch, journal)
-            f.flush()
-            os.fsync(f.id.get_vfd_handle())
-        os.replace(tmp, self.path)
-        fsync_dir(directory)
-        self._journal = journal
+        fresh = self._journal is None
+        if fresh:  # a new campaign: a new journal beside the old store, if any
+            self._journal = (uuid.uuid4().hex, JOURNAL_HEADER, 0)
+            journal.create(self.journal_path + ".new", self._journal[0])
+        jid, end, count = self._journal
+        image = encode_head(state, batch, jid)
+        copy = zlib.compress(image, 1) if self._copy_due(state) else None
+        new = self._journal
+        if len(batch) or copy is not None:
+            payload = encode_batch(batch, copy)
+            self._since_copy = 0 if copy is not None else self._since_copy + len(payload)
+            self._copy_bytes = len(copy) if copy is not None else self._copy_bytes
+            target = self.journal_path + ".new" if fresh else self.journal_path
+            new = (jid, journal.append(target, end, payload), count + 1)
+        publish_head(self.path, image, new, self._swap_journals if fresh else None)
+        if fresh:
+            _remove(self.journal_path + ".old")
+        self._journal = new
         commit_batch(state, batch)
         self.last_write_s = time.perf_counter() - t0
 
-    def _append(self, batch, directory):
-        """Append ``batch`` to the journal (a new journal for a new campaign); returns the new journal info."""
-        if self._journal is None:  # a new campaign: the old store (if any, --overwrite) goes first
-            for old in (self.path, self.journal_path):
-                if os.path.exists(old):
-                    os.remove(old)
-            jid = uuid.uuid4().hex
-            with open(self.journal_path, "wb") as fh:
-                fh.write(JOURNAL_MAGIC + jid.encode())
-                fh.flush()
-                os.fsync(fh.fileno())
-            fsync_dir(directory)
-            self._journal = (jid, JOURNAL_HEADER, 0)
-        jid, end, batches = self._journal
-        if not len(batch):
-            return self._journal
-        payload = encode_batch(batch)
-        with open(self.journal_path, "r+b") as fh:
-            fh.truncate(end)  # a batch appended by a killed writer whose head was never published
-            fh.seek(end)
-            fh.write(FRAME.pack(BATCH_MAGIC, len(payload), zlib.crc32(payload)) + payload)
-            fh.flush()
-            os.fsync(fh.fileno())
-        return jid, end + FRAME.size + len(payload), batches + 1
+    def _copy_due(self, state):
+        """Put a copy of this head into the journal's batch? At a run's first and last
+        checkpoint, and whenever the rows appended since the last copy outweigh it (so copies
+        take at most about half of the journal)."""
+        return (self._copy_bytes is None or state.meta.get("status") != "running"
+                or self._since_copy >= self._copy_bytes)
+
+    def _swap_journals(self):
+        """The new campaign's journal into place, the old one aside (readers of the old head look there)."""
+        if os.path.exists(self.journal_path):
+            os.replace(self.journal_path, self.journal_path + ".old")
+        os.replace(self.journal_path + ".new", self.journal_path)
 
     def remove_stale_temporaries(self):
-        """Delete ``STORE.tmp-*`` left by a killed writer."""
+        """Clean up after a killed writer (call with the run lock held).
+
+        Deletes ``STORE.tmp-*`` and ``STORE.journal.new``; a ``STORE.journal.old`` left by a
+        new campaign killed in its first checkpoint goes back into place if the head still
+        names it (the new head was never published), or is deleted if the head names the new
+        journal. With a head that does not open, it stays for ``ccm-campaign repair``.
+        """
         directory, base = os.path.split(os.path.abspath(self.path))
         for name in os.listdir(directory):
             if name.startswith(base + ".tmp-"):
                 os.remove(os.path.join(directory, name))
+        _remove(self.journal_path + ".new")
+        old = self.journal_path + ".old"
+        if not os.path.exists(old):
+            return
+        try:
+            _, jinfo = self.read_head_file()
+        except StoreError:
+            return
+        named = jinfo[0] if jinfo else None
+        if named is not None and named == journal.journal_id(old):
+            os.replace(old, self.journal_path)
+        elif named is None or named == journal.journal_id(self.journal_path):
+            os.remove(old)
+        journal.fsync_dir(directory)
+
+
+def _remove(path):
+    try:
+        os.remove(path)
+    except FileNotFoundError:
+        pass
 
 
 # -- a new campaign -------------------------------------------------------------

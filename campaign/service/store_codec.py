@@ -14,8 +14,9 @@ import numpy as np
 
 from campaign.service.store_model import EVAL_COLUMNS, Batch, column_array, fill_value
 
-def encode_batch(batch):
-    """``batch`` as the bytes of an HDF5 file: ``evaluations/``, ``history/`` and ``accepted/`` tables.
+def encode_batch(batch, head_copy=None):
+    """``batch`` as the bytes of an HDF5 file: ``evaluations/``, ``history/`` and ``accepted/`` tables,
+    and ``head_copy`` (bytes: the zlib-compressed head this checkpoint publishes) if given.
 
     The history and accepted designs of all chains are one table each, with
     a ``chain`` column (a group per chain would cost a dataset per column
@@ -44,7 +45,17 @@ def encode_batch(batch):
         columns = ragged_columns([d for _, d in designs])
         columns["chain"] = np.array([c for c, _ in designs], dtype=np.int64)
         write_columns(f.create_group("accepted"), columns)
+        if head_copy is not None:
+            f.create_dataset("head_copy", data=np.frombuffer(head_copy, dtype=np.uint8))
     return out.getvalue()
+
+
+def batch_head_copy(payload):
+    """The compressed head copy a batch payload holds (None if it holds none)."""
+    import h5py
+
+    with h5py.File(io.BytesIO(payload), "r", locking=False) as f:
+        return f["head_copy"][()].tobytes() if "head_copy" in f else None
 
 
 def decode_batch(payload):

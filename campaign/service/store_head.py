@@ -1,16 +1,24 @@
 """The head ``STORE``: identity, inputs, per chain its state and best design, the journal's committed length.
 
-Layout in ``docs/store.md``; the head is small and replaced as a whole at every checkpoint.
+Layout in ``docs/store.md``; the head is small and replaced as a whole at every checkpoint:
+encoded in memory (:func:`encode_head`; the journal keeps a copy of those bytes), then
+published (:func:`publish_head`): written to ``STORE.tmp-<pid>`` with the journal's committed
+length filled in, fsynced and renamed over ``STORE``, so the previous head stays until the
+new one is complete.
 """
 
 from __future__ import annotations
 
+import io
 import json
+import os
 
+from campaign.service.journal import fsync_dir
 from campaign.service.store_codec import as_text, read_inputs, read_tree, str_dtype, write_inputs, write_tree
 from campaign.service.store_model import CampaignState, ChainRecord, EvalLog, StoreError, after_batch, head_meta
 
-#: Version of the layout; bump on any incompatible change.
+#: Version of the layout; bump on any incompatible change. (A batch's ``head_copy`` is an
+#: addition that readers of version 2 ignore.)
 SCHEMA_VERSION = 2
 #: Older layouts this build still reads (1: the whole campaign in one snapshot).
 LEGACY_SCHEMA_VERSIONS = (1,)
@@ -78,3 +86,41 @@ def read_head(f):
             accepted_offset=accepted, accepted_stored=accepted, accepted_last_step=int(a["accepted_last_step"]),
         ))
     return CampaignState(meta, inputs, chains, EvalLog(stored=int(meta.get("n_evaluations", 0)))), journal
+
+
+def encode_head(state, batch, jid):
+    """The head of ``state`` once ``batch`` is stored, as the bytes of an HDF5 file; its journal
+    length and batch count are left at 0 (:func:`publish_head` fills them in)."""
+    import h5py
+
+    out = io.BytesIO()
+    with h5py.File(out, "w", locking=False) as f:
+        write_head(f, state, batch, (jid, 0, 0))
+    return out.getvalue()
+
+
+def publish_head(path, image, journal, before_rename=None):
+    """Put the head ``image`` in place at ``path`` naming ``journal`` (id, committed bytes, batches).
+
+    Written to ``path.tmp-<pid>``, its journal attributes set, fsynced and renamed over
+    ``path`` (atomic on POSIX), then the directory is fsynced: a reader or a crash sees the
+    previous head or this one, never a part. ``before_rename()``, if given, runs once the
+    new head is durable and before it replaces the old one.
+    """
+    import h5py
+
+    tmp = f"{path}.tmp-{os.getpid()}"
+    with open(tmp, "wb") as fh:
+        fh.write(image)
+    with h5py.File(tmp, "r+", locking=False) as f:
+        for key, value in zip(("journal_id", "journal_bytes", "journal_batches"), journal):
+            f.attrs[key] = value
+    fd = os.open(tmp, os.O_RDWR)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+    if before_rename is not None:
+        before_rename()
+    os.replace(tmp, path)
+    fsync_dir(os.path.dirname(os.path.abspath(path)))
