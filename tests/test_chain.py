@@ -383,3 +383,22 @@ def test_an_outcome_scored_at_a_prefix_keeps_the_design_at_that_load():
     assert second.design.load != first.design.load or not np.array_equal(second.design.masks, first.design.masks)
     chain.tell([Evaluation(chain.chain_id, second.step, "converged", 1.0, None, {}, second.parent, 0.25)])
     assert chain.best_design.load == pytest.approx(0.25 * second.design.load)
+
+
+def test_after_a_migration_only_accepted_steps_become_the_best():
+    # A chain whose own best is 10 adopts a donor's design of objective 1. A later step of
+    # objective 5 is worse than the current design: rejected, and not the chain's best
+    # either (it never held it); a step of 0.5 is accepted and is the best.
+    from campaign.search.portfolio import Migration
+
+    chain = make_chain(steps=10)
+    (first,) = chain.propose(1)
+    chain.tell([first.evaluation("converged", 10.0)])
+    donor = SPACE.initial_design()
+    chain.adopt(donor, 1.0, {"total": 1.0}, Migration(chain.chain_id, 9, chain.step, 1.0))
+    (worse,) = chain.propose(1)
+    chain.tell([worse.evaluation("converged", 5.0)])
+    assert chain.current_objective == 1.0 and chain.best_objective == 10.0 and chain.best_step == first.step
+    (better,) = chain.propose(1)
+    chain.tell([better.evaluation("converged", 0.5)])
+    assert chain.best_objective == 0.5 and chain.best_step == better.step

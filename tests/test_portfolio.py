@@ -15,8 +15,17 @@ from solver.inputs.errors import InputError
 from test_scheduler import ShuffledTransport, campaign, run_campaign
 
 
-def fake(chain_id, best, done=False):
-    return SimpleNamespace(chain_id=chain_id, best_objective=best, done=done)
+def fake(chain_id, best, done=False, current=None):
+    return SimpleNamespace(chain_id=chain_id, best_objective=best, done=done,
+                           current_objective=best if current is None else current)
+
+
+def test_a_chain_that_migrated_stands_where_it_continues_from():
+    # Chain 2 migrated before: its own best is 9 but it continues from 1.5 (its current
+    # objective); it is the group's best now, and chain 0 (best 5) migrates to it.
+    p = Portfolio(every=10, replace=1)
+    (m,) = p.decide(20, [fake(0, 5.0), fake(1, 2.0), fake(2, 9.0, current=1.5)])
+    assert (m.chain_id, m.donor, m.objective) == (0, 2, 1.5)
 
 
 def test_worst_chains_migrate_to_the_best_of_their_group():

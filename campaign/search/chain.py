@@ -397,7 +397,10 @@ class HillClimberChain:
                 self.current_objective = objective
                 self.current_terms = None if ev.terms is None else dict(ev.terms)
                 self.last_accept_step = s
-            if objective < self.best_objective:
+            # Only an accepted design can be the best: after a portfolio migration the current
+            # objective (the donor's) is below the chain's own best, and a step between the two
+            # is rejected; it must not become a best the chain never held.
+            if accepted and objective < self.best_objective:
                 self.best_design, self.best_objective, self.best_step = design, objective, s
                 self.best_terms = None if ev.terms is None else dict(ev.terms)
         row = (s, status, math.nan if objective is None else objective, self.current_objective,

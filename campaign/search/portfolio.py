@@ -44,6 +44,19 @@ class Migration:
     objective: float
 
 
+def standing(chain):
+    """What a chain is ranked by: the lower of its own best and its current objective (which
+    is below its best only after a migration, until it improves on it)."""
+    return min(chain.best_objective, chain.current_objective)
+
+
+def offered(chain):
+    """(design, objective, terms) a donor gives: the design of its :func:`standing`."""
+    if chain.current_objective < chain.best_objective:
+        return chain.current_design, chain.current_objective, chain.current_terms
+    return chain.best_design, chain.best_objective, chain.best_terms
+
+
 class Portfolio:
     """Replace the worst chains of each group by the group's best at fixed checkpoints.
 
@@ -116,17 +129,19 @@ class Portfolio:
         -------
         list of Migration
         """
-        ranked = sorted(chains, key=lambda c: (c.best_objective, c.chain_id))
-        if len(ranked) < 2 or not math.isfinite(ranked[0].best_objective):
+        # A chain that migrated before stands where it continues from (its current objective,
+        # the donor's best then), not at its own older best.
+        ranked = sorted(chains, key=lambda c: (standing(c), c.chain_id))
+        if len(ranked) < 2 or not math.isfinite(standing(ranked[0])):
             return []
         donor = ranked[0]
-        limit = donor.best_objective + self.min_gap * abs(donor.best_objective)
+        limit = standing(donor) + self.min_gap * abs(standing(donor))
         out = []
         for chain in reversed(ranked[1:]):
             if len(out) == self.replace:
                 break
-            if not chain.done and chain.best_objective > limit:
-                out.append(Migration(chain.chain_id, donor.chain_id, checkpoint, donor.best_objective))
+            if not chain.done and standing(chain) > limit:
+                out.append(Migration(chain.chain_id, donor.chain_id, checkpoint, standing(donor)))
         return out
 
     def advance(self, groups):
@@ -148,8 +163,7 @@ class Portfolio:
                     break  # not every chain of the group has consumed `checkpoint` steps yet
                 donors = {c.chain_id: c for c in chains}
                 for m in self.decide(checkpoint, chains):
-                    donor = donors[m.donor]
-                    donors[m.chain_id].adopt(donor.best_design, donor.best_objective, donor.best_terms, m)
+                    donors[m.chain_id].adopt(*offered(donors[m.donor]), m)
                     applied.append(m)
                 for c in live:
                     c.portfolio_checkpoint = checkpoint
