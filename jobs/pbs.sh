@@ -28,9 +28,11 @@ export NUMBA_NUM_THREADS=1 OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 MKL_NUM_THRE
 NP=$(wc -l < "$PBS_NODEFILE")
 
 mpirun -n 1 ccm-campaign mpi-info   # which MPI library and launcher are in use
-# MPICH; Open MPI: --hostfile. --force-unlock: a lock left by this job's previous submission
-# on a failed node is stale (submit one job per store at a time).
-mpirun -n "$NP" -f "$PBS_NODEFILE" ccm-campaign "$CONFIG" --resume --mpi --force-unlock
+# MPICH; Open MPI: --hostfile. --lock-wait: the run lock of this job's previous submission on
+# a failed node lapses with its lease (5 min by default, renewed at every checkpoint); this
+# job waits for that and takes it over, saying so on stderr. A previous run that is still
+# alive keeps its lock and this one exits with code 2 (docs/store.md, "Run lock").
+mpirun -n "$NP" -f "$PBS_NODEFILE" ccm-campaign "$CONFIG" --resume --mpi --lock-wait 900
 code=$?
 [ $code -eq 3 ] || [ $code -eq 5 ] && echo "interrupted (3) or a rank lost (5), checkpointed: resubmit to continue"
 exit $code

@@ -19,7 +19,7 @@
 #SBATCH --time=12:00:00
 #SBATCH --signal=TERM@120             # SIGTERM 2 minutes before the limit
 #SBATCH --output=ccm-campaign-%j.log
-#SBATCH --dependency=singleton        # never two jobs of this name at once: a lock left by an earlier one is stale
+#SBATCH --dependency=singleton        # never two jobs of this name at once (the run lock would refuse the second)
 CONFIG=configs/paper2016-example1.yaml
 VENV=$HOME/ccm-campaign/venv          # where `pip install -c requirements.lock -e .` was run
                                       # (the lock: the versions of the documented digests)
@@ -35,16 +35,20 @@ export NUMBA_NUM_THREADS=1 OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 MKL_NUM_THRE
 # Which MPI library and launcher the ranks use (should be the site's, see docs/scaling.md).
 srun --ntasks=1 ccm-campaign mpi-info
 # srun starts the ranks; use `mpirun -n "$SLURM_NTASKS"` instead if your site's MPI wants it.
-# --mpi: do not rely on launcher detection. --force-unlock: after a node failure the
-# store's run lock names a process on another node; the singleton dependency above
-# guarantees that run is gone (docs/store.md, "Run lock").
-srun ccm-campaign "$CONFIG" --resume --mpi --force-unlock
+# --mpi: do not rely on launcher detection. --lock-wait: after a node failure the store's
+# run lock names the master on the failed node; its lease (5 min by default, renewed at
+# every checkpoint) lapses and this job then takes the lock over, saying so on stderr. A
+# late original that still renews its lease keeps the lock, and this job exits with code 2
+# instead of writing beside it (docs/store.md, "Run lock"). Never --force-unlock here.
+srun ccm-campaign "$CONFIG" --resume --mpi --lock-wait 900
 code=$?
 case $code in
   0) echo "campaign complete: ccm-campaign report <store>" ;;
+  2) echo "bad input, or another run still holds the store's run lock (see the message above)" ;;
   3) echo "interrupted and checkpointed: resubmit this script to continue" ;;
   4) echo "circuit breaker: almost every step of a chain failed; check the scene and targets" ;;
   5) echo "a worker rank died or hung; checkpointed: resubmit this script to continue" ;;
+  6) echo "another run took the store's run lock over; this run stopped without writing" ;;
   *) echo "ccm-campaign failed with exit code $code" ;;
 esac
 exit $code

@@ -64,8 +64,11 @@ def build_parser():
     p.add_argument("--resume", action="store_true", help="continue the campaign in the store to its budgets")
     p.add_argument("--overwrite", action="store_true", help="replace an existing store")
     p.add_argument("--force-unlock", action="store_true",
-                   help="take over the store's run lock even if it names a live process or another host "
-                        "(only when that run is known to be dead)")
+                   help="take over the store's run lock even if its lease is live (only when that run is known "
+                        "to be dead; a lapsed lease is taken over without it)")
+    p.add_argument("--lock-wait", type=float, default=0.0, metavar="S",
+                   help="wait up to S seconds for another run's run lock to be released or its lease to expire, "
+                        "then take it over (resubmitted batch jobs); default 0: refuse at once")
     p.add_argument("--output", metavar="STORE", help="store path (default: the config's 'output')")
     p.add_argument("--progress", choices=("auto", "live", "log", "quiet"), help="override progress.mode")
     return p
@@ -76,6 +79,9 @@ def main(argv=None):
     args = build_parser().parse_args(argv)
     if args.processes is not None and args.processes < 1:
         print("ccm-campaign: --processes: must be >= 1", file=sys.stderr)
+        return EXIT_USAGE
+    if not args.lock_wait >= 0:
+        print("ccm-campaign: --lock-wait: must be a number of seconds >= 0", file=sys.stderr)
         return EXIT_USAGE
     mpi = args.mpi or (not args.serial and args.processes is None and launcher_size() > 1)
     if args.executor == "futures" and args.processes is None and not mpi:
@@ -120,6 +126,7 @@ def prepare(args):
     from solver.inputs.errors import InputError
 
     from campaign.service.config import load_config
+    from campaign.service.run_lock import lease_for
     from campaign.service.store import HDF5Store, RunLock
 
     if args.resume and args.overwrite:
@@ -130,7 +137,8 @@ def prepare(args):
     if args.output:
         config = config.with_output(args.output)
     store = HDF5Store(config.output)
-    lock = RunLock(store.path, force=args.force_unlock)
+    lock = RunLock(store.path, force=args.force_unlock, wait_s=args.lock_wait,
+                   lease_s=lease_for(config.data["store"]["checkpoint_interval_s"]))
     lock.acquire()
     store.fence = lock.check  # a run whose lock another run took over never writes again
     if lock.taken_from:
