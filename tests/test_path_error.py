@@ -262,3 +262,24 @@ def test_report_table_prints_the_numbers_and_the_median():
     assert "median" in text and " 0.5 " in text  # the median of 0, 0.5 and 1.0
     assert bar_text(rows[0]["path_error"]["meets"]) == "✓"
     assert bar_text(rows[2]["path_error"]["meets"]) == "✗ H dir"  # same length, 90° off
+
+
+def test_time_to_a_good_design_sums_the_chains_evaluation_seconds_until_the_best_reaches_it():
+    from types import SimpleNamespace
+
+    from campaign.report.summary import time_to_path_error
+
+    target = [[0.0, 0.0], [4.0, 0.0]]
+    # Best designs of steps 0, 2, 5: H/L 0.5, 0.125 (a 3.5 mm straight path), 0.05; step 3 is
+    # accepted but worse than the best (after a restart) and does not count.
+    accepted = [{"step": 0, "objective": 9.0, "path": np.array([[0, 0], [2.0, 0]])},
+                {"step": 2, "objective": 5.0, "path": np.array([[0, 0], [3.5, 0]])},
+                {"step": 3, "objective": 7.0, "path": np.array([[0, 0], [4.0, 0]])},
+                {"step": 5, "objective": 1.0, "path": np.array([[0, 0], [3.8, 0]])}]
+    rec = SimpleNamespace(chain_id=1, target=0, accepted=accepted)
+    context = SimpleNamespace(target=lambda i: target)
+    # Chain 1's evaluations of steps 0..5 take 1, 2, ... 6 s; chain 0's do not count, nor a NaN start.
+    cols = {"chain": [1] * 6 + [0, 1], "step": list(range(6)) + [1, 4],
+            "t_start": [0.0] * 6 + [0.0, float("nan")], "t_end": [1.0, 2, 3, 4, 5, 6, 100.0, 50.0]}
+    got = time_to_path_error(rec, context, cols, thresholds=(0.15, 0.10, 0.01))
+    assert got == {"0.15": 1 + 2 + 3, "0.10": 21.0, "0.01": None}

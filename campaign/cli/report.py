@@ -28,7 +28,7 @@ from campaign.cli.args import parse
 from campaign.service.evaluator import OK
 from campaign.report.fabrication import fabrication_text, pieces_text, verdict_text
 from campaign.report.summary import (FINAL_STATUSES, TERMS, campaign_summary, chain_details, evaluation_time_text,
-                                     jsonable, versions_text)
+                                     jsonable, time_to_text, versions_text)
 
 #: Seconds between refreshes of ``--follow``.
 FOLLOW_INTERVAL_S = 2.0
@@ -298,6 +298,7 @@ def summary_renderable(s, store_path=None):
         f"{s['evaluations_consumed'] / max(1, s['evaluations_consumed'] + s['evaluations_discarded']):.2f}",
         f"  statuses: {counts or '-'}",
         f"  {evaluation_time_text(s)}",
+        *([f"  {time_to_text(s['chains'])}"] if time_to_text(s["chains"]) else []),
         f"  made with {_escape(versions_text(s))}",
     ]
     if s["version_changes"]:

@@ -133,6 +133,9 @@ def campaign_summary(state, store_path=None, min_feature=None):
     for row, hops in zip(chains, best_lineages(state.chains)):
         row["lineage"] = hops
         row["family"] = hops[-1]["chain"]
+    if meta.get("evaluator") != "synthetic":
+        for row, rec in zip(chains, state.chains):
+            row["time_to_path_error"] = time_to_path_error(rec, context, cols)
     families = family_counts(chains)
     used = np.asarray(cols["used"], dtype=bool)
     detail = np.asarray(cols["detail"], dtype=bool)
@@ -855,6 +858,55 @@ def evaluation_time(cols, consumed_counts):
         "failed_time_share": sum(v for k, v in shares.items() if k not in NOT_FAILED),
         "infeasible_step_share": consumed_counts.get(INFEASIBLE, 0) / steps if steps else 0.0,
     }
+
+
+#: Path errors (H/L) whose first reaching :func:`time_to_path_error` measures.
+TIME_TO = (0.15, 0.10)
+
+
+def time_to_path_error(rec, context, cols, thresholds=TIME_TO):
+    """Evaluation seconds a chain spent until its best design first reached each path error.
+
+    The chain's accepted designs in step order; each one that improves the best is
+    measured (H/L, :func:`campaign.search.path_error.path_error`); the time is the summed
+    ``t_end - t_start`` of the chain's evaluations up to that step (speculative and
+    retried ones included: they are what it cost).
+
+    Returns
+    -------
+    dict
+        Threshold (as text, e.g. ``"0.15"``) -> seconds, or None when never reached.
+    """
+    from campaign.search.path_error import path_error
+
+    target = context.target(rec.target)
+    reached, best = {}, math.inf
+    for entry in sorted(rec.accepted, key=lambda a: a["step"]):
+        if not entry["objective"] < best or len(entry["path"]) < 2:
+            continue
+        best = entry["objective"]
+        h = path_error(np.asarray(entry["path"], dtype=float), target).hausdorff_rel
+        for t in thresholds:
+            if t not in reached and h <= t:
+                reached[t] = int(entry["step"])
+    chain = np.asarray(cols["chain"], dtype=int)
+    step = np.asarray(cols["step"], dtype=int)
+    spent = np.asarray(cols["t_end"], dtype=float) - np.asarray(cols["t_start"], dtype=float)
+    spent = np.where((chain == rec.chain_id) & np.isfinite(spent) & (spent > 0), spent, 0.0)
+    return {f"{t:.2f}": (float(spent[step <= reached[t]].sum()) if t in reached else None) for t in thresholds}
+
+
+def time_to_text(chains):
+    """One line: median time to each path error over the chains that reached it."""
+    rows = [c["time_to_path_error"] for c in chains if c.get("time_to_path_error")]
+    if not rows:
+        return ""
+    parts = []
+    for key in rows[0]:
+        seconds = [r[key] for r in rows if r[key] is not None]
+        median = f"median {float(np.median(seconds)):.0f} s" if seconds else "-"
+        parts.append(f"H/L <= {key}: {median} ({len(seconds)}/{len(rows)} chains)")
+    return "time to a good design (evaluation seconds of a chain until its best first reached it): " + "; ".join(parts)
 
 
 def evaluation_time_text(summary):
