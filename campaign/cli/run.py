@@ -19,7 +19,7 @@ checkpoint written (resumable).
 
 from __future__ import annotations
 
-from campaign.service.transport import pin_threads
+from campaign.service.transport import UrgentStop, pin_threads
 
 # Before numpy/numba load anywhere: one compute thread per rank.
 pin_threads()
@@ -30,6 +30,7 @@ import math  # noqa: E402
 import os  # noqa: E402
 import signal  # noqa: E402
 import sys  # noqa: E402
+import threading  # noqa: E402
 import time  # noqa: E402
 import traceback  # noqa: E402
 from dataclasses import dataclass  # noqa: E402
@@ -75,8 +76,24 @@ def build_parser():
 
 
 def main(argv=None):
-    """Entry point; returns the exit code."""
+    """Entry point; returns the exit code.
+
+    SIGINT/SIGTERM only set a flag from here on (:class:`StopFlag`), until the
+    run is over: a signal during the preparation or the warm-up stops the run
+    at its start (a checkpoint, exit 3), one during the shutdown changes nothing.
+    The handlers before are put back last, when only the return is left.
+    """
+    stop = StopFlag()
+    stop.install()
+    try:
+        return _main(argv, stop)
+    finally:
+        stop.restore()
+
+
+def _main(argv, stop):
     args = build_parser().parse_args(argv)
+    args.stop = stop
     if args.processes is not None and args.processes < 1:
         print("ccm-campaign: --processes: must be >= 1", file=sys.stderr)
         return EXIT_USAGE
@@ -407,7 +424,7 @@ class StopFlag:
 
     The scheduler polls it between results. A second SIGINT makes the stop
     urgent: if the scheduler is waiting for results (or evaluating in-process)
-    it raises :class:`~campaign.service.scheduler.UrgentStop` there, where the
+    it raises :class:`~campaign.service.transport.UrgentStop` there, where the
     state is consistent, and workers get no grace period to finish.
     """
 
@@ -418,17 +435,21 @@ class StopFlag:
         self.previous = {}
 
     def install(self, scheduler=None):
+        """Take SIGTERM/SIGINT over (a no-op outside the main thread, where Python cannot)."""
         self.scheduler = scheduler
+        if threading.current_thread() is not threading.main_thread():
+            return
         for sig in (signal.SIGTERM, signal.SIGINT):
             self.previous[sig] = signal.signal(sig, self._handle)
 
     def restore(self):
+        """Put the handlers found by :meth:`install` back."""
         for sig, handler in self.previous.items():
             signal.signal(sig, handler)
+        self.previous = {}
 
     def _handle(self, signum, frame):
-        from campaign.service.scheduler import UrgentStop
-
+        # Imports nothing: a signal may arrive in the middle of an import.
         if self.reason is not None and signum == signal.SIGINT:
             self.urgent = True
             if self.scheduler is not None and self.scheduler.waiting:
@@ -456,8 +477,8 @@ def run_master(prep, transport, args):
                           config.data["store"]["checkpoint_interval_s"], progress,
                           elapsed_before=float(state.meta.get("elapsed_s", 0.0)),
                           min_useful_share=config.data["parallel"]["min_useful_share"])
-    stop = StopFlag()
-    stop.install(scheduler)
+    stop = args.stop
+    stop.scheduler = scheduler  # from now on a second SIGINT may end the wait for results at once
     clean, lost = False, None
     try:
         outcome = scheduler.run(stop)
@@ -467,14 +488,14 @@ def run_master(prep, transport, args):
         _checkpoint_after_failure(scheduler, err)
         raise
     finally:
-        # The stop handlers stay until the workers are closed and the lock is released: a
-        # further SIGINT/SIGTERM in that window only sets the flag, never raises here.
+        # The stop handlers stay until main() returns: a further SIGINT/SIGTERM while the
+        # workers close, the lock is released or the outcome is reported only sets the flag.
+        stop.scheduler = None
         try:
             progress.close()
             clean = transport.close(URGENT_GRACE_S if stop.urgent else CLOSE_GRACE_S)
         finally:
             prep.lock.release()
-            stop.restore()
     if lost is not None:
         print(f"ccm-campaign: {lost}", file=sys.stderr)
         code = EXIT_LOCK_LOST

@@ -30,6 +30,7 @@ import numpy as np
 from campaign.search.stopping import StoppingRule
 from campaign.service.evaluator import CRASHED, HUNG, INFEASIBLE, LOST, OK, TIMEOUT, Task
 from campaign.service.store import fill_value, plain_scalar
+from campaign.service.transport import UrgentStop  # noqa: F401 - raised by the signal handler, caught here
 
 #: Outcomes of :meth:`Scheduler.run`.
 COMPLETE, INTERRUPTED, BROKEN, WORKER_LOST = "complete", "interrupted", "circuit_breaker", "worker_lost"
@@ -49,13 +50,6 @@ VERDICTS_KEPT = 20
 ATTEMPTS = 2
 
 
-class UrgentStop(BaseException):
-    """Raised by a second interrupt while the scheduler waits for results.
-
-    A BaseException so that :func:`~campaign.service.evaluator.evaluate` does
-    not turn it into a status when the wait is an in-process evaluation. The
-    scheduler's state is consistent whenever it waits, so it checkpoints.
-    """
 
 #: Start of the stop reason of a chain the circuit breaker stopped.
 BREAKER_REASON = "circuit breaker"

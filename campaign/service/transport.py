@@ -22,6 +22,7 @@ loop itself sleeps between polls and needs little CPU).
 
 from __future__ import annotations
 
+import contextlib
 import os
 import queue
 import signal
@@ -29,6 +30,16 @@ import sys
 import threading
 import time
 import traceback
+
+class UrgentStop(BaseException):
+    """Raised by a second interrupt while the scheduler waits for results (in ``poll``).
+
+    A BaseException so that :func:`~campaign.service.evaluator.evaluate` does
+    not turn it into a status when the wait is an in-process evaluation. The
+    scheduler's state is consistent whenever it waits, so it checkpoints. Defined
+    here, in a module without numpy, so that the signal handler imports nothing.
+    """
+
 
 #: MPI message tags of the master/worker protocol.
 TAG_TASK, TAG_RESULT, TAG_STOP, TAG_BYE, TAG_START, TAG_HEARTBEAT, TAG_FATAL = 11, 12, 13, 14, 15, 16, 17
@@ -50,10 +61,38 @@ def pin_threads():
         os.environ[name] = "1"
 
 
+#: The signals the master handles (a checkpoint, then exit 3) and workers ignore.
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
 def ignore_stop_signals():
     """Workers leave SIGINT/SIGTERM to the master, which checkpoints and stops them."""
-    for sig in (signal.SIGINT, signal.SIGTERM):
+    for sig in STOP_SIGNALS:
         signal.signal(sig, signal.SIG_IGN)
+
+
+@contextlib.contextmanager
+def stop_signals_blocked():
+    """Start worker processes (or the threads that start them) in this block: they begin
+    with SIGINT/SIGTERM ignored, and the master loses none that arrives meanwhile.
+
+    A spawned process inherits an ignored disposition through exec (its signal mask it
+    does not: multiprocessing clears it), so a Ctrl-C sent to the whole process group,
+    as a terminal does, cannot kill a worker while it imports, before it ignores the
+    signals itself (:func:`ignore_stop_signals`). Meanwhile the signals are also blocked
+    in this thread: one that arrives stays pending (Linux never drops a blocked signal)
+    and reaches the master's own handler, put back, when the block ends. Outside the
+    main thread, where Python cannot change handlers, only the block applies.
+    """
+    previous_mask = signal.pthread_sigmask(signal.SIG_BLOCK, STOP_SIGNALS)
+    main = threading.current_thread() is threading.main_thread()
+    handlers = {sig: signal.signal(sig, signal.SIG_IGN) for sig in STOP_SIGNALS} if main else {}
+    try:
+        yield
+    finally:
+        for sig, handler in handlers.items():
+            signal.signal(sig, handler)
+        signal.pthread_sigmask(signal.SIG_SETMASK, previous_mask)
 
 
 def run_task(evaluator, task, deadline_s, worker):
@@ -183,7 +222,8 @@ class PoolTransport:
         here, there = self.ctx.Pipe()
         self.procs[w] = self.ctx.Process(target=_pool_worker, args=(self.config, w, self.deadline_s, there),
                                          name=f"ccm-worker-{w}", daemon=True)
-        self.procs[w].start()
+        with stop_signals_blocked():
+            self.procs[w].start()
         there.close()
         self.conns[w] = here
         self.held[w] = {}  # eval_id -> Task sent and not answered
@@ -336,7 +376,8 @@ class ExecutorTransport:
                  kind="processes", comm=None, watch=None):
         self.make_executor, self.capacity, self.kill_after_s = make_executor, capacity, kill_after_s
         self.max_fruitless, self.name, self.kind, self.comm, self.watch = max_fruitless, name, kind, comm, watch
-        self.executor = make_executor()
+        with stop_signals_blocked():
+            self.executor = make_executor()
         self.workers = list(range(1, n + 1))
         self.futures = {}  # future -> (worker, task, monotonic submit time)
         self.lost = []
@@ -346,7 +387,9 @@ class ExecutorTransport:
 
     def send(self, worker, task):
         self._sent[task.eval_id] = task
-        self.futures[self.executor.submit(executor_task, task, worker)] = (worker, task, time.monotonic())
+        with stop_signals_blocked():  # an executor may start its processes (and threads) on submit
+            future = self.executor.submit(executor_task, task, worker)
+        self.futures[future] = (worker, task, time.monotonic())
 
     def poll(self, timeout):
         from concurrent.futures import FIRST_COMPLETED, wait
@@ -402,7 +445,8 @@ class ExecutorTransport:
             return
         self.restarts += 1
         print(f"ccm-campaign: {self.name}: a worker died; starting a new executor", file=sys.stderr, flush=True)
-        self.executor = self.make_executor()
+        with stop_signals_blocked():
+            self.executor = self.make_executor()
 
     def close(self, grace_s=10.0):
         for fut in self.futures:
