@@ -2,10 +2,16 @@
 
 For one half of the suite (``configs/targets/suite/index.yaml``, docs/synthesis.md
 section 12), runs one campaign per scene with that scene's targets, ``--seeds``
-replicas each, with the main job's settings (``configs/sweep.yaml``: objective,
-mutation, rest rule, portfolio; ``--objective KEY=VALUE`` overrides objective keys),
-under ``mpirun -n NP`` as a user would. Verification is off (``verify_subcell: 0``):
-the measure is the search's own best design, as in the main job's path-error table.
+replicas each, under ``mpirun -n NP`` as a user would, in one of two modes:
+
+* ``defaults``: the main job's settings (``configs/sweep.yaml``: objective, mutation,
+  rest rule, portfolio; ``--objective KEY=VALUE`` overrides objective keys);
+* ``paper``: the paper's objective, the paper's own mutation (``mode: paper``,
+  p = 0.08, m_max = 6: configs/paper2016-example1.yaml), the scene's rest rule, no
+  portfolio.
+
+Verification is off (``verify_subcell: 0``): the measure is the search's own best
+design, as in the main job's path-error table.
 
 Per target it reports the best design of each seed: H/L (largest distance over the
 target length), whether every kink is turned within 15 deg and caused by a contact
@@ -19,6 +25,13 @@ Usage::
 
     python benchmarks/bench_suite.py --half held_out --steps 600 --seeds 3       # the issue's budget (hours)
     python benchmarks/bench_suite.py --half tuning --steps 150 --seeds 1 --objective lambda_turning=10
+    python benchmarks/bench_suite.py --plot /tmp/bench_suite /tmp/bench_suite_paper --out docs/images
+
+Each run writes ``suite.json`` (per chain: the best design's path error and its curve
+against evaluation seconds, :func:`campaign.report.summary.best_path_error_curve`);
+``--plot DIR...`` draws the anytime curves of several runs (median and interquartile
+range of the best H/L and of the largest kink-turn error over the chains) into
+``suite_anytime.png``.
 """
 
 from __future__ import annotations
@@ -45,20 +58,28 @@ def suite_rows(half):
     return [r for r in rows if half == "all" or r["half"] == half]
 
 
-def campaign_config(scene, rows, seeds, steps, objective, out):
+#: The paper's own mutation (configs/paper2016-example1.yaml).
+PAPER_MUTATION = {"mode": "paper", "probability": 0.08, "m_max": 6.0}
+
+
+def campaign_config(scene, rows, seeds, steps, objective, out, mode="defaults"):
     """A campaign file for one scene's targets; returns its path."""
     sweep = yaml.safe_load(open(os.path.join(ROOT, "configs", "sweep.yaml")))
-    evaluation = {**sweep.get("evaluation", {}), "verify_subcell": 0}
+    evaluation = {"deadline_s": sweep["evaluation"]["deadline_s"], "verify_subcell": 0}
+    if mode == "defaults":
+        evaluation.update(sweep["evaluation"], verify_subcell=0)
     data = {
         "version": 1, "name": f"suite-{scene}", "seed": sweep["seed"], "evaluator": "solver",
         "output": os.path.join(out, f"{scene}.h5"),
         "chains": {"scenes": [os.path.join(ROOT, "configs", "scenes", f"{scene}.yaml")],
                    "targets": [os.path.join(SUITE, r["file"]) for r in rows], "replicas": seeds},
-        "stopping": {"steps": steps}, "mutation": sweep["mutation"],
-        "objective": {**sweep.get("objective", {}), **objective}, "evaluation": evaluation,
+        "stopping": {"steps": steps},
+        "mutation": sweep["mutation"] if mode == "defaults" else PAPER_MUTATION,
+        "objective": {**sweep.get("objective", {}), **objective} if mode == "defaults" else {**objective},
+        "evaluation": evaluation,
         "progress": {"mode": "quiet"}, "store": {"checkpoint_interval_s": 60.0},
     }
-    if sweep.get("portfolio"):
+    if sweep.get("portfolio") and mode == "defaults":
         data["portfolio"] = sweep["portfolio"]
     path = os.path.join(out, f"{scene}.yaml")
     with open(path, "w") as fh:
@@ -78,11 +99,12 @@ def run_campaign(path, ranks):
 
 def chain_rows(store_path, rows):
     """The best design's path error of every chain of a finished store."""
-    from campaign.report.summary import ChainContext, best_path_error
+    from campaign.report.summary import ChainContext, best_path_error, best_path_error_curve
     from campaign.service.store import HDF5Store
 
     state = HDF5Store(store_path).read()
     context = ChainContext(state)
+    cols = state.evaluations.columns
     out = []
     for rec in state.chains:
         err = best_path_error(rec, context)
@@ -92,6 +114,7 @@ def chain_rows(store_path, rows):
                     "direction": err["direction_error"] if err else float("nan"),
                     "length": err["length_ratio"] if err else float("nan"),
                     "kinks": kinks, "meets": err["meets"] if err else {},
+                    "curve": best_path_error_curve(rec, context, cols),
                     "statuses": {str(s): int(n) for s, n in zip(*np.unique(np.asarray(rec.history["status"]).astype(str),
                                                                            return_counts=True))}})
     return out
@@ -124,6 +147,51 @@ def summary(chains):
     return [head] + lines
 
 
+def anytime_figure(directories, out):
+    """Median and interquartile range over chains of the best H/L and the largest kink-turn
+    error against evaluation seconds, one colour per run; returns the PNG's path."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(10.0, 3.8), dpi=110)
+    for colour, directory in zip(("tab:blue", "tab:grey", "tab:orange", "tab:green"), directories):
+        run = json.load(open(os.path.join(directory, "suite.json")))
+        top = max((c["curve"][-1]["seconds"] for c in run["chains"] if c["curve"]), default=1.0)
+        grid = np.linspace(0.0, top, 200)
+        label = f"{run.get('mode', 'defaults')} {run['half']} {run['objective'] or ''}".strip()
+        for ax, key in zip(axes, ("hausdorff_rel", "turn_error")):
+            ys = np.array([_step_curve(c["curve"], key, grid) for c in run["chains"]])
+            with np.errstate(all="ignore"):
+                ax.plot(grid, np.nanmedian(ys, 0), color=colour, label=label)
+                ax.fill_between(grid, np.nanpercentile(ys, 25, 0), np.nanpercentile(ys, 75, 0), color=colour,
+                                alpha=0.2, lw=0)
+    for ax, name in zip(axes, ("best H/L", "largest |kink turn error| of the best (deg)")):
+        ax.set_xlabel("evaluation seconds per chain")
+        ax.set_ylabel(name)
+        ax.grid(True, lw=0.3)
+    axes[0].axhline(REACHED_H, color="black", lw=0.8, ls=":")
+    axes[1].axhline(15.0, color="black", lw=0.8, ls=":")
+    axes[0].legend(fontsize=7)
+    fig.tight_layout()
+    os.makedirs(out, exist_ok=True)
+    path = os.path.join(out, "suite_anytime.png")
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
+def _step_curve(curve, key, grid):
+    """The best-so-far value at each grid time (NaN before the first scored design)."""
+    if not curve:
+        return np.full(len(grid), np.nan)
+    t = np.array([p["seconds"] for p in curve])
+    v = np.array([p[key] for p in curve], dtype=float)
+    idx = np.searchsorted(t, grid, side="right") - 1
+    return np.where(idx >= 0, v[np.clip(idx, 0, None)], np.nan)
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--half", default="held_out", choices=("tuning", "held_out", "all"))
@@ -133,8 +201,13 @@ def main(argv=None):
     p.add_argument("--scenes", nargs="+", help="only these scenes")
     p.add_argument("--objective", nargs="*", default=[], metavar="KEY=VALUE",
                    help="objective keys over the main job's (YAML values)")
+    p.add_argument("--mode", default="defaults", choices=("defaults", "paper"))
+    p.add_argument("--plot", nargs="+", metavar="DIR", help="only draw the anytime curves of these runs into --out")
     p.add_argument("--out", default=os.path.join("/tmp", "bench_suite"))
     args = p.parse_args(argv)
+    if args.plot:
+        print("wrote", anytime_figure(args.plot, args.out))
+        return 0
     objective = {k: yaml.safe_load(v) for k, v in (item.split("=", 1) for item in args.objective)}
     os.makedirs(args.out, exist_ok=True)
     rows = suite_rows(args.half)
@@ -143,12 +216,12 @@ def main(argv=None):
         if args.scenes and scene not in args.scenes:
             continue
         mine = [r for r in rows if r["scene"] == scene]
-        path = campaign_config(scene, mine, args.seeds, args.steps, objective, args.out)
+        path = campaign_config(scene, mine, args.seeds, args.steps, objective, args.out, args.mode)
         walls[scene] = run_campaign(path, args.np)
         chains += chain_rows(os.path.join(args.out, f"{scene}.h5"), mine)
         print(f"{scene}: {len(mine)} targets x {args.seeds} seeds x {args.steps} steps in {walls[scene]:.0f} s",
               flush=True)
-    result = {"half": args.half, "steps": args.steps, "seeds": args.seeds, "objective": objective,
+    result = {"half": args.half, "mode": args.mode, "steps": args.steps, "seeds": args.seeds, "objective": objective,
               "wall_s": walls, "chains": chains}
     from campaign.report.summary import jsonable
 

@@ -864,36 +864,51 @@ def evaluation_time(cols, consumed_counts):
 TIME_TO = (0.15, 0.10)
 
 
-def time_to_path_error(rec, context, cols, thresholds=TIME_TO):
-    """Evaluation seconds a chain spent until its best design first reached each path error.
+def best_path_error_curve(rec, context, cols):
+    """The path error of a chain's best design against the evaluation seconds spent.
 
     The chain's accepted designs in step order; each one that improves the best is
-    measured (H/L, :func:`campaign.search.path_error.path_error`); the time is the summed
-    ``t_end - t_start`` of the chain's evaluations up to that step (speculative and
-    retried ones included: they are what it cost).
+    measured (:func:`campaign.search.path_error.path_error`, without contact onsets); the
+    time is the summed ``t_end - t_start`` of the chain's evaluations up to its step
+    (speculative and retried ones included: they are what it cost).
+
+    Returns
+    -------
+    list of dict
+        One per improvement: ``step``, ``seconds``, ``hausdorff_rel`` and ``turn_error``
+        (largest |turn error| over the target's kinks, deg; NaN where not measurable,
+        0 for a target without kinks).
+    """
+    from campaign.search.path_error import path_error
+
+    target = context.target(rec.target)
+    chain = np.asarray(cols["chain"], dtype=int)
+    step = np.asarray(cols["step"], dtype=int)
+    spent = np.asarray(cols["t_end"], dtype=float) - np.asarray(cols["t_start"], dtype=float)
+    spent = np.where((chain == rec.chain_id) & np.isfinite(spent) & (spent > 0), spent, 0.0)
+    out, best = [], math.inf
+    for entry in sorted(rec.accepted, key=lambda a: a["step"]):
+        if not entry["objective"] < best or len(entry["path"]) < 2:
+            continue
+        best = entry["objective"]
+        err = path_error(np.asarray(entry["path"], dtype=float), target)
+        turns = [abs(k.turn_error) for k in err.kinks]
+        out.append({"step": int(entry["step"]), "seconds": float(spent[step <= entry["step"]].sum()),
+                    "hausdorff_rel": err.hausdorff_rel, "turn_error": max(turns) if turns else 0.0})
+    return out
+
+
+def time_to_path_error(rec, context, cols, thresholds=TIME_TO):
+    """Evaluation seconds a chain spent until its best design first reached each path error
+    (H/L, :func:`best_path_error_curve`).
 
     Returns
     -------
     dict
         Threshold (as text, e.g. ``"0.15"``) -> seconds, or None when never reached.
     """
-    from campaign.search.path_error import path_error
-
-    target = context.target(rec.target)
-    reached, best = {}, math.inf
-    for entry in sorted(rec.accepted, key=lambda a: a["step"]):
-        if not entry["objective"] < best or len(entry["path"]) < 2:
-            continue
-        best = entry["objective"]
-        h = path_error(np.asarray(entry["path"], dtype=float), target).hausdorff_rel
-        for t in thresholds:
-            if t not in reached and h <= t:
-                reached[t] = int(entry["step"])
-    chain = np.asarray(cols["chain"], dtype=int)
-    step = np.asarray(cols["step"], dtype=int)
-    spent = np.asarray(cols["t_end"], dtype=float) - np.asarray(cols["t_start"], dtype=float)
-    spent = np.where((chain == rec.chain_id) & np.isfinite(spent) & (spent > 0), spent, 0.0)
-    return {f"{t:.2f}": (float(spent[step <= reached[t]].sum()) if t in reached else None) for t in thresholds}
+    curve = best_path_error_curve(rec, context, cols)
+    return {f"{t:.2f}": next((p["seconds"] for p in curve if p["hausdorff_rel"] <= t), None) for t in thresholds}
 
 
 def time_to_text(chains):
