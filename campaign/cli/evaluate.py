@@ -12,6 +12,7 @@ user's own accuracy check of a result.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 
@@ -231,7 +232,10 @@ def compare(result, scene, reference):
     base = reference["campaign_scene"].fidelity
     factors = stored_load_factors(rec, base.load_steps)
     deviation = path_deviation(rec.best["path"], factors, result.path, result.load_factors)
-    status, objective, terms = score_result(result, context.target(rec.target), context.weights())
+    # A best design scored at a prefix of its path (objective.best_prefix) is stored at the load
+    # where that prefix ends: its analysis now is scored whole, as its re-analysis was.
+    weights = dataclasses.replace(context.weights(), best_prefix=False)
+    status, objective, terms = score_result(result, context.target(rec.target), weights)
     changed = {k: (getattr(base, k), getattr(scene.fidelity, k)) for k in base.__dataclass_fields__
                if getattr(base, k) != getattr(scene.fidelity, k)}
     stored = float(rec.best["objective"])
