@@ -442,7 +442,7 @@ def test_checkpoints_after_every_result_give_the_same_campaign_and_keep_only_rec
 @pytest.fixture
 def thread_executor_worker(monkeypatch):
     """Executor tasks evaluate in this process (a thread pool: no spawn, no signals)."""
-    from campaign.service import transport
+    from campaign.service.transport import executor as transport
 
     def install(evaluator):
         monkeypatch.setitem(transport._WORKER, "evaluator", evaluator)
@@ -470,8 +470,8 @@ def test_a_broken_executor_is_replaced_and_a_candidate_that_keeps_breaking_it_st
         tmp_path, thread_executor_worker, monkeypatch):
     from concurrent.futures import BrokenExecutor, ThreadPoolExecutor
 
-    from campaign.service import transport as transport_mod
     from campaign.service.scheduler import WORKER_LOST
+    from campaign.service.transport import executor as transport_mod  # where ExecutorTransport finds the task
 
     config = campaign(tmp_path, stopping={"steps": 12})
     ev = SyntheticEvaluator()
