@@ -402,3 +402,52 @@ def test_after_a_migration_only_accepted_steps_become_the_best():
     (better,) = chain.propose(1)
     chain.tell([better.evaluation("converged", 0.5)])
     assert chain.best_objective == 0.5 and chain.best_step == better.step
+
+
+ADAPTIVE = MutationSettings(probability=0.15, adapt_window=10)
+
+
+def adaptive_chain(steps=150, seed=5):
+    return HillClimberChain(3, seed, SPACE, ADAPTIVE, SPACE.initial_design(), StepBudget(steps))
+
+
+def test_one_fifth_rule_scale_against_hand_values():
+    from campaign.search.mutation import SCALE_BOUNDS, adapted_scale
+
+    assert adapted_scale(1.0, 2, 10) == pytest.approx(1.0)  # exactly 1/5: unchanged
+    assert adapted_scale(1.0, 0, 10) == pytest.approx(math.exp(-0.25))
+    assert adapted_scale(1.0, 6, 10) == pytest.approx(math.exp(0.5))
+    assert adapted_scale(3.9, 10, 10) == SCALE_BOUNDS[1] and adapted_scale(0.07, 0, 10) == SCALE_BOUNDS[0]
+
+
+def test_one_fifth_rule_shrinks_the_steps_of_a_chain_that_never_improves():
+    # Every mutation is rejected: after each window of 10 the steps shrink by exp(-1/4), so
+    # after 40 mutation steps a mutated variable moves exp(-1) as far as at the start.
+    chain = adaptive_chain(steps=42)
+    first = chain.propose(1)[0]
+    chain.tell([first.evaluation("converged", 1.0)])
+    while not chain.done:
+        (c,) = chain.propose(1)
+        chain.tell([c.evaluation("converged", 2.0)])
+    assert chain.step_scale == pytest.approx(math.exp(-1.0))
+    assert chain.state_dict()["step_scale"] == chain.step_scale
+    # The candidates are drawn with the scaled steps: the same generator, moves exp(-1) as large.
+    from campaign.search.mutation import mutate
+
+    base = mutate(chain.current_design, SPACE, chain.rng(999), ADAPTIVE)
+    small = mutate(chain.current_design, SPACE, chain.rng(999), ADAPTIVE.scaled(chain.step_scale))
+    v0, vb, vs = (DesignSpace.to_vector(d) for d in (chain.current_design, base, small))
+    moved = (vb != v0) & (vs != v0) & (vb > LO) & (vb < HI) & (vs > LO) & (vs < HI)
+    moved[4::5] = False  # the flip of s is not scaled
+    assert moved.any() and np.allclose((vs - v0)[moved], math.exp(-1.0) * (vb - v0)[moved])
+
+
+@pytest.mark.parametrize("k", [3, 16])
+def test_one_fifth_rule_keeps_every_batch_size_and_a_resume_on_the_serial_trajectory(k):
+    serial = run(adaptive_chain(), k=1)
+    assert serial.step_scale != 1.0  # the rule acted
+    batched = run(adaptive_chain(), k=k, shuffle=np.random.default_rng(k))
+    assert_same_state(serial.state_dict(), batched.state_dict())
+    half = run(adaptive_chain(steps=75), k=k)
+    resumed = HillClimberChain.from_state_dict(copy.deepcopy(half.state_dict()), SPACE, ADAPTIVE, StepBudget(150))
+    assert_same_state(serial.state_dict(), run(resumed, k=k).state_dict())

@@ -213,3 +213,11 @@ def test_settings_from_mapping():
     for bad in ("fancy", {"probability": 1.5}, {"radius": -1}, {"mmax": 6}, 3):
         with pytest.raises(InputError):
             MutationSettings.from_mapping(bad)
+
+
+def test_adapt_window_is_validated():
+    assert MutationSettings.from_mapping({"adapt_window": 20}).adapt_window == 20
+    assert MutationSettings.from_mapping({"mode": "scaled"}).adapt_window == 0
+    for bad in (1, -3, 2.5, True, "20"):
+        with pytest.raises(InputError, match="mutation.adapt_window"):
+            MutationSettings.from_mapping({"adapt_window": bad})

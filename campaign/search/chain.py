@@ -30,7 +30,7 @@ import numpy as np
 
 from solver.inputs.design import Design
 
-from campaign.search.mutation import mutate
+from campaign.search.mutation import adapted_scale, mutate
 from campaign.search.objective import CONVERGED, NON_FINITE
 
 #: Version of :meth:`HillClimberChain.state_dict`'s layout.
@@ -210,6 +210,8 @@ class HillClimberChain:
         self.epoch_anchor_objective = math.inf
         self.portfolio_checkpoint = 0  # last portfolio checkpoint decided (campaign.search.portfolio)
         self.migrations = []  # (checkpoint, donor chain) of every migration
+        # The 1/5 success rule (mutation.adapt_window): the step scale and the current window.
+        self.step_scale, self.window_steps, self.window_accepts = 1.0, 0, 0
         self.hold = None  # propose no step >= hold (a portfolio checkpoint not yet decided)
         #: Propose no mutation while the epoch's anchor is unconsumed, so that every mutation's
         #: threshold is the anchor's known objective whatever the timing (screening needs it).
@@ -332,7 +334,7 @@ class HillClimberChain:
         if s == self.epoch_start:
             kind = "initial" if self.restarts == 0 else "restart"
             return Candidate(self.chain_id, s, self.current_design, self.current_origin, kind)
-        design = mutate(self.current_design, self.space, self.rng(s), self.mutation)
+        design = mutate(self.current_design, self.space, self.rng(s), self.mutation.scaled(self.step_scale))
         return Candidate(self.chain_id, s, design, self.current_origin, "mutation", self.current_objective)
 
     # -- tell ------------------------------------------------------------------------
@@ -403,6 +405,8 @@ class HillClimberChain:
             if accepted and objective < self.best_objective:
                 self.best_design, self.best_objective, self.best_step = design, objective, s
                 self.best_terms = None if ev.terms is None else dict(ev.terms)
+        if cand.kind == "mutation" and self._adapt(accepted):
+            changed = True  # the steps changed: later proposals are drawn again with the new ones
         row = (s, status, math.nan if objective is None else objective, self.current_objective,
                self.best_objective, accepted, self.restarts)
         for col, value in zip(HISTORY_COLUMNS, row):
@@ -410,8 +414,23 @@ class HillClimberChain:
         self.step = s + 1
         return changed
 
+    def _adapt(self, accepted):
+        """Count one mutation step in the 1/5 rule's window; True when the step scale changed."""
+        window = self.mutation.adapt_window
+        if not window:
+            return False
+        self.window_steps += 1
+        self.window_accepts += bool(accepted)
+        if self.window_steps < window:
+            return False
+        scale = adapted_scale(self.step_scale, self.window_accepts, window)
+        self.window_steps = self.window_accepts = 0
+        changed, self.step_scale = scale != self.step_scale, scale
+        return changed
+
     def _restart(self):
         self.restarts += 1
+        self.step_scale, self.window_steps, self.window_accepts = 1.0, 0, 0
         self.current_design = self.restart.draw(
             self.initial_design, self.space, self.campaign_seed, self.chain_id, self.restarts
         )
@@ -454,7 +473,7 @@ class HillClimberChain:
         :meth:`from_state_dict` they are proposed again, identically.
         """
         empty = np.zeros((0, 5))
-        return {
+        state = {
             "version": STATE_VERSION,
             "chain_id": self.chain_id,
             "campaign_seed": self.campaign_seed,
@@ -481,6 +500,10 @@ class HillClimberChain:
             "portfolio_checkpoint": self.portfolio_checkpoint,
             "migrations": np.array(self.migrations, dtype=np.int64).reshape(-1, 2),
         }
+        if self.mutation.adapt_window:  # only then: the states (and digests) of other chains are unchanged
+            state.update(step_scale=self.step_scale, window_steps=self.window_steps,
+                         window_accepts=self.window_accepts)
+        return state
 
     @classmethod
     def from_state_dict(cls, state, space, mutation, stopping=None, restart=None):
@@ -501,6 +524,9 @@ class HillClimberChain:
             chain.best_terms = dict(state["best_terms"]) or None
         chain.counts = {str(k): int(v) for k, v in state["counts"].items()}
         chain.portfolio_checkpoint = int(state.get("portfolio_checkpoint", 0))
+        chain.step_scale = float(state.get("step_scale", 1.0))
+        chain.window_steps = int(state.get("window_steps", 0))
+        chain.window_accepts = int(state.get("window_accepts", 0))
         chain.migrations = [(int(a), int(b)) for a, b in np.asarray(state.get("migrations", np.zeros((0, 2))),
                                                                       dtype=np.int64).reshape(-1, 2)]
         h = state["history"]

@@ -12,7 +12,7 @@ conventions are offered (see docs/synthesis.md section 3):
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -21,6 +21,17 @@ from solver.inputs.errors import InputError
 from campaign.search.design_space import DesignSpace
 
 MODES = ("paper", "scaled")
+#: Least and largest step scale of the 1/5 success rule (``adapt_window``).
+SCALE_BOUNDS = (1.0 / 16.0, 4.0)
+#: The success rate the 1/5 rule steers to.
+TARGET_SUCCESS = 0.2
+
+
+def adapted_scale(scale, successes, window):
+    """The step scale after a window of ``window`` mutation steps, ``successes`` of them accepted."""
+    rate = successes / window
+    return float(min(SCALE_BOUNDS[1], max(SCALE_BOUNDS[0], scale * math.exp((rate - TARGET_SUCCESS)
+                                                                            / (1.0 - TARGET_SUCCESS)))))
 
 
 @dataclass(frozen=True)
@@ -50,6 +61,12 @@ class MutationSettings:
     load : float
         ``"scaled"``: step of the load as a fraction of F_max - F_min, 0.25
         (1000 N for [-2000, 2000] N).
+    adapt_window : int
+        0 (default, the paper's fixed steps) or the window W >= 2 of the 1/5
+        success rule: after every W mutation steps of an epoch the chain multiplies
+        every step (not the probability, nor the flip of s) by
+        exp((r - 1/5) / (4/5)), r being the share of them that was accepted, within
+        [:data:`SCALE_BOUNDS`] of the configured steps (:meth:`scaled`).
     """
 
     mode: str = "scaled"
@@ -60,6 +77,14 @@ class MutationSettings:
     contact: float = 1.0
     factor: float = 0.5
     load: float = 0.25
+    adapt_window: int = 0
+
+    def scaled(self, scale):
+        """These settings with every step (x, y, r, f, load; ``m_max``) times ``scale``."""
+        if scale == 1.0:
+            return self
+        return replace(self, position=self.position * scale, radius=self.radius * scale,
+                       factor=self.factor * scale, load=self.load * scale, m_max=self.m_max * scale)
 
     def __post_init__(self):
         if self.mode not in MODES:
@@ -91,7 +116,12 @@ class MutationSettings:
             if data["mode"] not in MODES:
                 raise InputError(f"{field}.mode", f"must be one of {', '.join(MODES)}, got {data['mode']!r}", source)
             values["mode"] = data["mode"]
-        for key in known - {"mode"}:
+        if "adapt_window" in data:
+            v = data["adapt_window"]
+            if isinstance(v, bool) or not isinstance(v, int) or not (v == 0 or 2 <= v <= 100_000):
+                raise InputError(f"{field}.adapt_window", f"must be 0 (off) or an integer >= 2, got {v!r}", source)
+            values["adapt_window"] = v
+        for key in sorted(known - {"mode", "adapt_window"}):
             if key not in data:
                 continue
             v = data[key]
