@@ -62,8 +62,11 @@ def suite_rows(half):
 PAPER_MUTATION = {"mode": "paper", "probability": 0.08, "m_max": 6.0}
 
 
-def campaign_config(scene, rows, seeds, steps, objective, out, mode="defaults"):
-    """A campaign file for one scene's targets; returns its path."""
+def campaign_config(scene, rows, seeds, steps, objective, out, mode="defaults", overrides=None):
+    """A campaign file for one scene's targets; returns its path.
+
+    ``overrides`` maps a section (``mutation``, ``portfolio``, ``evaluation``) to keys
+    set over the mode's."""
     sweep = yaml.safe_load(open(os.path.join(ROOT, "configs", "sweep.yaml")))
     evaluation = {"deadline_s": sweep["evaluation"]["deadline_s"], "verify_subcell": 0}
     if mode == "defaults":
@@ -81,6 +84,9 @@ def campaign_config(scene, rows, seeds, steps, objective, out, mode="defaults"):
     }
     if sweep.get("portfolio") and mode == "defaults":
         data["portfolio"] = sweep["portfolio"]
+    for section, keys in (overrides or {}).items():
+        base = data.get(section) or {}
+        data[section] = {**({"mode": base} if isinstance(base, str) else base), **keys}
     path = os.path.join(out, f"{scene}.yaml")
     with open(path, "w") as fh:
         yaml.safe_dump(data, fh, sort_keys=False)
@@ -202,6 +208,8 @@ def main(argv=None):
     p.add_argument("--objective", nargs="*", default=[], metavar="KEY=VALUE",
                    help="objective keys over the main job's (YAML values)")
     p.add_argument("--mode", default="defaults", choices=("defaults", "paper"))
+    p.add_argument("--set", nargs="*", default=[], metavar="SECTION.KEY=VALUE",
+                   help="other keys over the mode's, e.g. portfolio.min_gap=0.25 mutation.adapt_window=20")
     p.add_argument("--plot", nargs="+", metavar="DIR", help="only draw the anytime curves of these runs into --out")
     p.add_argument("--out", default=os.path.join("/tmp", "bench_suite"))
     args = p.parse_args(argv)
@@ -209,6 +217,11 @@ def main(argv=None):
         print("wrote", anytime_figure(args.plot, args.out))
         return 0
     objective = {k: yaml.safe_load(v) for k, v in (item.split("=", 1) for item in args.objective)}
+    overrides = {}
+    for item in args.set:
+        dotted, value = item.split("=", 1)
+        section, key = dotted.split(".", 1)
+        overrides.setdefault(section, {})[key] = yaml.safe_load(value)
     os.makedirs(args.out, exist_ok=True)
     rows = suite_rows(args.half)
     chains, walls = [], {}
@@ -216,12 +229,13 @@ def main(argv=None):
         if args.scenes and scene not in args.scenes:
             continue
         mine = [r for r in rows if r["scene"] == scene]
-        path = campaign_config(scene, mine, args.seeds, args.steps, objective, args.out, args.mode)
+        path = campaign_config(scene, mine, args.seeds, args.steps, objective, args.out, args.mode, overrides)
         walls[scene] = run_campaign(path, args.np)
         chains += chain_rows(os.path.join(args.out, f"{scene}.h5"), mine)
         print(f"{scene}: {len(mine)} targets x {args.seeds} seeds x {args.steps} steps in {walls[scene]:.0f} s",
               flush=True)
     result = {"half": args.half, "mode": args.mode, "steps": args.steps, "seeds": args.seeds, "objective": objective,
+              "overrides": overrides,
               "wall_s": walls, "chains": chains}
     from campaign.report.summary import jsonable
 
