@@ -166,7 +166,8 @@ def anytime_figure(directories, out):
         run = json.load(open(os.path.join(directory, "suite.json")))
         top = max((c["curve"][-1]["seconds"] for c in run["chains"] if c["curve"]), default=1.0)
         grid = np.linspace(0.0, top, 200)
-        label = f"{run.get('mode', 'defaults')} {run['half']} {run['objective'] or ''}".strip()
+        label = " ".join(str(x) for x in (run.get("mode", "defaults"), run["half"], run["objective"] or "",
+                                          run.get("overrides") or "") if x)
         for ax, key in zip(axes, ("hausdorff_rel", "turn_error")):
             ys = np.array([_step_curve(c["curve"], key, grid) for c in run["chains"]])
             with np.errstate(all="ignore"):
