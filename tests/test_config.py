@@ -40,7 +40,8 @@ def test_small_config_resolves_with_defaults():
     assert [(s.chain_id, s.target, s.replica) for s in config.chain_specs()] == [
         (0, 0, 0), (1, 0, 1), (2, 1, 0), (3, 1, 1)]
     assert config.data["parallel"] == {"speculation": "auto", "master_evaluates": "auto", "prefetch": "auto",
-                                       "heartbeat_timeout_s": 30.0, "min_useful_share": 0.8}
+                                       "heartbeat_timeout_s": 30.0, "min_useful_share": 0.8,
+                                       "backend": "builtin", "dask_scheduler": None}
     assert config.data["circuit_breaker"]["enabled"] is True
     settings = chain_settings(config)
     assert settings.spaces[0].grid == (4, 3)  # the scene file's design_space section

@@ -222,6 +222,14 @@ def test_master_failure_aborts_instead_of_hanging(tmp_path):
     assert "no longer holds the run lock" in err or "Traceback" in err
 
 
+def test_the_dask_backend_under_mpi_is_refused_in_one_line_with_exit_2(tmp_path):
+    cfg, out = write_config(tmp_path, parallel={"backend": "dask"})
+    run = mpirun(2, cfg)
+    lines = run.stderr.strip().splitlines()
+    assert run.returncode == 2 and len(lines) == 1 and "parallel.backend: dask runs without MPI" in lines[0], lines
+    assert not os.path.exists(out + ".lock")
+
+
 def test_bad_config_under_mpi_exits_2_on_every_rank(tmp_path):
     cfg, _ = write_config(tmp_path, seed=-1)
     run = mpirun(3, cfg)

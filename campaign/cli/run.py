@@ -8,7 +8,9 @@ Modes (all give identical stores, compare ``ccm-campaign report STORE --digest``
 * ``ccm-campaign CONFIG.yaml --serial`` (also plain runs outside ``mpirun``
   and ``mpirun -n 1``): everything in this process, ``mpi4py`` never imported;
 * ``--executor futures`` with ``--processes N`` or under ``mpirun``: the same on
-  ``concurrent.futures.ProcessPoolExecutor`` / ``mpi4py.futures.MPICommExecutor``.
+  ``concurrent.futures.ProcessPoolExecutor`` / ``mpi4py.futures.MPICommExecutor``;
+* ``--executor dask`` (or ``parallel.backend: dask``): on a ``dask.distributed``
+  cluster, started here (``--processes N`` workers) or named by ``parallel.dask_scheduler``.
 
 Exit codes: 0 complete (or nothing to do), 1 internal error, 2 bad config or
 usage, 3 interrupted by SIGTERM/SIGINT with a checkpoint written (resumable:
@@ -56,11 +58,12 @@ def build_parser():
     mode.add_argument("--serial", action="store_true", help="run everything in this process (no MPI)")
     mode.add_argument("--processes", type=int, metavar="N", help="evaluate on N local spawned processes")
     mode.add_argument("--mpi", action="store_true", help="use MPI even if no launcher was detected")
-    p.add_argument("--executor", choices=("builtin", "futures"), default="builtin",
-                   help="evaluation engine of --processes and MPI runs: builtin (pipes / isend-Iprobe: a crashing "
-                        "candidate is quarantined, a hung evaluation killed, silent ranks noticed; the default) or "
-                        "futures (the concurrent.futures contract: ProcessPoolExecutor, mpi4py.futures."
-                        "MPICommExecutor; docs/scaling.md)")
+    p.add_argument("--executor", choices=("builtin", "futures", "dask"),
+                   help="evaluation engine of --processes and MPI runs (default: the config's parallel.backend, "
+                        "builtin): builtin (pipes / isend-Iprobe: a crashing candidate is quarantined, a hung "
+                        "evaluation killed, silent ranks noticed), futures (the concurrent.futures contract: "
+                        "ProcessPoolExecutor, mpi4py.futures.MPICommExecutor; docs/scaling.md) or dask (a "
+                        "dask.distributed cluster, parallel.dask_scheduler; without MPI)")
     p.add_argument("--steps", type=int, metavar="N", help="override every chain's step budget")
     p.add_argument("--resume", action="store_true", help="continue the campaign in the store to its budgets")
     p.add_argument("--overwrite", action="store_true", help="replace an existing store")
@@ -104,9 +107,17 @@ def _main(argv, stop):
     if args.executor == "futures" and args.processes is None and not mpi:
         print("ccm-campaign: --executor futures: needs --processes N or an MPI launch", file=sys.stderr)
         return EXIT_USAGE
+    if args.executor == "dask" and mpi:
+        print("ccm-campaign: --executor dask: runs without MPI (start it without mpirun)", file=sys.stderr)
+        return EXIT_USAGE
     if mpi:
         return _main_mpi(args)
     return _main_local(args)
+
+
+def engine(args, config):
+    """The evaluation engine: ``--executor``, else the config's ``parallel.backend``."""
+    return args.executor or config.data["parallel"]["backend"]
 
 
 def launcher_size():
@@ -261,7 +272,12 @@ def _main_local(args):
         evaluator = build_evaluator(config)
         evaluator.warm_up()  # in the master first, so the numba cache is written once
         kill_after = config.data["evaluation"]["kill_after_s"]
-        if args.processes is not None and args.executor == "futures":
+        if engine(args, config) == "dask":
+            transport = _dask_transport(config, args, deadline, kill_after)
+            if isinstance(transport, int):
+                prep.lock.release()
+                return transport
+        elif args.processes is not None and engine(args, config) == "futures":
             transport = ExecutorTransport(process_pool_executor(config, args.processes, deadline), args.processes,
                                           prefetch(config, "processes"), kill_after, name="ProcessPoolExecutor",
                                           kind="processes")
@@ -304,6 +320,17 @@ def prefetch(config, transport):
     return value
 
 
+def _dask_transport(config, args, deadline, kill_after):
+    """The dask backend's transport, or exit code 2 after one line if dask is not installed."""
+    try:
+        from campaign.service.transport.dask_cluster import dask_transport
+    except ImportError as err:
+        print(f"ccm-campaign: parallel.backend: dask needs the optional extra ({err}); install it with "
+              "pip install 'ccm-campaign[dask]'", file=sys.stderr)
+        return EXIT_USAGE
+    return dask_transport(config, args.processes, deadline, prefetch(config, "dask"), kill_after)
+
+
 # -- MPI runs ----------------------------------------------------------------
 def _main_mpi(args):
     from campaign.service.transport import mpi_comm
@@ -324,7 +351,12 @@ def _main_mpi(args):
     kind, value = payload
     if kind == "exit":
         return value if rank == 0 else EXIT_OK
-    if args.executor == "futures":
+    if engine(args, value) == "dask":  # every rank knows the config: all stop, rank 0 says why
+        if rank == 0:
+            prep.lock.release()
+            print("ccm-campaign: parallel.backend: dask runs without MPI (start it without mpirun)", file=sys.stderr)
+        return EXIT_USAGE
+    if engine(args, value) == "futures":
         return _mpi_futures(comm, prep if rank == 0 else None, value, args)
     if rank == 0:
         return _mpi_master(comm, prep, args)
@@ -540,7 +572,7 @@ def _resume_command(prep, transport, args):
     """The command that continues this campaign, as the user would type it."""
     launch = f"mpirun -n {transport.comm.Get_size()} " if transport.kind == "mpi" else ""
     mode = f" --processes {len(transport.workers)}" if transport.kind == "processes" else ""
-    mode += " --executor futures" if args.executor == "futures" else ""
+    mode += f" --executor {args.executor}" if args.executor not in (None, "builtin") else ""
     output = f" --output {args.output}" if args.output else ""
     return f"{launch}ccm-campaign {prep.config.source}{mode}{output} --resume"
 

@@ -38,7 +38,8 @@ SECTIONS = {
     "evaluation": {"deadline_s", "deadline_clock", "rest_overlap", "kill_after_s", "verify_subcell",
                    "verify_deadline_s", "subcell", "screen_margin"},
     "synthetic": {"cost_s", "jitter", "work", "fault", "fault_fraction", "fault_sleep_s"},
-    "parallel": {"speculation", "master_evaluates", "prefetch", "heartbeat_timeout_s", "min_useful_share"},
+    "parallel": {"speculation", "master_evaluates", "prefetch", "heartbeat_timeout_s", "min_useful_share", "backend",
+                 "dask_scheduler"},
     "circuit_breaker": {"enabled", "window", "max_failure_fraction"},
     "store": {"checkpoint_interval_s"},
     "progress": {"mode", "log_interval_s"},
@@ -69,6 +70,8 @@ DEADLINE_CLOCKS = ("cpu", "wall")
 SYNTHETIC_WORK = ("spin", "sleep")
 SYNTHETIC_FAULTS = ("none", "raise", "nan", "sleep", "exit", "hang", "infeasible")
 PROGRESS_MODES = ("auto", "live", "log", "quiet")
+#: ``parallel.backend``: the engine of parallel runs (``--executor`` overrides it).
+BACKENDS = ("builtin", "futures", "dask")
 
 
 @dataclass(frozen=True)
@@ -406,9 +409,14 @@ def _parallel(r):
     prefetch = r.raw("prefetch", "auto")
     if prefetch != "auto":
         prefetch = r.integer("prefetch", low=1, high=64)
+    scheduler = r.raw("dask_scheduler")
+    if scheduler is not None and (not isinstance(scheduler, str) or not scheduler.strip()):
+        raise r.error("dask_scheduler", "must be null (a cluster on this machine), a scheduler address such as "
+                                        f"tcp://host:8786 or a scheduler file, got {scheduler!r}")
     return {"speculation": speculation, "master_evaluates": master, "prefetch": prefetch,
             "heartbeat_timeout_s": r.number("heartbeat_timeout_s", 30.0, low=1.0, high=86_400.0),
-            "min_useful_share": r.number("min_useful_share", 0.8, low=0.0, high=1.0)}
+            "min_useful_share": r.number("min_useful_share", 0.8, low=0.0, high=1.0),
+            "backend": r.choice("backend", BACKENDS, "builtin"), "dask_scheduler": scheduler}
 
 
 def _breaker(r):

@@ -46,7 +46,13 @@ STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
 
 def ignore_stop_signals():
-    """Workers leave SIGINT/SIGTERM to the master, which checkpoints and stops them."""
+    """Workers leave SIGINT/SIGTERM to the master, which checkpoints and stops them.
+
+    A no-op outside the main thread (a worker that is a thread, e.g. of a dask worker,
+    where Python cannot set handlers: the process's main thread decides there).
+    """
+    if threading.current_thread() is not threading.main_thread():
+        return
     for sig in STOP_SIGNALS:
         signal.signal(sig, signal.SIG_IGN)
 
