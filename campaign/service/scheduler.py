@@ -38,18 +38,16 @@ COMPLETE, INTERRUPTED, BROKEN, WORKER_LOST = "complete", "interrupted", "circuit
 #: Outcomes decided by the wall clock or by a dying worker rather than by the
 #: candidate's counted work: evaluated once more before the outcome is consumed.
 RETRIED = (TIMEOUT, CRASHED, HUNG)
-#: Of those, the ones decided by a clock by definition: a store that consumed one is
-#: not reproducible. A ``crashed`` outcome is one too when a wall-clock limit declared
-#: its worker dead (``Evaluation.extra["wall_clock"]``, e.g. heartbeat silence).
-WALL_CLOCK = (TIMEOUT, HUNG)
-#: The config key of the limit behind each status of :data:`WALL_CLOCK`.
+#: Of those, the ones decided by a clock by definition, with the config key of the limit
+#: behind each: a store that consumed one is not reproducible. A ``crashed`` outcome is
+#: one too when a wall-clock limit declared its worker dead (``Evaluation.extra["wall_clock"]``,
+#: e.g. heartbeat silence).
 CLOCK_KEYS = {TIMEOUT: "evaluation.deadline_s", HUNG: "evaluation.kill_after_s"}
+WALL_CLOCK = tuple(CLOCK_KEYS)
 #: Most clock verdicts the store names (``meta["wall_clock_verdicts"]``; all are counted).
 VERDICTS_KEPT = 20
 #: Attempts of a candidate before a RETRIED outcome is consumed as a rejection.
 ATTEMPTS = 2
-
-
 
 #: Start of the stop reason of a chain the circuit breaker stopped.
 BREAKER_REASON = "circuit breaker"
