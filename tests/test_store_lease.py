@@ -98,8 +98,8 @@ def test_a_lapsed_owner_continues_unless_another_run_took_over(tmp_path):
 
 @pytest.fixture
 def both_read_first(monkeypatch, tmp_path):
-    """Every thread's first opening of the lock file for reading waits for the other's: both
-    judge the same lock before either acts (the worst interleaving of two takeovers)."""
+    """Each racing thread's first opening of the lock file for reading waits for the other's:
+    both judge the same lock before either acts (the worst interleaving of two takeovers)."""
     barrier = threading.Barrier(2, timeout=3)
     seen = set()
     real_open = builtins.open
@@ -108,7 +108,8 @@ def both_read_first(monkeypatch, tmp_path):
     def opening(file, mode="r", *args, **kwargs):
         fh = real_open(file, mode, *args, **kwargs)
         me = threading.get_ident()
-        if str(file) == lock_path and "r" in mode and "+" not in mode and me not in seen:
+        racer = threading.current_thread().name.startswith("racer")
+        if racer and str(file) == lock_path and "r" in mode and "+" not in mode and me not in seen:
             seen.add(me)
             try:
                 barrier.wait()
@@ -138,7 +139,7 @@ def test_two_takeovers_of_one_lapsed_lock_cannot_both_win(tmp_path, both_read_fi
         except StoreError:
             outcomes[i] = "refused"
 
-    threads = [threading.Thread(target=take, args=(i,)) for i in range(2)]
+    threads = [threading.Thread(target=take, args=(i,), name=f"racer-{i}") for i in range(2)]
     for t in threads:
         t.start()
     for t in threads:
@@ -150,7 +151,7 @@ def test_two_takeovers_of_one_lapsed_lock_cannot_both_win(tmp_path, both_read_fi
 
 
 RACER = """
-import sys, time
+import os, sys, time
 from campaign.service.run_lock import RunLock
 from campaign.service.store import StoreError
 lock = RunLock(sys.argv[1])
@@ -161,7 +162,9 @@ except StoreError:
     print("refused", flush=True)
 else:
     print("won", flush=True)
-    time.sleep(1.0)
+    end = time.monotonic() + 30
+    while not os.path.exists(sys.argv[3]) and time.monotonic() < end:  # hold it until every racer answered
+        time.sleep(0.02)
     lock.check()
     lock.release()
 """
@@ -169,14 +172,16 @@ else:
 
 def test_processes_racing_for_an_expired_lease_exactly_one_wins(tmp_path):
     store = str(tmp_path / "c.h5")
-    for _ in range(3):
+    for round_ in range(2):
         write_lock(store, expires_in=-1.0)
-        start = time.time() + 1.5  # after every racer's imports
-        procs = [subprocess.Popen([sys.executable, "-c", RACER, store, str(start)], stdout=subprocess.PIPE,
+        start, done = time.time() + 1.0, str(tmp_path / f"done-{round_}")  # start: after every racer's imports
+        procs = [subprocess.Popen([sys.executable, "-c", RACER, store, str(start), done], stdout=subprocess.PIPE,
                                   stderr=subprocess.PIPE, text=True, cwd=ROOT) for _ in range(4)]
+        answers = sorted(p.stdout.readline().strip() for p in procs)
+        open(done, "w").close()
         results = [p.communicate(timeout=60) for p in procs]
-        assert sorted(out.strip() for out, _ in results) == ["refused"] * 3 + ["won"], results
-        assert all(p.returncode == 0 for p in procs)
+        assert answers == ["refused"] * 3 + ["won"], results
+        assert all(p.returncode == 0 for p in procs), results
         assert not os.path.exists(store + ".lock")
 
 

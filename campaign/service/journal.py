@@ -51,6 +51,7 @@ class Damage:
     reason: str
 
     def describe(self, path):
+        """One line naming the batch, where it starts and what is wrong with it."""
         return f"{path}: batch {self.index} at byte {self.pos} is damaged ({self.reason})"
 
 

@@ -94,7 +94,15 @@ class RunLock:
     # -- taking the lock ---------------------------------------------------
     def acquire(self):
         """Take the lock: a free one, a lapsed one (:func:`lapsed`) or, with ``force``, any;
-        wait up to ``wait_s`` for a live one; else raise StoreError naming its owner."""
+        wait up to ``wait_s`` for a live one; else raise StoreError naming its owner (or the
+        file system's refusal)."""
+        try:
+            self._acquire()
+        except OSError as err:  # e.g. a directory this user may not write
+            raise StoreError(f"{self.path}: cannot take the run lock ({err})") from None
+        tidy(self.path)
+
+    def _acquire(self):
         os.makedirs(os.path.dirname(os.path.abspath(self.path)), exist_ok=True)
         deadline, told = time.monotonic() + self.wait_s, False
         while True:
@@ -261,6 +269,21 @@ def swap(path, expected, new, claimer):
         return True
     finally:
         _remove(claim)
+
+
+def tidy(path):
+    """Delete what killed runs left beside the lock ``path``: temporary files older than a
+    claim's lease and claims whose claimer lapsed (they block nobody, but pile up)."""
+    directory, base = os.path.split(os.path.abspath(path))
+    for name in os.listdir(directory):
+        full = os.path.join(directory, name)
+        try:
+            if name.startswith(base + ".") and ".new-" in name and time.time() - os.path.getmtime(full) > CLAIM_S:
+                _remove(full)
+            elif name.startswith(base + ".claim-") and lapsed(parse(read_bytes(full))):
+                _remove(full)
+        except OSError:  # gone meanwhile
+            pass
 
 
 def create_exclusive(path, content):

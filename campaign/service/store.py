@@ -184,14 +184,13 @@ class HDF5Store:
         t0 = time.perf_counter()
         os.makedirs(os.path.dirname(os.path.abspath(self.path)), exist_ok=True)
         batch = collect_batch(state)
-        fresh = self._journal is None
-        if fresh:  # a new campaign: a new journal beside the old store, if any
-            self._journal = (uuid.uuid4().hex, JOURNAL_HEADER, 0)
-            journal.create(self.journal_path + ".new", self._journal[0])
-        jid, end, count = self._journal
+        fresh = self._journal is None  # a new campaign: a new journal beside the old store, if any
+        new = (uuid.uuid4().hex, JOURNAL_HEADER, 0) if fresh else self._journal
+        jid, end, count = new
+        if fresh:
+            journal.create(self.journal_path + ".new", jid)
         image = encode_head(state, batch, jid)
         copy = zlib.compress(image, 1) if self._copy_due(state) else None
-        new = self._journal
         if len(batch) or copy is not None:
             payload = encode_batch(batch, copy)
             self._since_copy = 0 if copy is not None else self._since_copy + len(payload)

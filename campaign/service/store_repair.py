@@ -52,7 +52,7 @@ def repair(path, rollback=False):
         problem = None if jinfo is None or jinfo[0] == jid else (
             f"{path}: names journal {jinfo[0]}, but {store.journal_path} is journal {jid}")
     except StoreError as err:
-        jinfo, problem = None, str(err).split("; if it is a damaged head")[0]
+        jinfo, problem = None, str(err)
     if problem is None and jinfo is None:
         return [f"{path}: a schema-1 store (no journal needed); nothing to repair"]
     frames, damage = _walk(store.journal_path)
