@@ -215,3 +215,28 @@ def test_repair_of_a_missing_store_says_so(tmp_path, capsys):
 
     assert cli_repair.main([str(tmp_path / "none.h5")]) == 2
     assert "no such store" in capsys.readouterr().err
+
+
+def test_a_first_checkpoint_that_failed_is_written_again_as_a_new_campaign(tmp_path, monkeypatch):
+    """An --overwrite's first write fails (e.g. the disk is full) while it swaps the journals;
+    the old campaign still reads, and the next write of the same store object starts the
+    journal afresh instead of appending to a journal that is not in place."""
+    path = str(tmp_path / "c.h5")
+    HDF5Store(path).write(sample_state(3))
+    old = digest(HDF5Store(path).read())
+    s, state = HDF5Store(path), second_campaign()
+    expected = copy.deepcopy(state)
+    replace = os.replace
+
+    def full(src, dst):
+        if dst == path + ".journal":
+            raise OSError(28, "No space left on device")
+        return replace(src, dst)
+
+    monkeypatch.setattr(os, "replace", full)
+    with pytest.raises(OSError):
+        s.write(state)
+    monkeypatch.undo()
+    assert digest(HDF5Store(path).read()) == old
+    s.write(state)
+    assert digest(HDF5Store(path).read()) == digest(expected)
