@@ -60,12 +60,12 @@ def frame_bytes(payload):
     return FRAME.pack(BATCH_MAGIC, len(payload), zlib.crc32(payload)) + payload
 
 
-def walk(fh, end, keep=False):
+def walk(fh, end, decode=None):
     """Frames of the open journal ``fh`` from its header to byte ``end``.
 
-    Returns ``(frames, payloads, damage)``: the trusted frames in order, their payloads if
-    ``keep`` (else none), and the first :class:`Damage` before ``end`` (None when the frames
-    reach ``end`` exactly).
+    Returns ``(frames, decoded, damage)``: the trusted frames in order, ``decode(payload)``
+    of each as it is read (nothing if ``decode`` is None; one payload at a time is held),
+    and the first :class:`Damage` before ``end`` (None when the frames reach ``end`` exactly).
     """
     frames, payloads = [], []
     fh.seek(JOURNAL_HEADER)
@@ -84,8 +84,8 @@ def walk(fh, end, keep=False):
         if zlib.crc32(payload) != crc:
             return frames, payloads, Damage(len(frames), pos, "checksum mismatch")
         frames.append(Frame(pos, n))
-        if keep:
-            payloads.append(payload)
+        if decode is not None:
+            payloads.append(decode(payload))
         pos += FRAME.size + n
     return frames, payloads, None
 
@@ -106,7 +106,7 @@ class JournalReplaced(Exception):
     """The journal is not the one the head names (a new campaign is being written)."""
 
 
-def committed(path, journal, keep=False):
+def committed(path, journal, decode=None):
     """Walk ``path`` up to the committed length of ``journal`` (id, bytes, batches), checking every frame.
 
     Returns ``(frames, payloads)`` as :func:`walk`. Raises :class:`JournalReplaced` if the
@@ -122,7 +122,7 @@ def committed(path, journal, keep=False):
         size = os.fstat(fh.fileno()).st_size
         if size < end:
             raise StoreError(f"{path}: shorter ({size} bytes) than its head says ({end}); the store is damaged")
-        frames, payloads, damage = walk(fh, end, keep)
+        frames, payloads, damage = walk(fh, end, decode)
     if damage is not None:
         raise StoreError(damage.describe(path) + "; the store's last checkpoint needs it: "
                          f"`ccm-campaign repair {path[:-len('.journal')]} --rollback` returns to the last "

@@ -9,7 +9,8 @@ A store ``STORE`` is two files:
   flushed, fsynced and renamed over ``STORE`` (then the directory is fsynced).
 * ``STORE.journal``: the rows that only grow (the evaluation log, the chains'
   history rows and accepted designs). Each checkpoint appends one *batch*,
-  the rows since the previous checkpoint as an HDF5 file image, framed by a
+  the rows since the previous checkpoint as an HDF5 file image (at some
+  checkpoints with a compressed copy of the head it publishes), framed by a
   magic word, its length and its CRC-32; fsyncs it; and only then publishes
   the head that counts it.
 
@@ -21,6 +22,11 @@ circuit breaker reads). And:
 * after ``kill -9`` at any moment, the head is the last complete checkpoint,
   and the journal bytes past its committed length (a batch whose head was
   never published) are ignored by readers and cut off by the next writer;
+  a new campaign (first run, ``--overwrite``, a schema-1 store resumed) is
+  written beside the old store and swapped in once durable
+  (:class:`HDF5Store`), so some complete store is always readable;
+* a head that does not open is rebuilt from the last head copy in the
+  journal (:mod:`~campaign.service.store_repair`, ``ccm-campaign repair``);
 * a reader (``report``) reads the head, then the journal up to the head's
   committed length; the writer only ever appends past it (and renames a new
   head into place), so a reader never sees a half-written row and never
@@ -47,7 +53,8 @@ Two implementations share one interface (``exists``, ``read``, ``write``):
 :class:`HDF5Store` and :class:`MemoryStore` (for tests). ``write(state)``
 appends what ``state`` holds that is not yet stored and then drops those
 rows from ``state``; ``read()`` returns the whole campaign, ``read(resume=True)``
-only the head (what a resumed run needs).
+only the head (what a resumed run needs; the journal's batches are checked, not
+decoded).
 """
 
 from __future__ import annotations
@@ -144,12 +151,13 @@ class HDF5Store:
             if jinfo is None:  # the single-snapshot layout of schema 1
                 return head
             try:
-                _, payloads = journal.committed(self._journal_file(jinfo[0]), jinfo, keep=not resume)
+                _, batches = journal.committed(self._journal_file(jinfo[0]), jinfo,
+                                               decode=None if resume else decode_batch)
             except JournalReplaced:
                 time.sleep(0.05)  # a new campaign replaces the store (--overwrite): read the new head
                 continue
             self._journal = jinfo
-            return head if resume else assemble(head, [decode_batch(p) for p in payloads])
+            return head if resume else assemble(head, batches)
         raise StoreError(f"{self.journal_path}: does not belong to {self.path}; `ccm-campaign repair {self.path}` "
                          "rebuilds the head from the journal, or start over with --overwrite")
 
