@@ -185,12 +185,16 @@ def test_processes_racing_for_an_expired_lease_exactly_one_wins(tmp_path):
         assert not os.path.exists(store + ".lock")
 
 
-def test_two_campaigns_started_at_once_on_a_lapsed_lock_one_runs_the_other_exits_2(tmp_path, capsys):
+@pytest.mark.parametrize("before", ["no lock", "a lapsed lock"])
+def test_two_campaigns_started_at_once_one_runs_the_other_exits_2(tmp_path, capsys, before):
+    """On a new store, or on one whose lock lapsed with a job killed with its node (two
+    requeued jobs): exactly one runs to the end, the other is refused in one line."""
     from test_campaign_cli import digest_of, reference_store, write_config
 
     cfg, out = write_config(tmp_path, steps=30, cost=0.002, replicas=1)
     reference = reference_store(cfg)
-    write_lock(out, expires_in=-10.0)  # a job killed with its node
+    if before == "a lapsed lock":
+        write_lock(out, expires_in=-10.0)
     runs = [subprocess.Popen([*CAMPAIGN, cfg, "--serial"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
             for _ in range(2)]
     results = [(p.wait(120), *p.communicate()) for p in runs]
