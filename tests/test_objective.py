@@ -366,3 +366,16 @@ def test_best_prefix_scores_what_a_failed_analysis_traced():
     # Below prefix_min_load, or a status outside the list (a wall-clock timeout): still a rejection.
     assert score_result(fake_result("not_converged", path[:2], factors[:2]), target, w)[0] == "not_converged"
     assert score_result(fake_result("timeout", path[:7], factors[:7]), target, w)[0] == "timeout"
+
+
+def test_best_prefix_failed_scores_a_converged_analysis_whole_and_rescues_a_failed_one():
+    target = [[0, 0], [2, 0], [2, 2]]
+    path, factors = _overshooting_path()
+    w = ObjectiveWeights(lambda_position=30.0, best_prefix="failed")
+    _, whole, terms = score_result(fake_result(path=path, factors=factors), target, w)
+    assert terms.load_fraction == 1.0 and whole == pytest.approx(objective_terms(path, target, 0.2, w).total)
+    status, _, terms = score_result(fake_result("contact_chattering", path[:7], factors[:7]), target, w)
+    assert status == "converged" and terms.load_fraction == pytest.approx(0.6)
+    assert ObjectiveWeights.from_mapping({"best_prefix": "failed"}).best_prefix == "failed"
+    with pytest.raises(InputError, match="objective.best_prefix"):
+        ObjectiveWeights.from_mapping({"best_prefix": "yes"})

@@ -88,11 +88,12 @@ class ObjectiveWeights:
     relative_length : bool
         Length term on the relative length error ((L_d - L_a)/L_d)^2 instead of the
         paper's (L_d - L_a)^2 in mm^2; ``lambda_length`` is then dimensionless.
-    best_prefix : bool
-        Score the prefix of the traced path (up to a converged level) that scores
-        best, and of an analysis that gave up part-way (:data:`PREFIX_STATUSES`) the
-        best prefix of what it traced; the design's load becomes the load where that
-        prefix ends (:func:`score_result`). Paper: off.
+    best_prefix : bool or str
+        True: score the prefix of the traced path (up to a converged level) that
+        scores best, and of an analysis that gave up part-way (:data:`PREFIX_STATUSES`)
+        the best prefix of what it traced; ``"failed"``: only the latter (a converged
+        analysis is scored whole); the design's load becomes the load where the scored
+        prefix ends (:func:`score_result`). Paper: False.
     prefix_min_load : float
         Shortest prefix scored, as a fraction of the design's load (-).
     shape_coverage : float
@@ -120,7 +121,7 @@ class ObjectiveWeights:
     shape_coverage: float = 0.0
     lambda_turning: float = 0.0
     relative_length: bool = False
-    best_prefix: bool = False
+    best_prefix: bool | str = False
     prefix_min_load: float = 0.25
 
     @classmethod
@@ -181,7 +182,12 @@ class ObjectiveWeights:
         if "prefix_min_load" in data:
             values["prefix_min_load"] = _number(data["prefix_min_load"], f"{field}.prefix_min_load", source,
                                                 1e-3, 1.0)
-        for key in ("net_turning", "relative_length", "best_prefix"):
+        if "best_prefix" in data:
+            if not (isinstance(data["best_prefix"], bool) or data["best_prefix"] == "failed"):
+                raise InputError(f"{field}.best_prefix", f"must be true, false or failed, got {data['best_prefix']!r}",
+                                 source)
+            values["best_prefix"] = data["best_prefix"]
+        for key in ("net_turning", "relative_length"):
             if key in data:
                 if not isinstance(data[key], bool):
                     raise InputError(f"{field}.{key}", f"must be true or false, got {data[key]!r}", source)
@@ -520,7 +526,7 @@ def score_result(result, target, weights=None):
     vf = float(result.volume_fraction)
     if not (np.all(np.isfinite(path)) and math.isfinite(vf)):
         return NON_FINITE, None, None
-    if not w.best_prefix:
+    if not w.best_prefix or (w.best_prefix == "failed" and status == CONVERGED):
         terms = objective_terms(path, target, vf, w)
         return CONVERGED, terms.total, terms
     terms = _best_prefix_terms(path[:len(factors)], factors, target, vf, w)
