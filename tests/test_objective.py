@@ -379,3 +379,16 @@ def test_best_prefix_failed_scores_a_converged_analysis_whole_and_rescues_a_fail
     assert ObjectiveWeights.from_mapping({"best_prefix": "failed"}).best_prefix == "failed"
     with pytest.raises(InputError, match="objective.best_prefix"):
         ObjectiveWeights.from_mapping({"best_prefix": "yes"})
+
+
+def test_turning_term_of_a_port_that_barely_moves_cannot_beat_a_straight_line():
+    # With shape coverage, a path 1 % of the target's length that happens to have the
+    # target's turning function pays at least (nearly) what a straight segment along the
+    # target's start pays; at full length the same shape pays nothing.
+    target = np.array([[0.0, 0.0], [2.0, 0.0], [2.0, 2.0]])
+    w = ObjectiveWeights(lambda_turning=1.0, shape_coverage=0.5)
+    tiny = objective_terms(0.01 * target, target, 0.3, w)
+    line = objective_terms(np.array([[0.0, 0.0], [4.0, 0.0]]), target, 0.3, ObjectiveWeights(lambda_turning=1.0))
+    full = objective_terms(target, target, 0.3, w)
+    assert full.turning == pytest.approx(0.0, abs=1e-9)
+    assert tiny.turning >= 0.97 * line.turning and line.turning == pytest.approx(math.pi / 2 / math.sqrt(2), rel=0.03)

@@ -84,7 +84,9 @@ class ObjectiveWeights:
         Points both paths are resampled to for the position term.
     lambda_turning : float
         Weight of the turning term (1/rad): RMS difference of the turning functions
-        (:func:`campaign.search.path_error.turning_distance`). Paper: 0 (absent).
+        (:func:`campaign.search.path_error.turning_distance`). Paper: 0 (absent). With
+        ``shape_coverage`` it is blended like the shape terms, towards the term of a
+        straight segment in the target's initial direction.
     relative_length : bool
         Length term on the relative length error ((L_d - L_a)/L_d)^2 instead of the
         paper's (L_d - L_a)^2 in mm^2; ``lambda_length`` is then dimensionless.
@@ -457,9 +459,26 @@ def objective_terms(path, target, volume_fraction, weights=None):
     turning = 0.0
     if w.lambda_turning > 0:
         turning = w.lambda_turning * _turning_gap(actual, wanted, da.degenerate, w.position_samples)
+        if w.shape_coverage > 0:
+            turning = _covered_turning_term(turning, wanted, dd, da.length, w)
         total += turning
     return ObjectiveTerms(shape_a, shape_b, length, orientation, volume, total, da.degenerate, position,
                           w.lambda_position > 0, turning, w.lambda_turning > 0)
+
+
+def _covered_turning_term(turning, wanted, target, traced_length, w):
+    """The turning term blended towards max(term, a straight segment's term) for a path
+    shorter than ``shape_coverage`` of the target, as the shape terms are: the turning
+    function of a port that barely moves is noise, and must not beat a straight line
+    in the target's initial direction."""
+    coverage = min(1.0, traced_length / (w.shape_coverage * target.length))
+    if coverage >= 1.0:
+        return turning
+    p = clean_path(wanted)
+    line = np.array([p[0], p[0] + target.length * np.array([math.cos(target.orientation),
+                                                             math.sin(target.orientation)])])
+    line_term = w.lambda_turning * _turning_gap(line, p, False, w.position_samples)
+    return coverage * turning + (1.0 - coverage) * max(turning, line_term)
 
 
 def _turning_gap(actual, wanted, degenerate, samples):
