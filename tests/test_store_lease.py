@@ -85,7 +85,9 @@ def test_a_lapsed_owner_continues_unless_another_run_took_over(tmp_path):
     first.acquire()
     time.sleep(0.3)
     first.check()
-    assert first.owner()["token"] == first.token and first.owner()["lease_s"] > 0.2  # it noticed the long gap
+    assert first.owner()["token"] == first.token and first.owner()["lease_s"] >= 4 * 0.3  # it noticed the long gap
+    first.check()
+    assert first.owner()["lease_s"] >= 4 * 0.3  # and keeps it: the longest gap so far, not the last one
     time.sleep(first.owner()["lease_s"] + 0.1)
     second = RunLock(path, say=lambda text: None)
     second.acquire()

@@ -86,6 +86,7 @@ class RunLock:
         self.started = time.time()
         self._mine = None  # the lock file's bytes as this run last wrote them
         self._renewed = None  # time.monotonic() of the last renewal
+        self._longest_gap = 0.0  # between two renewals, so far (s)
 
     def _content(self, lease_s):
         return json.dumps({"host": socket.gethostname(), "pid": os.getpid(), "started": self.started,
@@ -154,7 +155,8 @@ class RunLock:
         if current != self._mine:
             self._lost(parse(current))
         # the lease outlasts the longest gap between checkpoints seen so far
-        lease = max(self.lease_s, 4.0 * (time.monotonic() - self._renewed))
+        self._longest_gap = max(self._longest_gap, time.monotonic() - self._renewed)
+        lease = max(self.lease_s, 4.0 * self._longest_gap)
         new = self._content(lease)
         if self._far_from_expiry():
             replace_atomic(self.path, new)  # no other run may touch a lease this far from expiry
