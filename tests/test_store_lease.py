@@ -231,3 +231,33 @@ def test_job_templates_resubmit_without_force_unlock(script):
     commands = [line for line in open(os.path.join(ROOT, "jobs", script)) if "ccm-campaign \"$CONFIG\"" in line
                 and not line.lstrip().startswith("#")]
     assert commands and all("--force-unlock" not in c and "--lock-wait" in c for c in commands)
+
+
+def test_what_killed_runs_left_beside_the_lock_is_tidied_but_not_a_live_claim(tmp_path):
+    store = tmp_path / "c.h5"
+    stale_tmp = tmp_path / "c.h5.lock.new-0123"
+    stale_tmp.write_bytes(b"{}")
+    os.utime(stale_tmp, (time.time() - 3600, time.time() - 3600))
+    fresh_tmp = tmp_path / "c.h5.lock.new-4567"  # a run writing its lock right now
+    fresh_tmp.write_bytes(b"{}")
+    dead_claim = tmp_path / "c.h5.lock.claim-00000000000000aa"
+    dead_claim.write_text(json.dumps({**OTHER, "expires": time.time() - 1.0}))
+    live_claim = tmp_path / "c.h5.lock.claim-00000000000000bb"
+    live_claim.write_text(json.dumps({**OTHER, "expires": time.time() + 60.0}))
+    lock = RunLock(store)
+    lock.acquire()
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(
+        ["c.h5.lock", fresh_tmp.name, live_claim.name])
+    lock.release()
+
+
+def test_a_lock_whose_directory_became_a_file_is_lost_not_a_crash(tmp_path):
+    out = tmp_path / "out"
+    out.mkdir()
+    lock = RunLock(out / "c.h5")
+    lock.acquire()
+    os.remove(lock.path)
+    out.rmdir()
+    out.write_text("not a directory")
+    with pytest.raises(LockLost, match="nobody"):
+        lock.check()

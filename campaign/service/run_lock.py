@@ -324,11 +324,11 @@ def replace_atomic(path, content):
 
 
 def read_bytes(path):
-    """The bytes of ``path`` (None if it does not exist)."""
+    """The bytes of ``path`` (None if it does not exist, its directory included)."""
     try:
         with open(path, "rb") as fh:
             return fh.read()
-    except FileNotFoundError:
+    except (FileNotFoundError, NotADirectoryError):
         return None
 
 
