@@ -186,10 +186,12 @@ def test_a_silent_worker_rank_ends_the_run_with_a_checkpoint_and_exit_5(tmp_path
     state = HDF5Store(out).read()
     assert state.status == "worker_lost" and 5 <= steps_in(out) < 600
     # The task the rank was evaluating (none if it stopped between two) has a strike that the
-    # heartbeat's clock decided; the futures engine does not know which task a rank ran.
+    # heartbeat's clock decided, remembered as such unless its step was consumed otherwise
+    # (a superseded speculative candidate); the futures engine does not know which task a rank ran.
     crashed = list(state.evaluations.columns["status"]).count("crashed")
     assert crashed <= (executor == "builtin")
-    assert list(state.meta["clock_strikes"].values()) == ["crashed (parallel.heartbeat_timeout_s)"] * crashed
+    assert set(state.meta["clock_strikes"].values()) <= {"crashed (parallel.heartbeat_timeout_s)"}
+    assert len(state.meta["clock_strikes"]) <= crashed and state.meta["reproducible"] is True
     run = mpirun(2, cfg, "--resume")
     assert run.returncode == 0, run.stderr
     assert digest_of(out, capsys) == digest_of(reference, capsys)
