@@ -117,3 +117,18 @@ def test_a_checkpoint_store_keeps_the_clock_strike_across_a_stop(tmp_path):
     assert outcome == COMPLETE
     meta = store.read().meta
     assert meta["reproducible"] is False and "after an earlier attempt's crashed" in meta["wall_clock_verdicts"][0]
+
+
+@pytest.mark.parametrize("level, heartbeats", [("multiple", "builtin and futures"), ("serialized", "builtin only"),
+                                               ("funneled", "none (evaluation.kill_after_s only)")])
+def test_mpi_info_says_which_engines_send_heartbeats_at_the_thread_level(level, heartbeats):
+    import json
+    import os
+    import subprocess
+
+    from helpers import CAMPAIGN
+
+    run = subprocess.run([*CAMPAIGN, "mpi-info", "--json"], capture_output=True, text=True, timeout=120,
+                         env={**os.environ, "MPI4PY_RC_THREAD_LEVEL": level})
+    assert run.returncode == 0, run.stderr
+    assert json.loads(run.stdout)["heartbeats"] == heartbeats

@@ -49,7 +49,7 @@ def mpi_facts():
     import mpi4py
     from mpi4py import MPI
 
-    from campaign.service.transport import launcher_name
+    from campaign.service.transport import heartbeats_granted, launcher_name
 
     libraries = loaded_mpi_libraries()
     config = mpi4py.get_config()
@@ -62,6 +62,9 @@ def mpi_facts():
         "mpi4py": mpi4py.__version__,
         "mpi4py_built_with": config.get("mpicc", "") or "(binary wheel)",
         "thread_level_multiple": MPI.Query_thread() == MPI.THREAD_MULTIPLE,
+        # which engines' worker ranks send heartbeats at this thread level (parallel.heartbeat_timeout_s)
+        "heartbeats": ("builtin and futures" if heartbeats_granted(executor=True) else
+                       "builtin only" if heartbeats_granted() else "none (evaluation.kill_after_s only)"),
         "launcher": launcher_name() or "none (singleton)",
         "world_size": MPI.COMM_WORLD.Get_size(),
         "mpirun_on_path": shutil.which("mpirun") or "",
