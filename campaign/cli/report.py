@@ -27,8 +27,8 @@ import time
 from campaign.cli.args import parse
 from campaign.service.evaluator import OK
 from campaign.report.fabrication import fabrication_text, pieces_text, verdict_text
-from campaign.report.summary import (FINAL_STATUSES, TERMS, campaign_summary, chain_details, evaluation_time_text,
-                                     jsonable, time_to_text, versions_text)
+from campaign.report.summary import (FINAL_STATUSES, TERMS, campaign_summary, chain_details, clock_verdicts_text,
+                                     evaluation_time_text, jsonable, time_to_text, versions_text)
 
 #: Seconds between refreshes of ``--follow``.
 FOLLOW_INTERVAL_S = 2.0
@@ -247,16 +247,6 @@ def _console(stream=None):
 def print_summary(s, stream=None):
     """The summary as tables (rich; plain text when not on a terminal)."""
     _console(stream).print(summary_renderable(s))
-
-
-def clock_verdicts_text(found):
-    """The clock verdicts a store consumed, in words, from its meta or its summary: the first
-    three named, the rest counted (older stores name none: a timeout or a hung evaluation)."""
-    named = list(found.get("wall_clock_verdicts", []))
-    if not named:
-        return "a timeout or a hung evaluation"
-    total = max(int(found.get("wall_clock_verdict_count", 0)), len(named))
-    return "; ".join(named[:3]) + (f"; and {total - 3} more" if total > 3 else "")
 
 
 def state_line(s, store_path=None):

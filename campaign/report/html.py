@@ -13,7 +13,7 @@ import math
 import time
 
 from campaign.report.fabrication import fabrication_text, pieces_text, verdict_text
-from campaign.report.summary import TERMS, evaluation_time_text, versions_text
+from campaign.report.summary import TERMS, clock_verdicts_text, evaluation_time_text, versions_text
 
 STYLE = """
 body { font-family: system-ui, -apple-system, "Segoe UI", sans-serif; margin: 2em auto; max-width: 78em;
@@ -94,7 +94,7 @@ def _campaign_table(s, store_path):
         ("wall time", f"{s['wall_time_s']:.1f} s, {s['evaluations_per_s']:.2f} evaluations/s"),
         ("statuses", counts),
         ("evaluation time", evaluation_time_text(s).removeprefix("evaluation time ")),
-        ("reproducible", "yes" if s["reproducible"] else "no (a consumed evaluation timed out)"),
+        ("reproducible", "yes" if s["reproducible"] else f"no (a clock decided: {clock_verdicts_text(s)})"),
         ("made with", versions_text(s)
          + (f" — this install differs: {', '.join(s['version_changes'])}" if s["version_changes"] else "")),
     ]

@@ -924,6 +924,16 @@ def time_to_text(chains):
     return "time to a good design (evaluation seconds of a chain until its best first reached it): " + "; ".join(parts)
 
 
+def clock_verdicts_text(found):
+    """The clock verdicts a store consumed, in words, from its meta or its summary: the first
+    three named, the rest counted (older stores name none: a timeout or a hung evaluation)."""
+    named = list(found.get("wall_clock_verdicts", []))
+    if not named:
+        return "a timeout or a hung evaluation"
+    total = max(int(found.get("wall_clock_verdict_count", 0)), len(named))
+    return "; ".join(named[:3]) + (f"; and {total - 3} more" if total > 3 else "")
+
+
 def evaluation_time_text(summary):
     """One line of :func:`evaluation_time` from a :func:`campaign_summary`."""
     shares = summary["time_share_by_status"]
