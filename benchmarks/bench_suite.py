@@ -166,8 +166,9 @@ def anytime_figure(directories, out):
         run = json.load(open(os.path.join(directory, "suite.json")))
         top = max((c["curve"][-1]["seconds"] for c in run["chains"] if c["curve"]), default=1.0)
         grid = np.linspace(0.0, top, 200)
-        label = " ".join(str(x) for x in (run.get("mode", "defaults"), run["half"], run["objective"] or "",
-                                          run.get("overrides") or "") if x)
+        changes = {**(run["objective"] or {}), **{f"{sec}.{k}": v for sec, keys in (run.get("overrides") or {}).items()
+                                                  for k, v in keys.items()}}
+        label = f"{run.get('mode', 'defaults')}, {run['half']}" + "".join(f", {k} {v}" for k, v in changes.items())
         for ax, key in zip(axes, ("hausdorff_rel", "turn_error")):
             ys = np.array([_step_curve(c["curve"], key, grid) for c in run["chains"]])
             with np.errstate(all="ignore"):
@@ -180,8 +181,11 @@ def anytime_figure(directories, out):
         ax.grid(True, lw=0.3)
     axes[0].axhline(REACHED_H, color="black", lw=0.8, ls=":")
     axes[1].axhline(15.0, color="black", lw=0.8, ls=":")
-    axes[0].legend(fontsize=7)
-    fig.tight_layout()
+    for ax in axes:
+        ax.set_ylim(bottom=0.0)
+    handles, labels = axes[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", fontsize=7, ncol=1, frameon=False)
+    fig.tight_layout(rect=(0, 0.06 * len(labels) + 0.02, 1, 1))
     os.makedirs(out, exist_ok=True)
     path = os.path.join(out, "suite_anytime.png")
     fig.savefig(path)
