@@ -451,3 +451,24 @@ def test_one_fifth_rule_keeps_every_batch_size_and_a_resume_on_the_serial_trajec
     half = run(adaptive_chain(steps=75), k=k)
     resumed = HillClimberChain.from_state_dict(copy.deepcopy(half.state_dict()), SPACE, ADAPTIVE, StepBudget(150))
     assert_same_state(serial.state_dict(), run(resumed, k=k).state_dict())
+
+
+def prefix_evaluate(cand):
+    """``evaluate``, but scored at a prefix: the start design and a pseudo-random third of the
+    others at 0.6 of their load."""
+    ev = evaluate(cand)
+    v = DesignSpace.to_vector(cand.design)
+    if ev.status == "converged" and (cand.kind != "mutation"
+                                     or float(np.sum(v * np.arange(3, len(v) + 3)) * 104729.0) % 1.0 < 0.33):
+        return Evaluation(ev.chain_id, ev.step, ev.status, ev.objective, ev.terms, ev.extra, ev.parent, 0.6)
+    return ev
+
+
+@pytest.mark.parametrize("k", [4, 16])
+def test_outcomes_scored_at_a_prefix_keep_every_batch_size_on_the_serial_trajectory(k):
+    # The start design itself may be kept at a smaller load: proposals drawn from it at its
+    # old load are drawn again, as after an acceptance.
+    serial = run(make_chain(steps=80), k=1, evaluator=prefix_evaluate)
+    batched = run(make_chain(steps=80), k=k, shuffle=np.random.default_rng(k), evaluator=prefix_evaluate)
+    assert_same_state(serial.state_dict(), batched.state_dict())
+    assert serial.current_design.load != SPACE.initial_design().load

@@ -390,6 +390,8 @@ class HillClimberChain:
                 # prefix of its path, the load that goes with it).
                 accepted = True
                 self.epoch_anchor_objective = objective
+                # Proposals already drawn from the unscaled anchor are drawn again from it.
+                changed = design is not cand.design
                 self.current_design = design
             elif objective < self.current_objective:
                 accepted = changed = True
