@@ -547,10 +547,12 @@ def score_result(result, target, weights=None):
         return NON_FINITE, None, None
     if not w.best_prefix or (w.best_prefix == "failed" and status == CONVERGED):
         terms = objective_terms(path, target, vf, w)
-        return CONVERGED, terms.total, terms
-    terms = _best_prefix_terms(path[:len(factors)], factors, target, vf, w)
-    if terms is None:
-        return status, None, None
+    else:
+        terms = _best_prefix_terms(path[:len(factors)], factors, target, vf, w)
+        if terms is None:
+            return status, None, None
+    if not math.isfinite(terms.total):  # cannot happen for finite input; kept as a guard
+        return NON_FINITE, None, None
     return CONVERGED, terms.total, terms
 
 

@@ -479,7 +479,7 @@ def turning_distance(traced, target, samples=SAMPLES):
 def _onset_fractions(raw, onset_levels):
     """Arc-length fractions along the traced path of the contact-onset levels (raw levels,
     so an index counts the solver's levels, repeated points included)."""
-    s_raw = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(raw, axis=0).T))])
+    s_raw = _arc(raw)
     if s_raw[-1] <= 0:
         return np.zeros(0)
     return np.array([s_raw[int(i)] / s_raw[-1] for i in onset_levels if 0 <= int(i) < len(raw)])
